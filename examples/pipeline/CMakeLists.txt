@@ -1,13 +1,15 @@
 # The LifelongVLA pipeline on the bundled xArm tasks: pretraining of the frozen backbone and the
 # lifelong stream experiment. Needs both lvla::lvla and lvla::sim.
 find_package(CLI11 REQUIRED)
+find_package(Threads REQUIRED)  # lvla_lifelong --jobs runs methods on worker threads
 foreach(name lvla_pretrain lvla_lifelong)
   add_executable(${name} ${name}.cpp)
-  target_link_libraries(${name} PRIVATE lvla::lvla lvla::sim CLI11::CLI11 lvla_dev_flags)
+  target_link_libraries(${name} PRIVATE lvla::lvla lvla::sim CLI11::CLI11 Threads::Threads lvla_dev_flags)
 endforeach()
 
 # End-to-end smoke test of the two programs (tiny sizes: a few seconds of training and one
-# evaluation episode per task), including an interrupted-and-resumed stream.
+# evaluation episode per task), including an interrupted-and-resumed stream and a check that
+# --jobs 2 gives byte-identical final policies and results.
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   add_test(NAME pipeline.smoke
@@ -15,6 +17,11 @@ if(LVLA_BUILD_TESTS)
 $<TARGET_FILE:lvla_pretrain> --demos 1 --steps 3 --batch 2 --eval-episodes 0 --out '${_smoke}/backbone.safetensors' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla,er,sft --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' && \
 test -f '${_smoke}/run/tables.md' && test -f '${_smoke}/run/results.csv' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla,er,sft --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run_jobs2' --jobs 2 && \
+cmp '${_smoke}/run/results.csv' '${_smoke}/run_jobs2/results.csv' && \
+cmp '${_smoke}/run/runs/lifelong_vla_seed0/final_policy.safetensors' '${_smoke}/run_jobs2/runs/lifelong_vla_seed0/final_policy.safetensors' && \
+cmp '${_smoke}/run/runs/er_seed0/final_policy.safetensors' '${_smoke}/run_jobs2/runs/er_seed0/final_policy.safetensors' && \
+cmp '${_smoke}/run/runs/sft_seed0/final_policy.safetensors' '${_smoke}/run_jobs2/runs/sft_seed0/final_policy.safetensors' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume | grep -q 'resuming after task 2'")
   set_tests_properties(pipeline.smoke PROPERTIES TIMEOUT 600)
 endif()

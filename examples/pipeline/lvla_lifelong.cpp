@@ -7,7 +7,11 @@
 
 #include <iostream>
 #include <numeric>
+#include <atomic>
+#include <deque>
+#include <mutex>
 #include <sstream>
+#include <thread>
 
 #include "pipeline.hpp"
 
@@ -221,6 +225,141 @@ void render_plots(const std::map<std::string, std::vector<RunResult>>& runs, Ind
   else std::printf("gnuplot failed; plot data in %s/*.dat\n", out.c_str());
 }
 
+// One seed's task order and its tasks' demonstrations, collected once on first use and shared
+// by every method (and worker thread) of that seed.
+class SeedData {
+ public:
+  SeedData(std::uint64_t seed, std::vector<std::string> order, const Preset& p, const PolicyConfig& pc)
+      : seed(seed), order(std::move(order)), preset_(p), pc_(pc), data_(this->order.size()), once_(this->order.size()) {}
+  const TaskData<float>& task(Index t) {
+    const std::size_t k = static_cast<std::size_t>(t);
+    std::call_once(once_[k], [&] {
+      data_[k] = std::make_unique<TaskData<float>>(collect_task_data(order[k], preset_.demos_per_task,
+                                                                     seed * 1000003 + 10007 * static_cast<std::uint64_t>(t),
+                                                                     pc_.horizon, static_cast<int>(pc_.image_size), t));
+    });
+    return *data_[k];
+  }
+  const std::uint64_t seed;
+  const std::vector<std::string> order;
+
+ private:
+  Preset preset_;
+  PolicyConfig pc_;
+  std::vector<std::unique_ptr<TaskData<float>>> data_;
+  std::deque<std::once_flag> once_;
+};
+
+struct RunOptions {
+  Preset preset;
+  PolicyConfig pc;
+  WordTokenizer vocab;
+  std::string backbone, out;
+  bool resume = false, paraphrases = false;
+  bool parallel = false;  // several runs print at once: whole progress lines instead of '\r' updates
+};
+
+// Runs (or resumes) one method's whole stream for one seed, writing its run.json after every
+// task; the final learner is handed back in `learner` (for the rollout video).
+RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& o,
+                     std::unique_ptr<PolicyLearner<float>>& learner) {
+  const Preset& P = o.preset;
+  const PolicyConfig& pc = o.pc;
+  const std::uint64_t seed = sd.seed;
+  const std::vector<std::string>& order = sd.order;
+  const Index T = static_cast<Index>(order.size());
+  const std::string tag = "[" + method + " seed " + std::to_string(seed) + "]";
+  const std::string run_dir = o.out + "/runs/" + method + "_seed" + std::to_string(seed);
+  const std::string run_file = run_dir + "/run.json";
+  LearnerConfig lc;
+  lc.batch_current = P.batch;
+  lc.batch_replay = P.batch;
+  lc.seed = seed;
+  const MethodSpec spec = method_spec(method);
+  learner = std::make_unique<PolicyLearner<float>>(spec, pc, o.vocab, lc, o.backbone);
+  RunResult r;
+  r.method = method;
+  r.seed = seed;
+  r.order = order;
+  r.acc = AccuracyMatrix(T);
+  if (o.resume && std::filesystem::exists(run_file)) {
+    std::ifstream f(run_file);
+    nlohmann::json j;
+    f >> j;
+    r = run_from_json(j, T);
+    LVLA_CHECK(r.order == order, "--resume: ", run_file, " was run with another task order");
+    if (r.completed > 0) learner->load_state(run_dir + "/state");
+    for (int t = 0; t < r.completed; ++t) learner->restore_seen_task(sd.task(t));
+    std::printf("%s resuming after task %d/%lld\n", tag.c_str(), r.completed, static_cast<long long>(T));
+  }
+  const int steps_task = spec.joint ? P.steps_per_task * P.joint_steps_factor : P.steps_per_task;
+  const int every = o.parallel ? std::max(50, steps_task / 4) : 50;
+  PolicyLearner<float>& L = *learner;
+  ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
+    return L.predict(img, text, st);
+  };
+  for (Index t = r.completed; t < T; ++t) {
+    const TaskData<float>& d = sd.task(t);
+    const auto t0 = std::chrono::steady_clock::now();
+    L.begin_task(d);
+    double avg = 0;
+    for (int s = 1; s <= steps_task; ++s) {
+      const StepLosses losses = L.train_step();
+      avg = s == 1 ? losses.total : 0.95 * avg + 0.05 * losses.total;
+      if (s % every == 0 || s == steps_task) {
+        const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+        std::printf("%s%s task %lld/%lld %-42s step %4d/%d loss %.4f  ETA task %s%s", o.parallel ? "" : "\r", tag.c_str(),
+                    static_cast<long long>(t + 1), static_cast<long long>(T), order[static_cast<std::size_t>(t)].c_str(), s,
+                    steps_task, avg, format_duration(el / s * (steps_task - s)).c_str(), o.parallel ? "\n" : "   ");
+        std::fflush(stdout);
+      }
+    }
+    L.end_task();
+    const double train_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    const auto t1 = std::chrono::steady_clock::now();
+    if (!o.parallel) std::printf("\n");
+    for (Index i = 0; i <= t; ++i) {
+      const double sr = evaluate_task(act, order[static_cast<std::size_t>(i)], P.eval_episodes,
+                                      500000 + 1000 * static_cast<std::uint64_t>(i), P.replan,
+                                      static_cast<int>(pc.image_size));
+      r.acc.set(t, i, sr);
+    }
+    const double eval_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
+    std::string line = tag + " after task " + std::to_string(t + 1) + ": success";
+    for (Index i = 0; i <= t; ++i) line += " " + pct(r.acc.at(t, i));
+    line += "  (train " + format_duration(train_s) + ", eval " + format_duration(eval_s) + ")\n";
+    std::fputs(line.c_str(), stdout);
+    std::fflush(stdout);
+    r.train_seconds.push_back(train_s);
+    r.eval_seconds.push_back(eval_s);
+    const auto bytes = L.replay_bytes_by_task();
+    const auto it = bytes.find(t);
+    r.replay_bytes.push_back(it == bytes.end() ? 0.0 : static_cast<double>(it->second));
+    r.trainable = L.trainable_parameters();
+    r.completed = static_cast<int>(t + 1);
+    if (t + 1 < T) L.save_state(run_dir + "/state");
+    write_text_atomic(run_file, run_json(r).dump(2));
+  }
+  if (r.completed == T && !std::filesystem::exists(run_dir + "/final_policy.safetensors"))
+    L.policy().save(run_dir + "/final_policy.safetensors");
+  if (o.paraphrases && r.paraphrase_success.empty()) {
+    for (Index i = 0; i < T; ++i) {
+      const sim::Task& task = sim::find_task(order[static_cast<std::size_t>(i)]);
+      double sr = 0;
+      const int variants = static_cast<int>(task.paraphrases.size());
+      for (int v = 1; v <= variants; ++v)
+        sr += evaluate_task(act, task.name, P.eval_episodes, 700000 + 1000 * static_cast<std::uint64_t>(i), P.replan,
+                            static_cast<int>(pc.image_size), v) / variants;
+      r.paraphrase_success.push_back(sr);
+    }
+    write_text_atomic(run_file, run_json(r).dump(2));
+  }
+  const MetricsReport m = compute_metrics(r.acc);
+  std::printf("%s SR %.1f%%  FOR %s%%  (%s)\n", tag.c_str(), 100 * m.sr, pct(m.avg_forgetting).c_str(), run_file.c_str());
+  std::fflush(stdout);
+  return r;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -230,7 +369,7 @@ int main(int argc, char** argv) {
   std::string out = "results/small";
   std::vector<std::uint64_t> seeds{0};
   std::string order_arg = "canonical";
-  int demos = 0, steps = 0, eval_episodes = 0, tasks_limit = 0;
+  int demos = 0, steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1;
   bool resume = false, paraphrases = false;
   std::string video_task, video_method;
   CLI::App app{"Run the LifelongVLA 10-task stream on the bundled xArm simulator for a set of methods"};
@@ -248,6 +387,8 @@ int main(int argc, char** argv) {
   app.add_option("--steps", steps, "override: training steps per task")->check(CLI::NonNegativeNumber);
   app.add_option("--eval-episodes", eval_episodes, "override: closed-loop episodes per task")->check(CLI::NonNegativeNumber);
   app.add_option("--tasks", tasks_limit, "use only the first N tasks of the order (0: all 10)")->check(CLI::NonNegativeNumber);
+  app.add_option("--jobs", jobs, "runs (method x seed) trained at once, one thread each; results do not depend on it")
+      ->check(CLI::PositiveNumber)->multi_option_policy(last);
   app.add_flag("--resume", resume, "continue interrupted runs from their last completed task");
   app.add_flag("--paraphrases", paraphrases, "also evaluate the final policy with paraphrased instructions");
   app.add_option("--video-task", video_task, "save a rollout video (PNG frames, mp4 with ffmpeg) of this task after the stream")->multi_option_policy(last);
@@ -278,9 +419,10 @@ int main(int argc, char** argv) {
     std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task), methods %s, %zu seed(s)\n",
                 P.name.c_str(), P.demos_per_task, P.steps_per_task, P.eval_episodes, methods_arg.c_str(), seeds.size());
 
-    std::map<std::string, std::vector<RunResult>> finished;
-    std::map<std::string, std::unique_ptr<PolicyLearner<float>>> final_learners;
+    // Every (seed, method) run is independent (own learner, own seeded RNGs, seeded episodes), so
+    // runs go to `jobs` worker threads and the results do not depend on how many there are.
     const auto t_all = std::chrono::steady_clock::now();
+    std::vector<std::unique_ptr<SeedData>> seed_data;
     for (std::uint64_t seed : seeds) {
       std::vector<std::string> order = sim::task_names(sim::TaskSuite::Lifelong);
       if (order_arg == "reverse") std::reverse(order.begin(), order.end());
@@ -289,111 +431,52 @@ int main(int argc, char** argv) {
         orng.shuffle(order);
       }
       if (tasks_limit > 0 && tasks_limit < static_cast<int>(order.size())) order.resize(static_cast<std::size_t>(tasks_limit));
-      const Index T = static_cast<Index>(order.size());
-      // each task's demonstrations, collected once per seed and shared by every method
-      std::vector<std::unique_ptr<TaskData<float>>> data(order.size());
-      auto task_data = [&](Index t) -> const TaskData<float>& {
-        auto& d = data[static_cast<std::size_t>(t)];
-        if (!d)
-          d = std::make_unique<TaskData<float>>(collect_task_data(order[static_cast<std::size_t>(t)], P.demos_per_task,
-                                                                  seed * 1000003 + 10007 * static_cast<std::uint64_t>(t),
-                                                                  pc.horizon, static_cast<int>(pc.image_size), t));
-        return *d;
-      };
-      for (const std::string& method : methods) {
-        const std::string run_dir = out + "/runs/" + method + "_seed" + std::to_string(seed);
-        const std::string run_file = run_dir + "/run.json";
-        LearnerConfig lc;
-        lc.batch_current = P.batch;
-        lc.batch_replay = P.batch;
-        lc.seed = seed;
-        const MethodSpec spec = method_spec(method);
-        auto learner = std::make_unique<PolicyLearner<float>>(spec, pc, vocab, lc, backbone);
-        RunResult r;
-        r.method = method;
-        r.seed = seed;
-        r.order = order;
-        r.acc = AccuracyMatrix(T);
-        if (resume && std::filesystem::exists(run_file)) {
-          std::ifstream f(run_file);
-          nlohmann::json j;
-          f >> j;
-          r = run_from_json(j, T);
-          LVLA_CHECK(r.order == order, "--resume: ", run_file, " was run with another task order");
-          if (r.completed > 0) learner->load_state(run_dir + "/state");
-          for (int t = 0; t < r.completed; ++t) learner->restore_seen_task(task_data(t));
-          std::printf("[%s seed %llu] resuming after task %d/%lld\n", method.c_str(), static_cast<unsigned long long>(seed),
-                      r.completed, static_cast<long long>(T));
-        }
-        Rng eval_seed_rng(seed + 99);
-        const int steps_task = spec.joint ? P.steps_per_task * P.joint_steps_factor : P.steps_per_task;
-        ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
-          return learner->predict(img, text, st);
-        };
-        for (Index t = r.completed; t < T; ++t) {
-          const TaskData<float>& d = task_data(t);
-          const auto t0 = std::chrono::steady_clock::now();
-          learner->begin_task(d);
-          double avg = 0;
-          for (int s = 1; s <= steps_task; ++s) {
-            const StepLosses L = learner->train_step();
-            avg = s == 1 ? L.total : 0.95 * avg + 0.05 * L.total;
-            if (s % 50 == 0 || s == steps_task) {
-              const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-              std::printf("\r[%s seed %llu] task %lld/%lld %-42s step %4d/%d loss %.4f  ETA task %s   ", method.c_str(),
-                          static_cast<unsigned long long>(seed), static_cast<long long>(t + 1), static_cast<long long>(T),
-                          order[static_cast<std::size_t>(t)].c_str(), s, steps_task, avg,
-                          format_duration(el / s * (steps_task - s)).c_str());
-              std::fflush(stdout);
-            }
-          }
-          learner->end_task();
-          const double train_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-          const auto t1 = std::chrono::steady_clock::now();
-          std::printf("\n");
-          for (Index i = 0; i <= t; ++i) {
-            const double sr = evaluate_task(act, order[static_cast<std::size_t>(i)], P.eval_episodes,
-                                            500000 + 1000 * static_cast<std::uint64_t>(i), P.replan,
-                                            static_cast<int>(pc.image_size));
-            r.acc.set(t, i, sr);
-          }
-          const double eval_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
-          std::printf("[%s seed %llu] after task %lld: success", method.c_str(), static_cast<unsigned long long>(seed),
-                      static_cast<long long>(t + 1));
-          for (Index i = 0; i <= t; ++i) std::printf(" %s", pct(r.acc.at(t, i)).c_str());
-          std::printf("  (train %s, eval %s)\n", format_duration(train_s).c_str(), format_duration(eval_s).c_str());
-          r.train_seconds.push_back(train_s);
-          r.eval_seconds.push_back(eval_s);
-          const auto bytes = learner->replay_bytes_by_task();
-          const auto it = bytes.find(t);
-          r.replay_bytes.push_back(it == bytes.end() ? 0.0 : static_cast<double>(it->second));
-          r.trainable = learner->trainable_parameters();
-          r.completed = static_cast<int>(t + 1);
-          if (t + 1 < T) learner->save_state(run_dir + "/state");
-          write_text_atomic(run_file, run_json(r).dump(2));
-        }
-        if (r.completed == T && !std::filesystem::exists(run_dir + "/final_policy.safetensors"))
-          learner->policy().save(run_dir + "/final_policy.safetensors");
-        if (paraphrases && r.paraphrase_success.empty()) {
-          for (Index i = 0; i < T; ++i) {
-            const sim::Task& task = sim::find_task(order[static_cast<std::size_t>(i)]);
-            double sr = 0;
-            const int variants = static_cast<int>(task.paraphrases.size());
-            for (int v = 1; v <= variants; ++v)
-              sr += evaluate_task(act, task.name, P.eval_episodes, 700000 + 1000 * static_cast<std::uint64_t>(i), P.replan,
-                                  static_cast<int>(pc.image_size), v) / variants;
-            r.paraphrase_success.push_back(sr);
-          }
-          write_text_atomic(run_file, run_json(r).dump(2));
-        }
-        const MetricsReport m = compute_metrics(r.acc);
-        std::printf("[%s seed %llu] SR %.1f%%  FOR %s%%  (%s)\n", method.c_str(), static_cast<unsigned long long>(seed),
-                    100 * m.sr, pct(m.avg_forgetting).c_str(), run_file.c_str());
-        finished[method].push_back(r);
-        if (!video_task.empty() && (video_method.empty() ? method == methods.front() : method == video_method))
-          final_learners[method] = std::move(learner);
-      }
+      seed_data.push_back(std::make_unique<SeedData>(seed, order, P, pc));
     }
+    struct Job {
+      SeedData* sd;
+      std::string method;
+      bool keep_learner;
+    };
+    std::vector<Job> work;
+    for (std::size_t k = 0; k < seed_data.size(); ++k)
+      for (const std::string& m : methods)
+        work.push_back({seed_data[k].get(), m,
+                        !video_task.empty() && k + 1 == seed_data.size() &&
+                            (video_method.empty() ? m == methods.front() : m == video_method)});
+    const int workers = std::max(1, std::min<int>(jobs, static_cast<int>(work.size())));
+    if (workers > 1) std::printf("lvla_lifelong: %zu runs on %d worker threads\n", work.size(), workers);
+    RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1};
+    std::vector<RunResult> results(work.size());
+    std::unique_ptr<PolicyLearner<float>> video_learner;
+    std::string video_learner_method;
+    std::vector<std::exception_ptr> errors(work.size());
+    std::atomic<std::size_t> next{0};
+    auto worker = [&] {
+      for (std::size_t k; (k = next++) < work.size();) {
+        try {
+          std::unique_ptr<PolicyLearner<float>> l;
+          results[k] = run_stream(work[k].method, *work[k].sd, ro, l);
+          if (work[k].keep_learner) {
+            video_learner = std::move(l);
+            video_learner_method = work[k].method;
+          }
+        } catch (...) {
+          errors[k] = std::current_exception();
+          next = work.size();  // stop handing out runs; the first error is reported below
+        }
+      }
+    };
+    {
+      std::vector<std::thread> pool;
+      for (int w = 1; w < workers; ++w) pool.emplace_back(worker);
+      worker();
+      for (std::thread& th : pool) th.join();
+    }
+    for (const std::exception_ptr& e : errors)
+      if (e) std::rethrow_exception(e);
+    std::map<std::string, std::vector<RunResult>> finished;
+    for (RunResult& r : results) finished[r.method].push_back(std::move(r));
 
     // results of every method and seed
     nlohmann::json all_runs = nlohmann::json::array();
@@ -424,12 +507,11 @@ int main(int argc, char** argv) {
     render_plots(finished, T, out);
 
     if (!video_task.empty()) {
-      auto it = final_learners.begin();
-      LVLA_CHECK(it != final_learners.end(), "--video-method '", video_method, "' was not run");
-      const std::string vdir = out + "/videos/" + it->first + "_" + video_task;
+      LVLA_CHECK(video_learner != nullptr, "--video-method '", video_method, "' was not run");
+      const std::string vdir = out + "/videos/" + video_learner_method + "_" + video_task;
       std::filesystem::create_directories(vdir);
       ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
-        return it->second->predict(img, text, st);
+        return video_learner->predict(img, text, st);
       };
       int frame = 0;
       FrameHook hook = [&](const sim::Env& env, int) {

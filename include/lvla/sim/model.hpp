@@ -7,6 +7,7 @@
 
 #include <cstring>
 #include <memory>
+#include <mutex>
 #include <string>
 
 #include <mujoco/mujoco.h>
@@ -33,6 +34,9 @@ using DataPtr = std::unique_ptr<mjData, detail::DataDeleter>;
 
 /// \brief Compiles MJCF text held in memory (no file access) and returns the model.
 /// \param xml   the MJCF document; must not be empty
+/// Compilation is serialised by a process-wide mutex (MuJoCo's XML compiler is not documented as
+/// re-entrant); the compiled models and their data are independent, so environments built on
+/// different threads step and render concurrently.
 /// \throws lvla::Error with MuJoCo's compiler message when the model does not compile.
 inline ModelPtr load_model_from_string(const std::string& xml) {
   LVLA_CHECK(!xml.empty(), "load_model_from_string: the MJCF text is empty");
@@ -46,7 +50,12 @@ inline ModelPtr load_model_from_string(const std::string& xml) {
   LVLA_CHECK(idx >= 0, "load_model_from_string: in-memory file not found after creation");
   std::memcpy(vfs->filedata[idx], xml.data(), xml.size());
   char error[1024] = {0};
-  mjModel* m = mj_loadXML(name, vfs.get(), error, sizeof(error));
+  static std::mutex compile_mutex;
+  mjModel* m = nullptr;
+  {
+    const std::lock_guard<std::mutex> lock(compile_mutex);
+    m = mj_loadXML(name, vfs.get(), error, sizeof(error));
+  }
   mj_deleteVFS(vfs.get());
   if (!m) throw Error(std::string("MJCF failed to compile: ") + (error[0] ? error : "unknown error"));
   return ModelPtr(m);
