@@ -97,6 +97,12 @@ install(FILES ${PROJECT_BINARY_DIR}/lvlaConfig.cmake ${PROJECT_BINARY_DIR}/lvlaC
 # ---- flags for our own executables ----------------------------------------------------------
 add_library(lvla_dev_flags INTERFACE)
 target_compile_options(lvla_dev_flags INTERFACE -Wall -Wextra -Wno-unused-parameter)
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  # GCC 12 reports a false '__Y may be used uninitialized' inside its own AVX-512 intrinsics
+  # (avx512fintrin.h) wherever Eigen's vectorized exp is inlined under -march=native: thousands
+  # of lines per build that would hide real warnings.
+  target_compile_options(lvla_dev_flags INTERFACE -Wno-maybe-uninitialized)
+endif()
 if(LVLA_NATIVE)
   target_compile_options(lvla_dev_flags INTERFACE -march=native)
 endif()

@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
 # The whole test suite: installs missing Debian packages, builds and runs the unit tests (and
-# the simulator tests and the install-consumer test) in build/release, then builds and runs the
-# unit tests again under AddressSanitizer + UndefinedBehaviorSanitizer in build/sanitize.
+# the simulator tests, the pipeline smoke test and the install-consumer test) in build/test,
+# then builds and runs the unit tests again under AddressSanitizer + UndefinedBehaviorSanitizer
+# in build/sanitize. build/test compiles at -O1 (with NDEBUG, like Release): it checks the same
+# code at about half the compile time of -O3 on 2 cores; build/release (scripts/main.sh) stays
+# the optimized tree that the examples and benchmarks run from.
 # Benchmarks are not built here (they hold performance targets, not correctness, and their
 # compile time would double the suite's): scripts/bench.sh builds and runs them.
 set -euo pipefail
@@ -11,11 +14,13 @@ launcher=()
 command -v ccache >/dev/null && launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
 jobs=${LVLA_JOBS:-2}
 
-echo "== release build and tests"
-cmake -S . -B build/release -DCMAKE_BUILD_TYPE=Release -DLVLA_BUILD_TESTS=ON \
-  -DLVLA_BUILD_EXAMPLES=ON -DLVLA_BUILD_BENCHMARKS=OFF "${launcher[@]}" >/dev/null
-cmake --build build/release -j"$jobs"
-(cd build/release && ctest --output-on-failure -j"$jobs")
+echo "== build (-O1) and tests"
+cmake -S . -B build/test -DCMAKE_BUILD_TYPE=Release -DCMAKE_CXX_FLAGS_RELEASE="-O1 -DNDEBUG" \
+  -DLVLA_BUILD_TESTS=ON -DLVLA_BUILD_EXAMPLES=ON -DLVLA_BUILD_BENCHMARKS=OFF "${launcher[@]}" >/dev/null
+cmake --build build/test -j"$jobs"
+echo "== built in ${SECONDS} s; running the tests"
+(cd build/test && ctest --output-on-failure -j"$jobs")
+echo "== tests passed at ${SECONDS} s"
 
 echo "== AddressSanitizer + UndefinedBehaviorSanitizer build of the unit tests"
 # -O1 with line tables only: several times faster to compile than RelWithDebInfo, and reports
@@ -26,5 +31,6 @@ cmake -S . -B build/sanitize -DCMAKE_BUILD_TYPE=Sanitize -DCMAKE_CXX_FLAGS_SANIT
 cmake --build build/sanitize -j"$jobs" --target lvla_tests
 export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1:halt_on_error=1
 export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
+echo "== built in ${SECONDS} s; running the tests under the sanitizers"
 (cd build/sanitize && ctest --output-on-failure -j"$jobs")
-echo "lvla: all tests passed (release and sanitizers)"
+echo "lvla: all tests passed (-O1 build and sanitizers) in ${SECONDS} s"
