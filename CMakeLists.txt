@@ -97,11 +97,12 @@ install(FILES ${PROJECT_BINARY_DIR}/lvlaConfig.cmake ${PROJECT_BINARY_DIR}/lvlaC
 # ---- flags for our own executables ----------------------------------------------------------
 add_library(lvla_dev_flags INTERFACE)
 target_compile_options(lvla_dev_flags INTERFACE -Wall -Wextra -Wno-unused-parameter)
-if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
-  # GCC 12 reports a false '__Y may be used uninitialized' inside its own AVX-512 intrinsics
-  # (avx512fintrin.h) wherever Eigen's vectorized exp is inlined under -march=native: thousands
-  # of lines per build that would hide real warnings.
-  target_compile_options(lvla_dev_flags INTERFACE -Wno-maybe-uninitialized)
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND CMAKE_CXX_COMPILER_VERSION VERSION_LESS 13)
+  # GCC 12 reports a false '__Y is (may be) used uninitialized' inside its own AVX-512
+  # intrinsics (avx512fintrin.h, the `__m512 __Y = __Y;` idiom) wherever Eigen's vectorized
+  # exp is inlined under -march=native: thousands of lines per build that would hide real
+  # warnings. Fixed in GCC 13.
+  target_compile_options(lvla_dev_flags INTERFACE -Wno-maybe-uninitialized -Wno-uninitialized)
 endif()
 if(LVLA_NATIVE)
   target_compile_options(lvla_dev_flags INTERFACE -march=native)

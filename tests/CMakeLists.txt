@@ -7,12 +7,28 @@ target_link_libraries(lvla_catch_main PUBLIC Catch2::Catch2 lvla_dev_flags)
 # Eigen assertions become exceptions and the runtime no-malloc check is on in every test TU.
 set(LVLA_TEST_EIGEN_CONFIG -include ${CMAKE_CURRENT_SOURCE_DIR}/support/eigen_test_config.hpp)
 target_compile_options(lvla_catch_main PRIVATE ${LVLA_TEST_EIGEN_CONFIG})
+if(LVLA_SANITIZE)
+  # Catch2's runner is third-party code: instrumenting it quadruples its compile time and checks
+  # nothing of ours (the test executables still link the sanitizer runtimes).
+  target_compile_options(lvla_catch_main PRIVATE -fno-sanitize=all)
+endif()
 
 file(GLOB LVLA_UNIT_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/unit/test_*.cpp)
 add_executable(lvla_tests ${LVLA_UNIT_TEST_SOURCES} $<TARGET_OBJECTS:lvla_catch_main>)
 target_include_directories(lvla_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(lvla_tests PRIVATE lvla::lvla Catch2::Catch2 lvla_dev_flags)
 target_compile_options(lvla_tests PRIVATE ${LVLA_TEST_EIGEN_CONFIG})
+# Unity build in two batches: the test files instantiate the same Eigen-heavy templates (the
+# transformer, the policy, the learners in float and double), and compiling each instantiation
+# once per batch instead of once per file cuts the suite's compile time by about a third (more
+# under the sanitizers). Two batches keep both cores busy. Test files therefore keep their helpers
+# in distinct names (a file's anonymous namespace is shared with the rest of its batch).
+option(LVLA_UNITY_TESTS "Compile the unit tests as a unity build (two batches)" ON)
+if(LVLA_UNITY_TESTS)
+  list(LENGTH LVLA_UNIT_TEST_SOURCES _n_unit)
+  math(EXPR _batch "(${_n_unit} + 1) / 2")
+  set_target_properties(lvla_tests PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE ${_batch})
+endif()
 
 # One ctest entry per module tag, so `ctest -j2` spreads them and a failure names its module.
 set(LVLA_TEST_TAGS core nn io optim lora diffusion policy replay lifelong)

@@ -57,7 +57,7 @@ TEST_CASE("Rng: moments of uniform, normal, gamma and beta draws", "[core]") {
     const double b = rng.beta(1.5, 1.0);
     sb += b; sb2 += b * b;
   }
-  auto var = [n](double s, double s2) { return s2 / n - (s / n) * (s / n); };
+  auto var = [&](double s, double s2) { return s2 / n - (s / n) * (s / n); };
   // standard errors are ~ sd / sqrt(n) ~ 0.002 * sd; the tolerances are about 5 of them
   CHECK(su / n == Approx(0.5).margin(0.003));
   CHECK(var(su, su2) == Approx(1.0 / 12).margin(0.002));
