@@ -669,10 +669,10 @@ TEST_CASE("lora: loading adapters of other shapes, ranks or kinds throws and cha
     CHECK_THROWS_AS(load_adapters(path, *b.set, b.store), Error);
     for (std::size_t g = 0; g < before.size(); ++g) CHECK(b.store.groups()[g].value == before[g]);
   }
-  {  // a file for another module name
+  {  // a file for another module name (the Linear outlives the set that adapts it)
+    Linear<double> lin;
     AdapterSet<double> set(lora_config(AdapterKind::Lora, 3));
     ParamStore<double> store;
-    Linear<double> lin;
     set.attach(lin, "other", 8, 6);
     set.register_params(store);
     store.finalize();
