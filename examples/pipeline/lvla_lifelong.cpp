@@ -413,7 +413,12 @@ int main(int argc, char** argv) {
     LVLA_CHECK(std::filesystem::exists(backbone), "backbone checkpoint '", backbone,
                "' not found: run lvla_pretrain first (or pass --backbone)");
     const auto header = VlaPolicy<float>::read_checkpoint_header(backbone);
-    const PolicyConfig pc = header.first;
+    PolicyConfig pc = header.first;
+    {  // atomic_vla opens one LoRA expert per task: allocate one for every task of the stream
+      const Index n_tasks = static_cast<Index>(sim::task_names(sim::TaskSuite::Lifelong).size());
+      const Index stream = tasks_limit > 0 ? std::min<Index>(tasks_limit, n_tasks) : n_tasks;
+      pc.adapter.max_experts = std::max(pc.adapter.max_experts, stream);
+    }
     const WordTokenizer& vocab = header.second;
     std::filesystem::create_directories(out);
     std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task), methods %s, %zu seed(s)\n",

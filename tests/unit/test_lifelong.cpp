@@ -272,4 +272,18 @@ TEST_CASE("lifelong: invalid configs and data throw lvla::Error", "[lifelong][ba
   std::vector<TaskData<float>> tasks = make_stream(rng, 2);
   tasks[0].samples[0].actions = Mat<float>(3, 2);
   REQUIRE_THROWS_AS(l->begin_task(tasks[0]), Error);
+  // atomic_vla opens an expert per task: a stream longer than max_experts says what to raise
+  PolicyConfig two = stream_policy();
+  two.adapter.max_experts = 2;
+  cfg.batch_current = cfg.batch_replay = cfg.quota = 2;
+  auto atomic = make_learner<float>("atomic_vla", two, tok, cfg);
+  const std::vector<TaskData<float>> three = make_stream(rng, 2);
+  REQUIRE(three.size() >= 3);
+  for (int t = 0; t < 2; ++t) {
+    atomic->begin_task(three[static_cast<std::size_t>(t)]);
+    atomic->train_step();
+    atomic->end_task();
+  }
+  REQUIRE_THROWS_WITH(atomic->begin_task(three[2]), Catch::Contains("max_experts"));
+  CHECK(atomic->tasks_done() == 2);
 }

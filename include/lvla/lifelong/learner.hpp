@@ -218,6 +218,9 @@ class PolicyLearner final : public Learner<S> {
                  s.actions.rows(), ", ", s.actions.cols(), "), the policy expects ", pc.state_dim, " and (", pc.horizon,
                  ", ", pc.action_dim, ")");
     }
+    LVLA_CHECK(!method_.new_expert_per_task || tasks_done_ < pc.adapter.max_experts, "Learner::begin_task: ",
+               method_.name, " opens one LoRA expert per task and all ", pc.adapter.max_experts,
+               " are in use; set PolicyConfig::adapter.max_experts to at least the number of tasks in the stream");
     current_ = &data;
     if (method_.joint) seen_.push_back(&data);
     if (method_.new_expert_per_task && tasks_done_ > 0) policy_->adapters()->activate_next_expert(policy_->params());
