@@ -22,6 +22,6 @@ cmp '${_smoke}/run/results.csv' '${_smoke}/run_jobs2/results.csv' && \
 cmp '${_smoke}/run/runs/lifelong_vla_seed0/final_policy.safetensors' '${_smoke}/run_jobs2/runs/lifelong_vla_seed0/final_policy.safetensors' && \
 cmp '${_smoke}/run/runs/er_seed0/final_policy.safetensors' '${_smoke}/run_jobs2/runs/er_seed0/final_policy.safetensors' && \
 cmp '${_smoke}/run/runs/sft_seed0/final_policy.safetensors' '${_smoke}/run_jobs2/runs/sft_seed0/final_policy.safetensors' && \
-$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume | grep -q 'resuming after task 2'")
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume --paraphrases | grep -q 'resuming after task 2'")
   set_tests_properties(pipeline.smoke PROPERTIES TIMEOUT 600)
 endif()

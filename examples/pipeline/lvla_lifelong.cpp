@@ -276,7 +276,9 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   lc.batch_replay = P.batch;
   lc.seed = seed;
   const MethodSpec spec = method_spec(method);
-  learner = std::make_unique<PolicyLearner<float>>(spec, pc, o.vocab, lc, o.backbone);
+  PolicyConfig mpc = pc;  // atomic_vla opens one LoRA expert per task: one for every task of the stream
+  if (spec.adapter == AdapterKind::Experts) mpc.adapter.max_experts = std::max(mpc.adapter.max_experts, T);
+  learner = std::make_unique<PolicyLearner<float>>(spec, mpc, o.vocab, lc, o.backbone);
   RunResult r;
   r.method = method;
   r.seed = seed;
@@ -288,7 +290,9 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     f >> j;
     r = run_from_json(j, T);
     LVLA_CHECK(r.order == order, "--resume: ", run_file, " was run with another task order");
-    if (r.completed > 0) learner->load_state(run_dir + "/state");
+    // a finished stream keeps its final policy (the state directory is from before the last task)
+    if (r.completed == T) learner->policy().load(run_dir + "/final_policy.safetensors");
+    else if (r.completed > 0) learner->load_state(run_dir + "/state");
     for (int t = 0; t < r.completed; ++t) learner->restore_seen_task(sd.task(t));
     std::printf("%s resuming after task %d/%lld\n", tag.c_str(), r.completed, static_cast<long long>(T));
   }
@@ -338,6 +342,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     r.trainable = L.trainable_parameters();
     r.completed = static_cast<int>(t + 1);
     if (t + 1 < T) L.save_state(run_dir + "/state");
+    else L.policy().save(run_dir + "/final_policy.safetensors");  // before run.json says 'finished'
     write_text_atomic(run_file, run_json(r).dump(2));
   }
   if (r.completed == T && !std::filesystem::exists(run_dir + "/final_policy.safetensors"))
@@ -413,12 +418,7 @@ int main(int argc, char** argv) {
     LVLA_CHECK(std::filesystem::exists(backbone), "backbone checkpoint '", backbone,
                "' not found: run lvla_pretrain first (or pass --backbone)");
     const auto header = VlaPolicy<float>::read_checkpoint_header(backbone);
-    PolicyConfig pc = header.first;
-    {  // atomic_vla opens one LoRA expert per task: allocate one for every task of the stream
-      const Index n_tasks = static_cast<Index>(sim::task_names(sim::TaskSuite::Lifelong).size());
-      const Index stream = tasks_limit > 0 ? std::min<Index>(tasks_limit, n_tasks) : n_tasks;
-      pc.adapter.max_experts = std::max(pc.adapter.max_experts, stream);
-    }
+    const PolicyConfig pc = header.first;
     const WordTokenizer& vocab = header.second;
     std::filesystem::create_directories(out);
     std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task), methods %s, %zu seed(s)\n",
