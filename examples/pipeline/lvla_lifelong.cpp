@@ -260,8 +260,9 @@ struct RunOptions {
 };
 
 // Runs (or resumes) one method's whole stream for one seed, writing its run.json after every
-// task; the final learner is handed back in `learner` (for the rollout video).
-RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& o,
+// task; the final learner is handed back in `learner` (for the rollout video: `want_final` makes
+// a finished stream that is resumed load its final policy even when nothing is left to evaluate).
+RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& o, bool want_final,
                      std::unique_ptr<PolicyLearner<float>>& learner) {
   const Preset& P = o.preset;
   const PolicyConfig& pc = o.pc;
@@ -291,7 +292,10 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     r = run_from_json(j, T);
     LVLA_CHECK(r.order == order, "--resume: ", run_file, " was run with another task order");
     // a finished stream keeps its final policy (the state directory is from before the last task)
-    if (r.completed == T) learner->policy().load(run_dir + "/final_policy.safetensors");
+    if (r.completed == T) {
+      if (want_final || (o.paraphrases && r.paraphrase_success.empty()))
+        learner->policy().load(run_dir + "/final_policy.safetensors");
+    }
     else if (r.completed > 0) learner->load_state(run_dir + "/state");
     for (int t = 0; t < r.completed; ++t) learner->restore_seen_task(sd.task(t));
     std::printf("%s resuming after task %d/%lld\n", tag.c_str(), r.completed, static_cast<long long>(T));
@@ -461,7 +465,7 @@ int main(int argc, char** argv) {
       for (std::size_t k; (k = next++) < work.size();) {
         try {
           std::unique_ptr<PolicyLearner<float>> l;
-          results[k] = run_stream(work[k].method, *work[k].sd, ro, l);
+          results[k] = run_stream(work[k].method, *work[k].sd, ro, work[k].keep_learner, l);
           if (work[k].keep_learner) {
             video_learner = std::move(l);
             video_learner_method = work[k].method;
