@@ -293,8 +293,16 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     LVLA_CHECK(r.order == order, "--resume: ", run_file, " was run with another task order");
     // a finished stream keeps its final policy (the state directory is from before the last task)
     if (r.completed == T) {
-      if (want_final || (o.paraphrases && r.paraphrase_success.empty()))
-        learner->policy().load(run_dir + "/final_policy.safetensors");
+      // the state saved after the last task restores the evaluation sampler too, so what is
+      // evaluated now equals what the uninterrupted run would have evaluated
+      if (want_final || (o.paraphrases && r.paraphrase_success.empty())) {
+        learner->load_state(run_dir + "/state");
+        if (learner->tasks_done() != T) {  // a state from before the last task (older runs)
+          std::printf("%s note: no state after the last task; evaluating final_policy.safetensors with a fresh sampler\n",
+                      tag.c_str());
+          learner->policy().load(run_dir + "/final_policy.safetensors");
+        }
+      }
     }
     else if (r.completed > 0) learner->load_state(run_dir + "/state");
     for (int t = 0; t < r.completed; ++t) learner->restore_seen_task(sd.task(t));
@@ -345,8 +353,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     r.replay_bytes.push_back(it == bytes.end() ? 0.0 : static_cast<double>(it->second));
     r.trainable = L.trainable_parameters();
     r.completed = static_cast<int>(t + 1);
-    if (t + 1 < T) L.save_state(run_dir + "/state");
-    else L.policy().save(run_dir + "/final_policy.safetensors");  // before run.json says 'finished'
+    L.save_state(run_dir + "/state");
+    if (t + 1 == T) L.policy().save(run_dir + "/final_policy.safetensors");  // before run.json says 'finished'
     write_text_atomic(run_file, run_json(r).dump(2));
   }
   if (r.completed == T && !std::filesystem::exists(run_dir + "/final_policy.safetensors"))
