@@ -291,20 +291,18 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     f >> j;
     r = run_from_json(j, T);
     LVLA_CHECK(r.order == order, "--resume: ", run_file, " was run with another task order");
-    // a finished stream keeps its final policy (the state directory is from before the last task)
-    if (r.completed == T) {
-      // the state saved after the last task restores the evaluation sampler too, so what is
-      // evaluated now equals what the uninterrupted run would have evaluated
-      if (want_final || (o.paraphrases && r.paraphrase_success.empty())) {
-        learner->load_state(run_dir + "/state");
-        if (learner->tasks_done() != T) {  // a state from before the last task (older runs)
-          std::printf("%s note: no state after the last task; evaluating final_policy.safetensors with a fresh sampler\n",
-                      tag.c_str());
-          learner->policy().load(run_dir + "/final_policy.safetensors");
-        }
+    // The state is saved after every task, the last included, so it also restores the evaluation
+    // sampler: what a finished stream evaluates now equals what the uninterrupted run would have.
+    // A finished stream loads it only when something is left to evaluate.
+    const bool finished = r.completed == T;
+    if (r.completed > 0 && (!finished || want_final || (o.paraphrases && r.paraphrase_success.empty()))) {
+      learner->load_state(run_dir + "/state");
+      if (finished && learner->tasks_done() != T) {  // older runs kept no state after the last task
+        std::printf("%s note: no state after the last task; evaluating final_policy.safetensors with a fresh sampler\n",
+                    tag.c_str());
+        learner->policy().load(run_dir + "/final_policy.safetensors");
       }
     }
-    else if (r.completed > 0) learner->load_state(run_dir + "/state");
     for (int t = 0; t < r.completed; ++t) learner->restore_seen_task(sd.task(t));
     std::printf("%s resuming after task %d/%lld\n", tag.c_str(), r.completed, static_cast<long long>(T));
   }
@@ -357,8 +355,6 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     if (t + 1 == T) L.policy().save(run_dir + "/final_policy.safetensors");  // before run.json says 'finished'
     write_text_atomic(run_file, run_json(r).dump(2));
   }
-  if (r.completed == T && !std::filesystem::exists(run_dir + "/final_policy.safetensors"))
-    L.policy().save(run_dir + "/final_policy.safetensors");
   if (o.paraphrases && r.paraphrase_success.empty()) {
     for (Index i = 0; i < T; ++i) {
       const sim::Task& task = sim::find_task(order[static_cast<std::size_t>(i)]);
