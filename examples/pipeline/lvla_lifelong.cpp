@@ -30,6 +30,7 @@ struct RunResult {
   Index trainable = 0;
   std::vector<double> paraphrase_success;  // final, per task (language robustness)
   int completed = 0;
+  std::string layout = "narrow";  // initial-state spread of the run's episodes
 };
 
 nlohmann::json run_json(const RunResult& r) {
@@ -38,6 +39,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["seed"] = r.seed;
   j["order"] = r.order;
   j["completed_tasks"] = r.completed;
+  j["layout"] = r.layout;
   nlohmann::json a = nlohmann::json::array();
   for (Index t = 0; t < r.acc.num_tasks(); ++t) {
     nlohmann::json row = nlohmann::json::array();
@@ -61,6 +63,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.seed = j.at("seed").get<std::uint64_t>();
   r.order = j.at("order").get<std::vector<std::string>>();
   r.completed = j.at("completed_tasks").get<int>();
+  r.layout = j.value("layout", std::string("wide"));  // runs before the narrow spread existed were wide
   r.acc = AccuracyMatrix(tasks);
   const auto& a = j.at("accuracy");
   for (Index t = 0; t < tasks; ++t)
@@ -236,7 +239,7 @@ class SeedData {
     std::call_once(once_[k], [&] {
       data_[k] = std::make_unique<TaskData<float>>(collect_task_data(order[k], preset_.demos_per_task,
                                                                      seed * 1000003 + 10007 * static_cast<std::uint64_t>(t),
-                                                                     pc_.horizon, static_cast<int>(pc_.image_size), t));
+                                                                     pc_.horizon, env_options(pc_.image_size, preset_.layout), t));
     });
     return *data_[k];
   }
@@ -284,6 +287,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   r.method = method;
   r.seed = seed;
   r.order = order;
+  r.layout = sim::layout_spread_name(P.layout);
   r.acc = AccuracyMatrix(T);
   if (o.resume && std::filesystem::exists(run_file)) {
     std::ifstream f(run_file);
@@ -291,6 +295,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     f >> j;
     r = run_from_json(j, T);
     LVLA_CHECK(r.order == order, "--resume: ", run_file, " was run with another task order");
+    LVLA_CHECK(r.layout == sim::layout_spread_name(P.layout), "--resume: ", run_file, " was run with --layout ",
+               r.layout, "; pass the same --layout or another --out");
     // The state is saved after every task, the last included, so it also restores the evaluation
     // sampler: what a finished stream evaluates now equals what the uninterrupted run would have.
     // A finished stream loads it only when something is left to evaluate.
@@ -335,7 +341,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     for (Index i = 0; i <= t; ++i) {
       const double sr = evaluate_task(act, order[static_cast<std::size_t>(i)], P.eval_episodes,
                                       500000 + 1000 * static_cast<std::uint64_t>(i), P.replan,
-                                      static_cast<int>(pc.image_size));
+                                      env_options(pc.image_size, P.layout));
       r.acc.set(t, i, sr);
     }
     const double eval_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
@@ -360,9 +366,12 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
       const sim::Task& task = sim::find_task(order[static_cast<std::size_t>(i)]);
       double sr = 0;
       const int variants = static_cast<int>(task.paraphrases.size());
-      for (int v = 1; v <= variants; ++v)
+      for (int v = 1; v <= variants; ++v) {
+        sim::EnvOptions eo = env_options(pc.image_size, P.layout);
+        eo.instruction_variant = v;
         sr += evaluate_task(act, task.name, P.eval_episodes, 700000 + 1000 * static_cast<std::uint64_t>(i), P.replan,
-                            static_cast<int>(pc.image_size), v) / variants;
+                            eo) / variants;
+      }
       r.paraphrase_success.push_back(sr);
     }
     write_text_atomic(run_file, run_json(r).dump(2));
@@ -382,6 +391,7 @@ int main(int argc, char** argv) {
   std::string out = "results/small";
   std::vector<std::uint64_t> seeds{0};
   std::string order_arg = "canonical";
+  std::string layout_arg = "narrow";
   int demos = 0, steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1;
   bool resume = false, paraphrases = false;
   std::string video_task, video_method;
@@ -396,6 +406,8 @@ int main(int argc, char** argv) {
   app.add_option("--out", out, "results directory")->multi_option_policy(last);
   app.add_option("--seeds", seeds, "seeds (several give mean and standard deviation)");
   app.add_option("--order", order_arg, "task order: canonical, reverse, or shuffle (per seed)");
+  app.add_option("--layout", layout_arg, "initial-state spread: narrow (LIBERO-like, each object within 2.5 cm of the "
+                 "task's nominal layout) or wide (anywhere in the task's regions)")->multi_option_policy(last);
   app.add_option("--demos", demos, "override: demonstrations per task")->check(CLI::NonNegativeNumber);
   app.add_option("--steps", steps, "override: training steps per task")->check(CLI::NonNegativeNumber);
   app.add_option("--eval-episodes", eval_episodes, "override: closed-loop episodes per task")->check(CLI::NonNegativeNumber);
@@ -413,6 +425,7 @@ int main(int argc, char** argv) {
     if (demos) P.demos_per_task = demos;
     if (steps) P.steps_per_task = steps;
     if (eval_episodes) P.eval_episodes = eval_episodes;
+    P.layout = sim::layout_spread_from_name(layout_arg);
     std::vector<std::string> methods;
     if (methods_arg == "all") methods = method_names();
     else {
@@ -429,8 +442,9 @@ int main(int argc, char** argv) {
     const PolicyConfig pc = header.first;
     const WordTokenizer& vocab = header.second;
     std::filesystem::create_directories(out);
-    std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task), methods %s, %zu seed(s)\n",
-                P.name.c_str(), P.demos_per_task, P.steps_per_task, P.eval_episodes, methods_arg.c_str(), seeds.size());
+    std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task, %s layouts), methods %s, %zu seed(s)\n",
+                P.name.c_str(), P.demos_per_task, P.steps_per_task, P.eval_episodes, sim::layout_spread_name(P.layout),
+                methods_arg.c_str(), seeds.size());
 
     // Every (seed, method) run is independent (own learner, own seeded RNGs, seeded episodes), so
     // runs go to `jobs` worker threads and the results do not depend on how many there are.
@@ -533,7 +547,7 @@ int main(int argc, char** argv) {
         std::snprintf(name, sizeof name, "/frame_%05d.png", frame++);
         sim::write_png(vdir + name, f.rgb.data(), 256, 256);
       };
-      const double sr = evaluate_task(act, video_task, 1, 123, P.replan, static_cast<int>(pc.image_size), 0, hook);
+      const double sr = evaluate_task(act, video_task, 1, 123, P.replan, env_options(pc.image_size, P.layout), hook);
       const bool mp4 = sim::encode_video(vdir, vdir + ".mp4");
       std::printf("video: %d frames in %s%s (episode %s)\n", frame, vdir.c_str(), mp4 ? (" and " + vdir + ".mp4").c_str() : "",
                   sr > 0 ? "succeeded" : "failed");

@@ -18,6 +18,8 @@ int main(int argc, char** argv) {
   int demos = 20, steps = 3000, batch = 32, eval_episodes = 10, replan = 4;
   double lr = 3e-4;
   std::uint64_t seed = 1;
+  std::string layout_arg = "narrow";
+  bool canonical_only = false;
   CLI::App app{"Pretrain the policy backbone on the 10 pretraining tasks of the bundled xArm simulator"};
   app.add_option("--out", out, "checkpoint to write (atomically)");
   app.add_option("--report", report, "JSON report of the success rates (default: <out>.json)");
@@ -28,10 +30,14 @@ int main(int argc, char** argv) {
   app.add_option("--lr", lr, "peak learning rate (cosine schedule, 5% warmup)")->check(CLI::PositiveNumber);
   app.add_option("--eval-episodes", eval_episodes, "closed-loop episodes per task (0: skip)")->check(CLI::NonNegativeNumber);
   app.add_option("--replan", replan, "actions executed from each predicted chunk")->check(CLI::PositiveNumber);
+  app.add_option("--layout", layout_arg, "initial-state spread of the episodes: narrow (LIBERO-like) or wide");
+  app.add_flag("--canonical-only", canonical_only, "train on the canonical instructions only (default: each sample's "
+               "instruction drawn from the task's canonical one and its paraphrases)");
   app.add_option("--seed", seed, "seed of initialisation, data and training");
   CLI11_PARSE(app, argc, argv);
   if (report.empty()) report = out + ".json";
   try {
+    const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
     const PolicyConfig pc = default_policy_config();
     const WordTokenizer vocab = task_vocabulary();
     VlaPolicy<float> policy(pc, vocab, seed);
@@ -49,7 +55,7 @@ int main(int argc, char** argv) {
     std::vector<TaskData<float>> data;
     for (std::size_t k = 0; k < pre.size(); ++k)
       data.push_back(collect_task_data(pre[k], demos, seed * 100000 + 1000 * k, pc.horizon,
-                                       static_cast<int>(pc.image_size), static_cast<std::int64_t>(k)));
+                                       env_options(pc.image_size, layout), static_cast<std::int64_t>(k)));
     // normalisation statistics of the pretraining data, stored with the backbone
     Index n = 0;
     for (const auto& d : data) n += static_cast<Index>(d.samples.size());
@@ -68,18 +74,27 @@ int main(int argc, char** argv) {
     const LrSchedule sched = LrSchedule::cosine(std::max(1, steps / 20), steps, 0.05);
     PolicyWorkspace<float> ws;
     Vec<float> w = Vec<float>::Constant(batch, 1.0f / static_cast<float>(batch));
-    std::map<std::string, TextTokens> texts;
-    for (const auto& d : data) texts[d.samples.front().instruction] = policy.encode_text(d.samples.front().instruction);
+    // every instruction variant of each task (canonical first); with paraphrase training a
+    // sample's instruction is drawn from all of them, so the backbone learns the paraphrases'
+    // words too (the lifelong tasks' paraphrases stay unseen: they are other sentences)
+    std::vector<std::vector<TextTokens>> texts(pre.size());
+    for (std::size_t k = 0; k < pre.size(); ++k) {
+      const sim::Task& task = sim::find_task(pre[k]);
+      texts[k].push_back(policy.encode_text(task.instruction));
+      if (!canonical_only)
+        for (const std::string& para : task.paraphrases) texts[k].push_back(policy.encode_text(para));
+    }
     const auto t0 = std::chrono::steady_clock::now();
     double avg = 0;
     for (int step = 1; step <= steps; ++step) {
       std::vector<PolicySample<float>> b;
       for (int i = 0; i < batch; ++i) {
-        const TaskData<float>& d = data[rng.uniform_int(data.size())];
+        const std::size_t k = rng.uniform_int(data.size());
+        const TaskData<float>& d = data[k];
         const LifelongSample<float>& s = d.samples[rng.uniform_int(d.samples.size())];
         PolicySample<float> p;
         p.images = s.images.data();
-        p.text = texts.at(s.instruction);
+        p.text = texts[k][texts[k].size() == 1 ? 0 : rng.uniform_int(texts[k].size())];
         p.state = s.state;
         p.actions = s.actions;
         b.push_back(std::move(p));
@@ -104,6 +119,8 @@ int main(int argc, char** argv) {
     meta["lvla.pretrain.seed"] = std::to_string(seed);
     meta["lvla.pretrain.demos_per_task"] = std::to_string(demos);
     meta["lvla.pretrain.steps"] = std::to_string(steps);
+    meta["lvla.pretrain.layout"] = layout_arg;
+    meta["lvla.pretrain.paraphrases"] = canonical_only ? "no" : "yes";
     if (!init.empty()) meta["lvla.pretrain.init"] = init;
     const std::filesystem::path outp(out);
     if (outp.has_parent_path()) std::filesystem::create_directories(outp.parent_path());
@@ -113,6 +130,7 @@ int main(int argc, char** argv) {
     nlohmann::json rep;
     rep["command"] = cmd;
     rep["seed"] = seed;
+    rep["layout"] = layout_arg;
     rep["final_loss"] = avg;
     if (eval_episodes > 0) {
       Rng eval_rng(seed + 7);
@@ -123,7 +141,7 @@ int main(int argc, char** argv) {
       for (auto suite : {std::make_pair("pretrain", pre), std::make_pair("lifelong", life)}) {
         double mean = 0;
         for (const std::string& t : suite.second) {
-          const double sr = evaluate_task(act, t, eval_episodes, 900000, replan, static_cast<int>(pc.image_size));
+          const double sr = evaluate_task(act, t, eval_episodes, 900000, replan, env_options(pc.image_size, layout));
           rep["success"][suite.first][t] = sr;
           mean += sr / static_cast<double>(suite.second.size());
           std::printf("  %-9s %-45s success %5.1f%%\n", suite.first, t.c_str(), 100 * sr);

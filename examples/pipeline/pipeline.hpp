@@ -28,6 +28,8 @@ struct Preset {
   int eval_episodes = 5;        ///< closed-loop episodes per task and evaluation
   int batch = 16;               ///< current samples per step (and replay samples per step)
   int replan = 4;               ///< actions executed from each predicted chunk
+  /// initial-state spread of the tasks' episodes (demonstrations and evaluation alike)
+  sim::LayoutSpread layout = sim::LayoutSpread::Narrow;
 };
 
 inline Preset preset(const std::string& name) {
@@ -59,6 +61,16 @@ inline PolicyConfig default_policy_config() {
   return c;
 }
 
+/// The environment options of the pipeline: square camera images of `image_size` and the
+/// initial-state spread `layout`.
+inline sim::EnvOptions env_options(Index image_size, sim::LayoutSpread layout) {
+  sim::EnvOptions opt;
+  opt.image_height = static_cast<int>(image_size);
+  opt.image_width = static_cast<int>(image_size);
+  opt.layout = layout;
+  return opt;
+}
+
 /// Vocabulary from every task's instruction and paraphrases (pretraining and lifelong tasks).
 inline WordTokenizer task_vocabulary() {
   std::vector<std::string> texts;
@@ -73,11 +85,8 @@ inline WordTokenizer task_vocabulary() {
 /// every step into a sample: the agentview image, the instruction, the state and the chunk of
 /// the next H actions (the last action repeated past the end of the episode).
 inline TaskData<float> collect_task_data(const std::string& task, int demos, std::uint64_t seed, Index horizon,
-                                         int image_size, std::int64_t task_id, bool verbose = true) {
-  sim::EnvOptions opt;
-  opt.image_height = image_size;
-  opt.image_width = image_size;
-  sim::Env env(task, opt);
+                                         const sim::EnvOptions& env_opt, std::int64_t task_id, bool verbose = true) {
+  sim::Env env(task, env_opt);
   TaskData<float> data;
   data.task_id = task_id;
   data.name = task;
@@ -129,12 +138,10 @@ using FrameHook = std::function<void(const sim::Env&, int step)>;
 
 /// Closed-loop success rate over `episodes` seeded episodes (seeds from `seed` upwards); the
 /// policy is queried every `replan` steps and its chunk executed open-loop in between.
+/// `env_opt` sets the cameras, the layout spread and the instruction variant.
 inline double evaluate_task(const ChunkPolicy& policy, const std::string& task, int episodes, std::uint64_t seed,
-                            int replan, int image_size, int instruction_variant = 0, const FrameHook& hook = {}) {
-  sim::EnvOptions opt;
-  opt.image_height = image_size;
-  opt.image_width = image_size;
-  opt.instruction_variant = instruction_variant;
+                            int replan, const sim::EnvOptions& env_opt, const FrameHook& hook = {}) {
+  const sim::EnvOptions& opt = env_opt;
   sim::Env env(task, opt);
   int ok = 0;
   for (int e = 0; e < episodes; ++e) {

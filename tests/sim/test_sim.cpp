@@ -211,12 +211,15 @@ TEST_CASE("the culled camera draws exactly what testing every geom at every pixe
 TEST_CASE("cubes start at rest on the table (no spurious table contact at reset)", "[sim]") {
   // seed 4 of this task once launched the blue cube: MuJoCo 2.2.2's box-box test between the
   // table slab and a yawed cube reported a contact 0.8 m deep; the table now collides as a plane
-  for (const char* task : {"open_drawer_and_put_blue_cube_in", "stack_green_on_red", "put_red_cube_in_basket"}) {
-    Env env(task, state_only());
+  for (const char* task : {"open_drawer_and_put_blue_cube_in", "stack_green_on_red", "put_red_cube_in_basket"})
+  for (LayoutSpread spread : {LayoutSpread::Wide, LayoutSpread::Narrow}) {
+    EnvOptions o = state_only();
+    o.layout = spread;
+    Env env(task, o);
     for (std::uint64_t seed = 0; seed < 12; ++seed) {
       env.reset(seed);
       for (Object o : {Object::RedCube, Object::GreenCube, Object::BlueCube}) {
-        INFO("task " << task << " seed " << seed << " " << object_name(o));
+        INFO("task " << task << " " << layout_spread_name(spread) << " seed " << seed << " " << object_name(o));
         CHECK(env.scene().object_pos(env.data(), o).z() == Approx(kCubeHalf).margin(0.002));
       }
       for (int i = 0; i < env.data()->ncon; ++i) CHECK(env.data()->contact[i].dist > -0.01);
@@ -243,8 +246,10 @@ TEST_CASE("after a step, positions and contacts are those of the new state", "[s
 
 TEST_CASE("a pick that follows the drawer phase travels above the cabinet", "[sim]") {
   // seed 8: the blue cube lies beside the cabinet; travelling at 12 cm the pads caught on the
-  // cabinet top and the episode failed
-  Env env("open_drawer_and_put_blue_cube_in", state_only());
+  // cabinet top and the episode failed (a seed of the wide spread)
+  EnvOptions o = state_only();
+  o.layout = LayoutSpread::Wide;
+  Env env("open_drawer_and_put_blue_cube_in", o);
   const auto res = run_expert(env, 8);
   CHECK(res.first);
 }
@@ -361,15 +366,67 @@ TEST_CASE("success predicates are true and false where they must be", "[sim]") {
 }
 
 TEST_CASE("every scripted expert succeeds on fixed seeds", "[sim]") {
-  for (const Task& t : all_tasks()) {
-    Env env(t, state_only());
+  for (const Task& t : all_tasks())
+  for (LayoutSpread spread : {LayoutSpread::Narrow, LayoutSpread::Wide}) {
+    EnvOptions o = state_only();
+    o.layout = spread;
+    Env env(t, o);
     for (std::uint64_t seed : {1000u, 1001u}) {
       const auto res = run_expert(env, seed);
-      INFO("task " << t.name << " seed " << seed << " steps " << res.second);
+      INFO("task " << t.name << " " << layout_spread_name(spread) << " seed " << seed << " steps " << res.second);
       CHECK(res.first);
       CHECK(res.second <= t.max_steps);
     }
   }
+}
+
+TEST_CASE("narrow layouts jitter each object around the task's fixed nominal layout", "[sim]") {
+  const Object movable[] = {Object::RedCube, Object::GreenCube, Object::BlueCube, Object::Plate, Object::Basket};
+  for (const char* name : {"put_red_cube_in_basket", "push_plate_to_front", "stack_red_on_blue"}) {
+    const Task& task = find_task(name);
+    const Layout nominal = nominal_layout(task);
+    // the nominal layout is a function of the task's name alone
+    const Layout again = nominal_layout(task);
+    for (int i = 0; i < kNumObjects; ++i) {
+      CHECK(again.x[i] == nominal.x[i]);
+      CHECK(again.y[i] == nominal.y[i]);
+    }
+    EnvOptions narrow = state_only();
+    EnvOptions wide = state_only();
+    wide.layout = LayoutSpread::Wide;
+    Env en(task, narrow), ew(task, wide);
+    double narrow_max = 0, wide_max = 0, narrow_moved = 0;
+    for (std::uint64_t seed = 0; seed < 20; ++seed) {
+      en.reset(seed);
+      ew.reset(seed);
+      for (Object o : movable) {
+        const int i = static_cast<int>(o);
+        if (i <= static_cast<int>(Object::BlueCube) && task.layout.cube_in_basket[i]) continue;
+        const Vec3 pn = en.scene().object_pos(en.data(), o), pw = ew.scene().object_pos(ew.data(), o);
+        const double dn = std::max(std::abs(pn.x() - nominal.x[i]), std::abs(pn.y() - nominal.y[i]));
+        const double dw = std::max(std::abs(pw.x() - nominal.x[i]), std::abs(pw.y() - nominal.y[i]));
+        narrow_max = std::max(narrow_max, dn);
+        wide_max = std::max(wide_max, dw);
+        narrow_moved += dn / 20;
+      }
+    }
+    INFO(name << ": narrow max " << narrow_max << ", wide max " << wide_max);
+    CHECK(narrow_max <= narrow.layout_jitter + 1e-3);  // objects settle by less than a millimetre
+    CHECK(narrow_moved > 0.005);                       // the episodes do differ
+    CHECK(wide_max > 3 * narrow.layout_jitter);
+  }
+  // zero jitter: every episode starts from the nominal positions
+  const Task& task = find_task("stack_green_on_red");
+  const Layout nominal = nominal_layout(task);
+  lvla::Rng rng(5);
+  const Layout lay = sample_layout_near(task.layout, nominal, 0.0, rng);
+  for (int i = 0; i < kNumObjects; ++i) {
+    CHECK(lay.x[i] == nominal.x[i]);
+    CHECK(lay.y[i] == nominal.y[i]);
+  }
+  CHECK_THROWS_WITH(sample_layout_near(task.layout, nominal, -0.01, rng), Catch::Contains("jitter"));
+  CHECK(layout_spread_from_name("wide") == LayoutSpread::Wide);
+  CHECK_THROWS_WITH(layout_spread_from_name("tight"), Catch::Contains("narrow, wide"));
 }
 
 TEST_CASE("pressing the button latches the lamp", "[sim]") {
@@ -558,4 +615,7 @@ TEST_CASE("invalid task names, actions, options and models raise lvla::Error", "
   EnvOptions badt;
   badt.render_threads = 0;
   CHECK_THROWS_WITH(Env("open_door", badt), Catch::Contains("render_threads"));
+  EnvOptions badj;
+  badj.layout_jitter = 0.5;
+  CHECK_THROWS_WITH(Env("open_door", badj), Catch::Contains("layout_jitter"));
 }

@@ -44,6 +44,10 @@ struct EnvOptions {
   int instruction_variant = 0;  ///< 0 canonical, 1..3 paraphrases
   int max_steps = 0;            ///< step limit; 0 uses the task's
   int render_threads = 1;       ///< OpenMP threads per camera frame (1: serial; see CpuCamera::set_threads)
+  /// Initial-state spread (see LayoutSpread): Narrow, LIBERO-like, moves each object by up to
+  /// `layout_jitter` from the task's nominal layout; Wide draws it anywhere in the task's regions.
+  LayoutSpread layout = LayoutSpread::Narrow;
+  double layout_jitter = 0.025; ///< Narrow spread: largest move per axis from the nominal position (m)
 };
 
 /// \brief One observation. Images are row-major HWC uint8, row 0 at the top.
@@ -104,7 +108,9 @@ class Env {
   Observation reset(std::uint64_t seed) {
     Rng rng(seed);
     Rng layout_rng = rng.fork(1);
-    const Layout lay = sample_layout(task_.layout, layout_rng);
+    const Layout lay = options_.layout == LayoutSpread::Wide
+                           ? sample_layout(task_.layout, layout_rng)
+                           : sample_layout_near(task_.layout, nominal_, options_.layout_jitter, layout_rng);
     mjData* d = data_.get();
     mj_resetData(model_.get(), d);
     for (int i = 0; i < kArmDof; ++i) d->qpos[scene_->arm_qpos_adr(i)] = lay.arm[i];
@@ -272,6 +278,9 @@ class Env {
     LVLA_CHECK(options_.render_threads >= 1 && options_.render_threads <= 256,
                "EnvOptions: render_threads must be in [1, 256], got ", options_.render_threads);
     (void)task_.instruction_variant(options_.instruction_variant);  // validates the variant
+    LVLA_CHECK(std::isfinite(options_.layout_jitter) && options_.layout_jitter >= 0.0 && options_.layout_jitter <= 0.2,
+               "EnvOptions: layout_jitter must be in [0, 0.2] m, got ", options_.layout_jitter);
+    nominal_ = nominal_layout(task_);
     data_ = make_data(model_.get());
     scene_ = std::make_unique<Scene>(model_.get());
     ik_ = std::make_unique<IkSolver>(model_.get());
@@ -328,6 +337,7 @@ class Env {
 
   Task task_;
   EnvOptions options_;
+  Layout nominal_;  // the task's nominal layout (centre of the Narrow spread)
   ModelPtr model_;
   DataPtr data_;
   std::unique_ptr<Scene> scene_;

@@ -10,6 +10,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <functional>
 #include <string>
 #include <vector>
@@ -300,11 +301,76 @@ struct Layout {
   Vec7 arm;
 };
 
-/// \brief Draws a layout of `spec` with non-overlapping footprints (rejection sampling).
+/// \brief How the initial states of a task's episodes vary.
+///
+/// `Narrow` (the default, LIBERO-like): the task has one nominal layout, drawn once from its
+/// regions with a seed derived from its name, and every episode moves each free object by at
+/// most a jitter (EnvOptions::layout_jitter) from it, as LIBERO's BDDL init regions span a few
+/// centimetres per object. `Wide`: every episode draws every object from the task's whole
+/// regions (for most tasks the whole table), a much harder visual generalisation problem.
+enum class LayoutSpread { Narrow, Wide };
+
+inline const char* layout_spread_name(LayoutSpread s) { return s == LayoutSpread::Narrow ? "narrow" : "wide"; }
+
+/// \throws lvla::Error for anything but "narrow" and "wide".
+inline LayoutSpread layout_spread_from_name(const std::string& name) {
+  if (name == "narrow") return LayoutSpread::Narrow;
+  if (name == "wide") return LayoutSpread::Wide;
+  throw Error("unknown layout spread '" + name + "' (narrow, wide)");
+}
+
+namespace detail {
+
+/// Whether an object of footprint `r` at (x, y) is clear of the fixed obstacles, the task's
+/// keep-out areas (those it does not place the object in itself) and the first `placed` objects
+/// of `order` already in `lay`.
+inline bool placement_free(const LayoutSpec& spec, const Region& reg, const Layout& lay, const Object* order,
+                           int placed, double x, double y, double r) {
+  for (const Region& b : fixed_keep_out())
+    if (circle_hits_rect(x, y, r, b)) return false;
+  for (const Region& b : spec.keep_out) {
+    const bool own = reg.x_min >= b.x_min && reg.x_max <= b.x_max && reg.y_min >= b.y_min && reg.y_max <= b.y_max;
+    if (!own && circle_hits_rect(x, y, r, b)) return false;
+  }
+  for (int j = 0; j < placed; ++j) {
+    const int q = static_cast<int>(order[j]);
+    if (q <= static_cast<int>(Object::BlueCube) && spec.cube_in_basket[q]) continue;
+    const double dx = x - lay.x[q], dy = y - lay.y[q];
+    const double rr = r + object_footprint(order[j]);
+    if (dx * dx + dy * dy < rr * rr) return false;
+  }
+  return true;
+}
+
+/// Placement order: the large objects first, so the cubes fill the space left.
+inline const Object* placement_order() {
+  static const Object order[kNumObjects] = {Object::Basket, Object::Plate, Object::RedCube, Object::GreenCube,
+                                            Object::BlueCube};
+  return order;
+}
+
+/// Cubes that start inside the basket sit in three slots on its floor.
+inline void place_in_basket(Layout& lay, int cube) {
+  const double sx[3] = {-0.035, 0.035, 0.0}, sy[3] = {-0.035, -0.035, 0.035};
+  lay.x[cube] = lay.x[static_cast<int>(Object::Basket)] + sx[cube];
+  lay.y[cube] = lay.y[static_cast<int>(Object::Basket)] + sy[cube];
+}
+
+/// Draws the drawer, the door and the arm of an episode (the same for both spreads).
+inline void sample_articulations(const LayoutSpec& spec, Layout& lay, Rng& rng) {
+  lay.drawer = rng.uniform(spec.drawer_min, spec.drawer_max);
+  lay.door = rng.uniform(spec.door_min, spec.door_max);
+  lay.arm = home_joint_pos();
+  for (int j = 0; j < kArmDof; ++j) lay.arm[j] += rng.uniform(-spec.arm_noise, spec.arm_noise);
+}
+
+}  // namespace detail
+
+/// \brief Draws a layout of `spec` with non-overlapping footprints (rejection sampling over the
+/// whole regions: the `Wide` spread).
 /// \throws lvla::Error when no valid layout is found (the spec's regions are too crowded).
 inline Layout sample_layout(const LayoutSpec& spec, Rng& rng) {
-  const Object order[kNumObjects] = {Object::Basket, Object::Plate, Object::RedCube, Object::GreenCube, Object::BlueCube};
-  std::vector<Region> keep = fixed_keep_out();
+  const Object* order = detail::placement_order();
   Layout lay;
   for (int restart = 0; restart < 200; ++restart) {
     bool ok = true;
@@ -312,10 +378,7 @@ inline Layout sample_layout(const LayoutSpec& spec, Rng& rng) {
       const Object o = order[k];
       const int i = static_cast<int>(o);
       if (i <= static_cast<int>(Object::BlueCube) && spec.cube_in_basket[i]) {
-        // three slots on the basket floor
-        const double sx[3] = {-0.035, 0.035, 0.0}, sy[3] = {-0.035, -0.035, 0.035};
-        lay.x[i] = lay.x[static_cast<int>(Object::Basket)] + sx[i];
-        lay.y[i] = lay.y[static_cast<int>(Object::Basket)] + sy[i];
+        detail::place_in_basket(lay, i);
         continue;
       }
       const double r = object_footprint(o);
@@ -324,21 +387,7 @@ inline Layout sample_layout(const LayoutSpec& spec, Rng& rng) {
       for (int attempt = 0; attempt < 100 && !placed; ++attempt) {
         const double x = rng.uniform(reg.x_min, reg.x_max);
         const double y = rng.uniform(reg.y_min, reg.y_max);
-        bool free = true;
-        for (const Region& b : keep) free = free && !detail::circle_hits_rect(x, y, r, b);
-        // a task's keep-out area applies to the objects it does not place there itself
-        for (const Region& b : spec.keep_out) {
-          const bool own = reg.x_min >= b.x_min && reg.x_max <= b.x_max && reg.y_min >= b.y_min && reg.y_max <= b.y_max;
-          if (!own) free = free && !detail::circle_hits_rect(x, y, r, b);
-        }
-        for (int j = 0; j < k && free; ++j) {
-          const int q = static_cast<int>(order[j]);
-          if (q <= static_cast<int>(Object::BlueCube) && spec.cube_in_basket[q]) continue;
-          const double dx = x - lay.x[q], dy = y - lay.y[q];
-          const double rr = r + object_footprint(order[j]);
-          free = dx * dx + dy * dy >= rr * rr;
-        }
-        if (free) {
+        if (detail::placement_free(spec, reg, lay, order, k, x, y, r)) {
           lay.x[i] = x;
           lay.y[i] = y;
           placed = true;
@@ -350,14 +399,72 @@ inline Layout sample_layout(const LayoutSpec& spec, Rng& rng) {
       for (int i = 0; i < 3; ++i) lay.in_basket[i] = spec.cube_in_basket[i];
       for (int i = 0; i < kNumObjects; ++i)
         lay.yaw[i] = i <= static_cast<int>(Object::BlueCube) ? rng.uniform(-spec.cube_yaw, spec.cube_yaw) : 0.0;
-      lay.drawer = rng.uniform(spec.drawer_min, spec.drawer_max);
-      lay.door = rng.uniform(spec.door_min, spec.door_max);
-      lay.arm = home_joint_pos();
-      for (int j = 0; j < kArmDof; ++j) lay.arm[j] += rng.uniform(-spec.arm_noise, spec.arm_noise);
+      detail::sample_articulations(spec, lay, rng);
       return lay;
     }
   }
   throw Error("sample_layout: no non-overlapping layout found; the task's object regions are too crowded");
+}
+
+/// \brief Seed of a task's nominal layout: FNV-1a of its name, so it never changes with the
+/// registry's order.
+inline std::uint64_t nominal_layout_seed(const std::string& task_name) {
+  std::uint64_t h = 1469598103934665603ull;
+  for (unsigned char c : task_name) {
+    h ^= c;
+    h *= 1099511628211ull;
+  }
+  return h;
+}
+
+/// \brief The task's nominal layout (the centre of its `Narrow` spread): one draw of
+/// sample_layout from the task's regions, seeded by nominal_layout_seed.
+inline Layout nominal_layout(const Task& task) {
+  Rng rng(nominal_layout_seed(task.name));
+  return sample_layout(task.layout, rng);
+}
+
+/// \brief Draws an episode's layout near `nominal` (the `Narrow` spread): every free object moves
+/// by up to `jitter` metres in x and y (kept inside its region and clear of obstacles and the
+/// other objects), a cube's yaw by up to half the spec's cube_yaw; drawer, door and arm are
+/// drawn as by sample_layout. Falls back to the nominal positions if no clear placement is found.
+/// \throws lvla::Error when `jitter` is negative or not finite.
+inline Layout sample_layout_near(const LayoutSpec& spec, const Layout& nominal, double jitter, Rng& rng) {
+  LVLA_CHECK(std::isfinite(jitter) && jitter >= 0.0, "sample_layout_near: jitter must be >= 0 (metres), got ", jitter);
+  const Object* order = detail::placement_order();
+  Layout lay = nominal;
+  bool ok = false;
+  for (int restart = 0; restart < 50 && !ok; ++restart) {
+    ok = true;
+    for (int k = 0; k < kNumObjects && ok; ++k) {
+      const int i = static_cast<int>(order[k]);
+      if (i <= static_cast<int>(Object::BlueCube) && spec.cube_in_basket[i]) {
+        detail::place_in_basket(lay, i);
+        continue;
+      }
+      const Region& reg = spec.region[i];
+      const double r = object_footprint(order[k]);
+      bool placed = false;
+      for (int attempt = 0; attempt < 50 && !placed; ++attempt) {
+        const double x = std::clamp(nominal.x[i] + rng.uniform(-jitter, jitter), reg.x_min, reg.x_max);
+        const double y = std::clamp(nominal.y[i] + rng.uniform(-jitter, jitter), reg.y_min, reg.y_max);
+        if (detail::placement_free(spec, reg, lay, order, k, x, y, r)) {
+          lay.x[i] = x;
+          lay.y[i] = y;
+          placed = true;
+        }
+      }
+      ok = placed;
+    }
+  }
+  if (!ok) lay = nominal;
+  for (int i = 0; i < kNumObjects; ++i)
+    lay.yaw[i] = i <= static_cast<int>(Object::BlueCube)
+                     ? std::clamp(nominal.yaw[i] + rng.uniform(-0.5 * spec.cube_yaw, 0.5 * spec.cube_yaw),
+                                  -spec.cube_yaw, spec.cube_yaw)
+                     : 0.0;
+  detail::sample_articulations(spec, lay, rng);
+  return lay;
 }
 
 }  // namespace sim
