@@ -22,6 +22,8 @@ cmp '${_smoke}/run/results.csv' '${_smoke}/run_jobs2/results.csv' && \
 cmp '${_smoke}/run/runs/lifelong_vla_seed0/final_policy.safetensors' '${_smoke}/run_jobs2/runs/lifelong_vla_seed0/final_policy.safetensors' && \
 cmp '${_smoke}/run/runs/er_seed0/final_policy.safetensors' '${_smoke}/run_jobs2/runs/er_seed0/final_policy.safetensors' && \
 cmp '${_smoke}/run/runs/sft_seed0/final_policy.safetensors' '${_smoke}/run_jobs2/runs/sft_seed0/final_policy.safetensors' && \
-$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume --paraphrases | grep -q 'resuming after task 2'")
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume --paraphrases | grep -q 'resuming after task 2' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --layout wide --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/layout.log' 2>&1; } && \
+grep -q 'was run with --layout narrow' '${_smoke}/layout.log'")
   set_tests_properties(pipeline.smoke PROPERTIES TIMEOUT 600)
 endif()

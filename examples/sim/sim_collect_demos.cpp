@@ -10,13 +10,14 @@
 int main(int argc, char** argv) {
   using namespace lvla::sim;
   try {
-    const auto args = sim_cli::parse(argc, argv, {"task", "num", "out", "size", "seed", "wrist", "keep-failures"});
+    const auto args = sim_cli::parse(argc, argv, {"task", "num", "out", "size", "seed", "wrist", "keep-failures", "layout"});
     if (args.help || args.values.empty()) {
       std::cout << "usage: sim_collect_demos --task NAME --out FILE.hdf5 [--num N] [--size PX] [--seed S]\n"
-                   "                         [--wrist 0|1] [--keep-failures 0|1]\n"
+                   "                         [--wrist 0|1] [--keep-failures 0|1] [--layout narrow|wide]\n"
                    "Runs the scripted expert of task NAME for N episodes (default 50; seeds S, S+1, ...) and\n"
                    "writes the successful ones to FILE.hdf5 with agentview_rgb (PXxPX, default 64),\n"
-                   "optionally eye_in_hand_rgb, and the robot state keys.\nTasks:\n";
+                   "optionally eye_in_hand_rgb, and the robot state keys. --layout is the initial-state spread\n"
+                   "(default narrow: LIBERO-like jitter around the task's nominal layout).\nTasks:\n";
       for (const Task& t : all_tasks()) std::cout << "  " << t.name << "  \"" << t.instruction << "\"\n";
       return args.help ? 0 : 1;
     }
@@ -28,16 +29,19 @@ int main(int argc, char** argv) {
     const long seed = sim_cli::get_int(args, "seed", 0, 0, 1L << 40);
     const bool wrist = sim_cli::get_int(args, "wrist", 0, 0, 1) != 0;
     const bool keep = sim_cli::get_int(args, "keep-failures", 0, 0, 1) != 0;
+    const LayoutSpread spread = layout_spread_from_name(sim_cli::get_str(args, "layout", "narrow"));
     EnvOptions o;
     o.image_height = o.image_width = size;
     o.wrist_camera = wrist;
+    o.layout = spread;
     Env env(task, o);
     DemoDataset ds;
     ds.instruction = env.instruction();
     nlohmann::json info = {{"problem_name", "lvla_sim"}, {"task", task}, {"language_instruction", ds.instruction}};
     ds.problem_info = info.dump();
     nlohmann::json env_args = {{"env_name", "lvla_xarm7_tabletop"}, {"task", task}, {"image_size", size},
-                               {"wrist_camera", wrist}, {"control_hz", kControlHz}};
+                               {"wrist_camera", wrist}, {"control_hz", kControlHz},
+                               {"layout", layout_spread_name(spread)}, {"layout_jitter", o.layout_jitter}};
     ds.env_args = env_args.dump();
     int failures = 0;
     for (int i = 0; i < num; ++i) {

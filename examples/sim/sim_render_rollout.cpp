@@ -9,9 +9,10 @@
 int main(int argc, char** argv) {
   using namespace lvla::sim;
   try {
-    const auto args = sim_cli::parse(argc, argv, {"task", "seed", "dir", "size", "video"});
+    const auto args = sim_cli::parse(argc, argv, {"task", "seed", "dir", "size", "video", "layout"});
     if (args.help || args.values.empty()) {
       std::cout << "usage: sim_render_rollout --task NAME --dir OUT_DIR [--seed S] [--size PX] [--video FILE.mp4|.gif]\n"
+                   "                          [--layout narrow|wide]\n"
                    "Runs the scripted expert of task NAME from seed S (default 0) and writes agentview frames\n"
                    "OUT_DIR/frame_00000.png ... (PXxPX, default 256). With --video and ffmpeg on PATH it also\n"
                    "encodes them at 20 fps.\n";
@@ -28,6 +29,7 @@ int main(int argc, char** argv) {
     if (::stat(dir.c_str(), &st) != 0 || !S_ISDIR(st.st_mode)) throw std::runtime_error("cannot create directory '" + dir + "'");
     EnvOptions o;
     o.render = false;  // frames come from a separate high-resolution camera below
+    o.layout = layout_spread_from_name(sim_cli::get_str(args, "layout", "narrow"));
     Env env(task, o);
     CpuCamera cam(env.model(), "agentview", size, size);
     env.reset(static_cast<std::uint64_t>(seed));
