@@ -31,6 +31,7 @@ struct RunResult {
   std::vector<double> paraphrase_success;  // final, per task (language robustness)
   int completed = 0;
   std::string layout = "narrow";  // initial-state spread of the run's episodes
+  double lr_short = LearnerConfig{}.lr_short, lr_long = LearnerConfig{}.lr_long;  // dual LoRA rates
 };
 
 nlohmann::json run_json(const RunResult& r) {
@@ -40,6 +41,8 @@ nlohmann::json run_json(const RunResult& r) {
   j["order"] = r.order;
   j["completed_tasks"] = r.completed;
   j["layout"] = r.layout;
+  j["lr_short"] = r.lr_short;
+  j["lr_long"] = r.lr_long;
   nlohmann::json a = nlohmann::json::array();
   for (Index t = 0; t < r.acc.num_tasks(); ++t) {
     nlohmann::json row = nlohmann::json::array();
@@ -64,6 +67,8 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.order = j.at("order").get<std::vector<std::string>>();
   r.completed = j.at("completed_tasks").get<int>();
   r.layout = j.value("layout", std::string("wide"));  // runs before the narrow spread existed were wide
+  r.lr_short = j.value("lr_short", r.lr_short);
+  r.lr_long = j.value("lr_long", r.lr_long);
   r.acc = AccuracyMatrix(tasks);
   const auto& a = j.at("accuracy");
   for (Index t = 0; t < tasks; ++t)
@@ -260,6 +265,7 @@ struct RunOptions {
   std::string backbone, out;
   bool resume = false, paraphrases = false;
   bool parallel = false;  // several runs print at once: whole progress lines instead of '\r' updates
+  double lr_short = 0, lr_long = 0;  // dual-LoRA pathway rates; 0 keeps LearnerConfig's defaults
 };
 
 // Runs (or resumes) one method's whole stream for one seed, writing its run.json after every
@@ -279,6 +285,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   lc.batch_current = P.batch;
   lc.batch_replay = P.batch;
   lc.seed = seed;
+  if (o.lr_short > 0) lc.lr_short = o.lr_short;
+  if (o.lr_long > 0) lc.lr_long = o.lr_long;
   const MethodSpec spec = method_spec(method);
   PolicyConfig mpc = pc;  // atomic_vla opens one LoRA expert per task: one for every task of the stream
   if (spec.adapter == AdapterKind::Experts) mpc.adapter.max_experts = std::max(mpc.adapter.max_experts, T);
@@ -288,6 +296,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   r.seed = seed;
   r.order = order;
   r.layout = sim::layout_spread_name(P.layout);
+  r.lr_short = lc.lr_short;
+  r.lr_long = lc.lr_long;
   r.acc = AccuracyMatrix(T);
   if (o.resume && std::filesystem::exists(run_file)) {
     std::ifstream f(run_file);
@@ -297,6 +307,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     LVLA_CHECK(r.order == order, "--resume: ", run_file, " was run with another task order");
     LVLA_CHECK(r.layout == sim::layout_spread_name(P.layout), "--resume: ", run_file, " was run with --layout ",
                r.layout, "; pass the same --layout or another --out");
+    LVLA_CHECK(r.lr_short == lc.lr_short && r.lr_long == lc.lr_long, "--resume: ", run_file,
+               " was run with --lr-short ", r.lr_short, " --lr-long ", r.lr_long, "; pass the same rates or another --out");
     // The state is saved after every task, the last included, so it also restores the evaluation
     // sampler: what a finished stream evaluates now equals what the uninterrupted run would have.
     // A finished stream loads it only when something is left to evaluate.
@@ -392,6 +404,7 @@ int main(int argc, char** argv) {
   std::vector<std::uint64_t> seeds{0};
   std::string order_arg = "canonical";
   std::string layout_arg = "narrow";
+  double lr_short = 0, lr_long = 0;
   int demos = 0, steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1;
   bool resume = false, paraphrases = false;
   std::string video_task, video_method;
@@ -408,6 +421,8 @@ int main(int argc, char** argv) {
   app.add_option("--order", order_arg, "task order: canonical, reverse, or shuffle (per seed)");
   app.add_option("--layout", layout_arg, "initial-state spread: narrow (LIBERO-like, each object within 2.5 cm of the "
                  "task's nominal layout) or wide (anywhere in the task's regions)")->multi_option_policy(last);
+  app.add_option("--lr-short", lr_short, "dual LoRA: short-term pathway rate eta_sh (default 1e-3)")->check(CLI::PositiveNumber);
+  app.add_option("--lr-long", lr_long, "dual LoRA: long-term pathway rate eta_lg, < eta_sh (default 3e-4)")->check(CLI::PositiveNumber);
   app.add_option("--demos", demos, "override: demonstrations per task")->check(CLI::NonNegativeNumber);
   app.add_option("--steps", steps, "override: training steps per task")->check(CLI::NonNegativeNumber);
   app.add_option("--eval-episodes", eval_episodes, "override: closed-loop episodes per task")->check(CLI::NonNegativeNumber);
@@ -473,7 +488,7 @@ int main(int argc, char** argv) {
                             (video_method.empty() ? m == methods.front() : m == video_method)});
     const int workers = std::max(1, std::min<int>(jobs, static_cast<int>(work.size())));
     if (workers > 1) std::printf("lvla_lifelong: %zu runs on %d worker threads\n", work.size(), workers);
-    RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1};
+    RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long};
     std::vector<RunResult> results(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;
     std::string video_learner_method;
