@@ -32,6 +32,7 @@ struct RunResult {
   int completed = 0;
   std::string layout = "narrow";  // initial-state spread of the run's episodes
   double lr_short = LearnerConfig{}.lr_short, lr_long = LearnerConfig{}.lr_long;  // dual LoRA rates
+  std::string gate_pool = "all";  // tokens of the gate context
 };
 
 nlohmann::json run_json(const RunResult& r) {
@@ -43,6 +44,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["layout"] = r.layout;
   j["lr_short"] = r.lr_short;
   j["lr_long"] = r.lr_long;
+  j["gate_pool"] = r.gate_pool;
   nlohmann::json a = nlohmann::json::array();
   for (Index t = 0; t < r.acc.num_tasks(); ++t) {
     nlohmann::json row = nlohmann::json::array();
@@ -69,6 +71,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.layout = j.value("layout", std::string("wide"));  // runs before the narrow spread existed were wide
   r.lr_short = j.value("lr_short", r.lr_short);
   r.lr_long = j.value("lr_long", r.lr_long);
+  r.gate_pool = j.value("gate_pool", r.gate_pool);
   r.acc = AccuracyMatrix(tasks);
   const auto& a = j.at("accuracy");
   for (Index t = 0; t < tasks; ++t)
@@ -266,6 +269,7 @@ struct RunOptions {
   bool resume = false, paraphrases = false;
   bool parallel = false;  // several runs print at once: whole progress lines instead of '\r' updates
   double lr_short = 0, lr_long = 0;  // dual-LoRA pathway rates; 0 keeps LearnerConfig's defaults
+  GatePool gate_pool = GatePool::All;
 };
 
 // Runs (or resumes) one method's whole stream for one seed, writing its run.json after every
@@ -290,6 +294,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   const MethodSpec spec = method_spec(method);
   PolicyConfig mpc = pc;  // atomic_vla opens one LoRA expert per task: one for every task of the stream
   if (spec.adapter == AdapterKind::Experts) mpc.adapter.max_experts = std::max(mpc.adapter.max_experts, T);
+  mpc.gate_pool = o.gate_pool;
   learner = std::make_unique<PolicyLearner<float>>(spec, mpc, o.vocab, lc, o.backbone);
   RunResult r;
   r.method = method;
@@ -298,6 +303,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   r.layout = sim::layout_spread_name(P.layout);
   r.lr_short = lc.lr_short;
   r.lr_long = lc.lr_long;
+  r.gate_pool = gate_pool_name(o.gate_pool);
   r.acc = AccuracyMatrix(T);
   if (o.resume && std::filesystem::exists(run_file)) {
     std::ifstream f(run_file);
@@ -309,6 +315,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
                r.layout, "; pass the same --layout or another --out");
     LVLA_CHECK(r.lr_short == lc.lr_short && r.lr_long == lc.lr_long, "--resume: ", run_file,
                " was run with --lr-short ", r.lr_short, " --lr-long ", r.lr_long, "; pass the same rates or another --out");
+    LVLA_CHECK(r.gate_pool == gate_pool_name(o.gate_pool), "--resume: ", run_file, " was run with --gate-pool ",
+               r.gate_pool, "; pass the same or another --out");
     // The state is saved after every task, the last included, so it also restores the evaluation
     // sampler: what a finished stream evaluates now equals what the uninterrupted run would have.
     // A finished stream loads it only when something is left to evaluate.
@@ -405,6 +413,7 @@ int main(int argc, char** argv) {
   std::string order_arg = "canonical";
   std::string layout_arg = "narrow";
   double lr_short = 0, lr_long = 0;
+  std::string gate_pool_arg = "all";
   int demos = 0, steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1;
   bool resume = false, paraphrases = false;
   std::string video_task, video_method;
@@ -423,6 +432,8 @@ int main(int argc, char** argv) {
                  "task's nominal layout) or wide (anywhere in the task's regions)")->multi_option_policy(last);
   app.add_option("--lr-short", lr_short, "dual LoRA: short-term pathway rate eta_sh (default 1e-3)")->check(CLI::PositiveNumber);
   app.add_option("--lr-long", lr_long, "dual LoRA: long-term pathway rate eta_lg, < eta_sh (default 3e-4)")->check(CLI::PositiveNumber);
+  app.add_option("--gate-pool", gate_pool_arg, "dual LoRA: prefix tokens averaged into the gate context, all "
+                 "(default) or text (the instruction's only)")->multi_option_policy(last);
   app.add_option("--demos", demos, "override: demonstrations per task")->check(CLI::NonNegativeNumber);
   app.add_option("--steps", steps, "override: training steps per task")->check(CLI::NonNegativeNumber);
   app.add_option("--eval-episodes", eval_episodes, "override: closed-loop episodes per task")->check(CLI::NonNegativeNumber);
@@ -488,7 +499,8 @@ int main(int argc, char** argv) {
                             (video_method.empty() ? m == methods.front() : m == video_method)});
     const int workers = std::max(1, std::min<int>(jobs, static_cast<int>(work.size())));
     if (workers > 1) std::printf("lvla_lifelong: %zu runs on %d worker threads\n", work.size(), workers);
-    RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long};
+    RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long,
+                  gate_pool_from_name(gate_pool_arg)};
     std::vector<RunResult> results(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;
     std::string video_learner_method;

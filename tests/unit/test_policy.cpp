@@ -244,6 +244,44 @@ TEST_CASE("policy: decoding from a cached h_pre equals running the prefix encode
   }
 }
 
+TEST_CASE("policy: the gate context averages the frozen prefix tokens PolicyConfig::gate_pool selects", "[policy]") {
+  for (GatePool pool : {GatePool::All, GatePool::Text}) {
+    PolicyConfig cfg = tiny_config(AdapterKind::DualLora);
+    cfg.gate_pool = pool;
+    VlaPolicy<double> p(cfg, tiny_vocab(), 21);
+    Rng rng(22);
+    randomize(p, rng);
+    Images imgs(1, 8 * 8 * 3, rng);
+    PolicyWorkspace<double> ws;
+    Mat<double> h_pre;
+    std::vector<unsigned char> valid;
+    Vec<double> ctx;
+    p.make_prefix_cache(imgs.data[0].data(), p.encode_text("pick red"), h_pre, valid, ctx, ws);
+    // slow reference: the prefix is not adapted, so h_pre is the frozen prefix itself
+    const Index ti = cfg.image_tokens();
+    Vec<double> expect = Vec<double>::Zero(cfg.width);
+    int count = 0;
+    for (Index i = pool == GatePool::Text ? ti : 0; i < cfg.prefix_tokens(); ++i)
+      if (valid[static_cast<std::size_t>(i)]) {
+        expect += h_pre.row(i).transpose();
+        ++count;
+      }
+    REQUIRE(count == (pool == GatePool::Text ? 2 : static_cast<int>(ti) + 2));  // "pick red": two words
+    expect /= count;
+    INFO(gate_pool_name(pool));
+    CHECK((ctx - expect).norm() < 1e-12 * expect.norm());
+  }
+  // the choice travels with the config's JSON; files without it mean "all"
+  PolicyConfig c = tiny_config(AdapterKind::DualLora);
+  c.gate_pool = GatePool::Text;
+  CHECK(PolicyConfig::from_json(c.to_json()).gate_pool == GatePool::Text);
+  nlohmann::json old = c.to_json();
+  old.erase("gate_pool");
+  CHECK(PolicyConfig::from_json(old).gate_pool == GatePool::All);
+  old["gate_pool"] = "mean";
+  CHECK_THROWS_WITH(PolicyConfig::from_json(old), Catch::Contains("gate pool"));
+}
+
 TEST_CASE("policy: checkpoints round-trip and reject other configs", "[policy][io]") {
   const std::string dir = (std::filesystem::temp_directory_path() / "lvla_policy_ckpt_test").string();
   std::filesystem::create_directories(dir);

@@ -15,6 +15,21 @@
 
 namespace lvla {
 
+/// \brief Which frozen prefix tokens the gate context c = Pool(E_pre(u; Theta_0)) averages.
+/// `All`: every valid image and text token (the original choice). `Text`: the valid instruction
+/// tokens only (they still attend to the image); on the bundled tasks the mean over all tokens
+/// is dominated by the shared scene and leaves the gate nothing that tells tasks apart.
+enum class GatePool { All, Text };
+
+inline const char* gate_pool_name(GatePool p) { return p == GatePool::All ? "all" : "text"; }
+
+/// \throws lvla::Error for anything but "all" and "text".
+inline GatePool gate_pool_from_name(const std::string& name) {
+  if (name == "all") return GatePool::All;
+  if (name == "text") return GatePool::Text;
+  throw Error("unknown gate pool '" + name + "' (all, text)");
+}
+
 struct PolicyConfig {
   // observation
   Index image_size = 64;      ///< square camera images, RGB uint8, HWC
@@ -45,6 +60,7 @@ struct PolicyConfig {
   bool adapt_attention = true;      ///< targets q, k, v, o
   bool adapt_mlp = true;            ///< targets up, gate, down
   bool adapt_action_mlp = true;     ///< the suffix's action-time MLP
+  GatePool gate_pool = GatePool::All; ///< prefix tokens pooled into the gate context
 
   Index image_tokens() const { return cameras * (image_size / patch) * (image_size / patch); }
   Index prefix_tokens() const { return image_tokens() + max_text_tokens; }
@@ -115,6 +131,7 @@ struct PolicyConfig {
     j["adapt_attention"] = adapt_attention;
     j["adapt_mlp"] = adapt_mlp;
     j["adapt_action_mlp"] = adapt_action_mlp;
+    j["gate_pool"] = gate_pool_name(gate_pool);
     return j;
   }
 
@@ -158,6 +175,7 @@ struct PolicyConfig {
       c.adapt_attention = j.at("adapt_attention").get<bool>();
       c.adapt_mlp = j.at("adapt_mlp").get<bool>();
       c.adapt_action_mlp = j.at("adapt_action_mlp").get<bool>();
+      c.gate_pool = gate_pool_from_name(j.value("gate_pool", std::string("all")));  // older files: all
       return c;
     } catch (const nlohmann::json::exception& e) {
       throw Error(detail::cat("PolicyConfig: invalid or incomplete JSON: ", e.what()));
@@ -172,6 +190,7 @@ struct PolicyConfig {
     j.erase("adapt_attention");
     j.erase("adapt_mlp");
     j.erase("adapt_action_mlp");
+    j.erase("gate_pool");
     j.erase("scheduler");
     return j;
   }

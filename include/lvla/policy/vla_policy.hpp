@@ -191,15 +191,17 @@ class VlaPolicy {
     transformer_forward(prefix_cfg_, prefix_, ws.x_pre, n, nullptr, nullptr, &valid, h, cache, actx, ws.gemm);
   }
 
-  /// \brief c = mean over valid tokens of h (n*T_pre, C) -> out (n, C).
+  /// \brief c = mean over the valid tokens of h (n*T_pre, C) that PolicyConfig::gate_pool
+  /// selects (all, or the instruction's) -> out (n, C).
   void pool_context(const Mat<S>& h, const Mask& valid, Mat<S>& out) const {
     const Index tp = cfg_.prefix_tokens(), n = valid.rows();
+    const Index first = cfg_.gate_pool == GatePool::Text ? cfg_.image_tokens() : 0;
     check_shape("VlaPolicy::pool_context: h", h.rows(), h.cols(), n * tp, cfg_.width);
     ensure_shape(out, n, cfg_.width);
     for (Index b = 0; b < n; ++b) {
       out.row(b).setZero();
       S count = 0;
-      for (Index i = 0; i < tp; ++i)
+      for (Index i = first; i < tp; ++i)
         if (valid(b, i)) {
           out.row(b) += h.row(b * tp + i);
           count += 1;
