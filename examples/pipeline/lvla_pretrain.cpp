@@ -94,6 +94,7 @@ int main(int argc, char** argv) {
         const LifelongSample<float>& s = d.samples[rng.uniform_int(d.samples.size())];
         PolicySample<float> p;
         p.images = s.images.data();
+        // no draw with one variant: --canonical-only keeps the random stream of earlier backbones
         p.text = texts[k][texts[k].size() == 1 ? 0 : rng.uniform_int(texts[k].size())];
         p.state = s.state;
         p.actions = s.actions;

@@ -141,8 +141,7 @@ using FrameHook = std::function<void(const sim::Env&, int step)>;
 /// `env_opt` sets the cameras, the layout spread and the instruction variant.
 inline double evaluate_task(const ChunkPolicy& policy, const std::string& task, int episodes, std::uint64_t seed,
                             int replan, const sim::EnvOptions& env_opt, const FrameHook& hook = {}) {
-  const sim::EnvOptions& opt = env_opt;
-  sim::Env env(task, opt);
+  sim::Env env(task, env_opt);
   int ok = 0;
   for (int e = 0; e < episodes; ++e) {
     sim::Observation obs = env.reset(seed + static_cast<std::uint64_t>(e));

@@ -17,8 +17,8 @@ namespace lvla {
 
 /// \brief Which frozen prefix tokens the gate context c = Pool(E_pre(u; Theta_0)) averages.
 /// `All`: every valid image and text token (the original choice). `Text`: the valid instruction
-/// tokens only (they still attend to the image); on the bundled tasks the mean over all tokens
-/// is dominated by the shared scene and leaves the gate nothing that tells tasks apart.
+/// tokens only (they still attend to the image), a context less dominated by the shared scene.
+/// On the bundled tasks the gate ended nearly task-blind with either (docs/results.md).
 enum class GatePool { All, Text };
 
 inline const char* gate_pool_name(GatePool p) { return p == GatePool::All ? "all" : "text"; }

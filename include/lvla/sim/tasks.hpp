@@ -321,12 +321,18 @@ inline LayoutSpread layout_spread_from_name(const std::string& name) {
 
 namespace detail {
 
+/// Whether object index `i` is a cube that the spec starts inside the basket.
+inline bool starts_in_basket(const LayoutSpec& spec, int i) {
+  return i <= static_cast<int>(Object::BlueCube) && spec.cube_in_basket[i];
+}
+
 /// Whether an object of footprint `r` at (x, y) is clear of the fixed obstacles, the task's
 /// keep-out areas (those it does not place the object in itself) and the first `placed` objects
 /// of `order` already in `lay`.
 inline bool placement_free(const LayoutSpec& spec, const Region& reg, const Layout& lay, const Object* order,
                            int placed, double x, double y, double r) {
-  for (const Region& b : fixed_keep_out())
+  static const std::vector<Region> fixed = fixed_keep_out();
+  for (const Region& b : fixed)
     if (circle_hits_rect(x, y, r, b)) return false;
   for (const Region& b : spec.keep_out) {
     const bool own = reg.x_min >= b.x_min && reg.x_max <= b.x_max && reg.y_min >= b.y_min && reg.y_max <= b.y_max;
@@ -334,7 +340,7 @@ inline bool placement_free(const LayoutSpec& spec, const Region& reg, const Layo
   }
   for (int j = 0; j < placed; ++j) {
     const int q = static_cast<int>(order[j]);
-    if (q <= static_cast<int>(Object::BlueCube) && spec.cube_in_basket[q]) continue;
+    if (starts_in_basket(spec, q)) continue;
     const double dx = x - lay.x[q], dy = y - lay.y[q];
     const double rr = r + object_footprint(order[j]);
     if (dx * dx + dy * dy < rr * rr) return false;
@@ -377,7 +383,7 @@ inline Layout sample_layout(const LayoutSpec& spec, Rng& rng) {
     for (int k = 0; k < kNumObjects && ok; ++k) {
       const Object o = order[k];
       const int i = static_cast<int>(o);
-      if (i <= static_cast<int>(Object::BlueCube) && spec.cube_in_basket[i]) {
+      if (detail::starts_in_basket(spec, i)) {
         detail::place_in_basket(lay, i);
         continue;
       }
@@ -438,7 +444,7 @@ inline Layout sample_layout_near(const LayoutSpec& spec, const Layout& nominal, 
     ok = true;
     for (int k = 0; k < kNumObjects && ok; ++k) {
       const int i = static_cast<int>(order[k]);
-      if (i <= static_cast<int>(Object::BlueCube) && spec.cube_in_basket[i]) {
+      if (detail::starts_in_basket(spec, i)) {
         detail::place_in_basket(lay, i);
         continue;
       }
