@@ -24,6 +24,9 @@ cmp '${_smoke}/run/runs/er_seed0/final_policy.safetensors' '${_smoke}/run_jobs2/
 cmp '${_smoke}/run/runs/sft_seed0/final_policy.safetensors' '${_smoke}/run_jobs2/runs/sft_seed0/final_policy.safetensors' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume --paraphrases | grep -q 'resuming after task 2' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --layout wide --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/layout.log' 2>&1; } && \
-grep -q 'was run with --layout narrow' '${_smoke}/layout.log'")
+grep -q 'was run with --layout narrow' '${_smoke}/layout.log' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla --raw-gate-context --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/gate.log' 2>&1; } && \
+grep -q 'was run without --raw-gate-context' '${_smoke}/gate.log' && \
+grep -q gate_alpha '${_smoke}/run/runs/lifelong_vla_seed0/run.json'")
   set_tests_properties(pipeline.smoke PROPERTIES TIMEOUT 600)
 endif()

@@ -32,7 +32,14 @@ struct RunResult {
   int completed = 0;
   std::string layout = "narrow";  // initial-state spread of the run's episodes
   double lr_short = LearnerConfig{}.lr_short, lr_long = LearnerConfig{}.lr_long;  // dual LoRA rates
+  double lr_gate = LearnerConfig{}.lr_gate;
   std::string gate_pool = "all";  // tokens of the gate context
+  bool gate_context_norm = LearnerConfig{}.gate_context_norm;  // standardised gate context
+  // Dual LoRA only (empty otherwise): after task t, the gate's mean alpha on each seen task's
+  // cached contexts (row t has t + 1 entries), and the mean alpha of the current and of the
+  // replay rows over task t's training steps.
+  std::vector<std::vector<double>> gate_alpha;
+  std::vector<std::vector<double>> gate_train_alpha;  // per task: {current, replay}
 };
 
 nlohmann::json run_json(const RunResult& r) {
@@ -44,7 +51,9 @@ nlohmann::json run_json(const RunResult& r) {
   j["layout"] = r.layout;
   j["lr_short"] = r.lr_short;
   j["lr_long"] = r.lr_long;
+  j["lr_gate"] = r.lr_gate;
   j["gate_pool"] = r.gate_pool;
+  j["gate_context"] = r.gate_context_norm ? "standardised" : "raw";
   nlohmann::json a = nlohmann::json::array();
   for (Index t = 0; t < r.acc.num_tasks(); ++t) {
     nlohmann::json row = nlohmann::json::array();
@@ -58,8 +67,24 @@ nlohmann::json run_json(const RunResult& r) {
   j["replay_bytes_per_task"] = r.replay_bytes;
   j["trainable_parameters"] = r.trainable;
   j["paraphrase_success"] = r.paraphrase_success;
+  if (!r.gate_alpha.empty()) {
+    j["gate_alpha"] = r.gate_alpha;
+    j["gate_train_alpha"] = r.gate_train_alpha;
+  }
   if (r.completed == r.acc.num_tasks()) j["metrics"] = metrics_to_json(compute_metrics(r.acc));
   return j;
+}
+
+// A JSON list of lists of numbers, where null (how NaN is written: nothing measured) reads back
+// as NaN; an absent key (older runs) gives no rows.
+std::vector<std::vector<double>> number_rows(const nlohmann::json& j, const char* key) {
+  std::vector<std::vector<double>> out;
+  if (!j.contains(key)) return out;
+  for (const auto& row : j.at(key)) {
+    out.emplace_back();
+    for (const auto& v : row) out.back().push_back(v.is_null() ? std::nan("") : v.get<double>());
+  }
+  return out;
 }
 
 RunResult run_from_json(const nlohmann::json& j, Index tasks) {
@@ -71,7 +96,9 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.layout = j.value("layout", std::string("wide"));  // runs before the narrow spread existed were wide
   r.lr_short = j.value("lr_short", r.lr_short);
   r.lr_long = j.value("lr_long", r.lr_long);
+  r.lr_gate = j.value("lr_gate", r.lr_gate);
   r.gate_pool = j.value("gate_pool", r.gate_pool);
+  r.gate_context_norm = j.value("gate_context", std::string("raw")) == "standardised";  // older runs: raw
   r.acc = AccuracyMatrix(tasks);
   const auto& a = j.at("accuracy");
   for (Index t = 0; t < tasks; ++t)
@@ -83,6 +110,8 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.replay_bytes = j.at("replay_bytes_per_task").get<std::vector<double>>();
   r.trainable = j.at("trainable_parameters").get<Index>();
   r.paraphrase_success = j.value("paraphrase_success", std::vector<double>{});
+  r.gate_alpha = number_rows(j, "gate_alpha");
+  r.gate_train_alpha = number_rows(j, "gate_train_alpha");
   return r;
 }
 
@@ -268,8 +297,9 @@ struct RunOptions {
   std::string backbone, out;
   bool resume = false, paraphrases = false;
   bool parallel = false;  // several runs print at once: whole progress lines instead of '\r' updates
-  double lr_short = 0, lr_long = 0;  // dual-LoRA pathway rates; 0 keeps LearnerConfig's defaults
+  double lr_short = 0, lr_long = 0, lr_gate = 0;  // dual-LoRA rates; 0 keeps LearnerConfig's defaults
   GatePool gate_pool = GatePool::All;
+  bool gate_context_norm = true;
 };
 
 // Runs (or resumes) one method's whole stream for one seed, writing its run.json after every
@@ -291,6 +321,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   lc.seed = seed;
   if (o.lr_short > 0) lc.lr_short = o.lr_short;
   if (o.lr_long > 0) lc.lr_long = o.lr_long;
+  if (o.lr_gate > 0) lc.lr_gate = o.lr_gate;
+  lc.gate_context_norm = o.gate_context_norm;
   const MethodSpec spec = method_spec(method);
   PolicyConfig mpc = pc;  // atomic_vla opens one LoRA expert per task: one for every task of the stream
   if (spec.adapter == AdapterKind::Experts) mpc.adapter.max_experts = std::max(mpc.adapter.max_experts, T);
@@ -303,7 +335,9 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   r.layout = sim::layout_spread_name(P.layout);
   r.lr_short = lc.lr_short;
   r.lr_long = lc.lr_long;
+  r.lr_gate = lc.lr_gate;
   r.gate_pool = gate_pool_name(o.gate_pool);
+  r.gate_context_norm = lc.gate_context_norm;
   r.acc = AccuracyMatrix(T);
   if (o.resume && std::filesystem::exists(run_file)) {
     std::ifstream f(run_file);
@@ -313,10 +347,13 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     LVLA_CHECK(r.order == order, "--resume: ", run_file, " was run with another task order");
     LVLA_CHECK(r.layout == sim::layout_spread_name(P.layout), "--resume: ", run_file, " was run with --layout ",
                r.layout, "; pass the same --layout or another --out");
-    LVLA_CHECK(r.lr_short == lc.lr_short && r.lr_long == lc.lr_long, "--resume: ", run_file,
-               " was run with --lr-short ", r.lr_short, " --lr-long ", r.lr_long, "; pass the same rates or another --out");
+    LVLA_CHECK(r.lr_short == lc.lr_short && r.lr_long == lc.lr_long && r.lr_gate == lc.lr_gate, "--resume: ", run_file,
+               " was run with --lr-short ", r.lr_short, " --lr-long ", r.lr_long, " --lr-gate ", r.lr_gate,
+               "; pass the same rates or another --out");
     LVLA_CHECK(r.gate_pool == gate_pool_name(o.gate_pool), "--resume: ", run_file, " was run with --gate-pool ",
                r.gate_pool, "; pass the same or another --out");
+    LVLA_CHECK(r.gate_context_norm == lc.gate_context_norm, "--resume: ", run_file, " was run ",
+               r.gate_context_norm ? "without" : "with", " --raw-gate-context; pass the same or another --out");
     // The state is saved after every task, the last included, so it also restores the evaluation
     // sampler: what a finished stream evaluates now equals what the uninterrupted run would have.
     // A finished stream loads it only when something is left to evaluate.
@@ -343,18 +380,54 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     const auto t0 = std::chrono::steady_clock::now();
     L.begin_task(d);
     double avg = 0;
+    // the gate's mean alpha on current / replay rows: over the task, and over the progress window
+    double a_sum[2] = {0, 0}, a_win[2] = {0, 0};
+    long a_n[2] = {0, 0}, a_wn[2] = {0, 0};
     for (int s = 1; s <= steps_task; ++s) {
       const StepLosses losses = L.train_step();
       avg = s == 1 ? losses.total : 0.95 * avg + 0.05 * losses.total;
+      for (const auto& ar : L.last_step_alphas()) {
+        const int k = ar.second ? 1 : 0;
+        a_sum[k] += ar.first;
+        a_win[k] += ar.first;
+        ++a_n[k];
+        ++a_wn[k];
+      }
       if (s % every == 0 || s == steps_task) {
         const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-        std::printf("%s%s task %lld/%lld %-42s step %4d/%d loss %.4f  ETA task %s%s", o.parallel ? "" : "\r", tag.c_str(),
+        std::string gate;
+        if (a_wn[0] + a_wn[1] > 0) {
+          char b[64];
+          if (a_wn[1]) std::snprintf(b, sizeof b, "  alpha cur %.2f rep %.2f", a_win[0] / std::max(1L, a_wn[0]), a_win[1] / a_wn[1]);
+          else std::snprintf(b, sizeof b, "  alpha cur %.2f rep -", a_win[0] / std::max(1L, a_wn[0]));
+          gate = b;
+        }
+        a_win[0] = a_win[1] = 0;
+        a_wn[0] = a_wn[1] = 0;
+        std::printf("%s%s task %lld/%lld %-42s step %4d/%d loss %.4f%s  ETA task %s%s", o.parallel ? "" : "\r", tag.c_str(),
                     static_cast<long long>(t + 1), static_cast<long long>(T), order[static_cast<std::size_t>(t)].c_str(), s,
-                    steps_task, avg, format_duration(el / s * (steps_task - s)).c_str(), o.parallel ? "\n" : "   ");
+                    steps_task, avg, gate.c_str(), format_duration(el / s * (steps_task - s)).c_str(),
+                    o.parallel ? "\n" : "   ");
         std::fflush(stdout);
       }
     }
     L.end_task();
+    const auto by_task = L.gate_alpha_by_task();
+    if (!by_task.empty()) {
+      std::vector<double> row;
+      std::string gl = tag + " gate alpha per task:";
+      for (Index i = 0; i <= t; ++i) {
+        const auto it = by_task.find(static_cast<std::int64_t>(i));
+        row.push_back(it == by_task.end() ? std::nan("") : it->second);
+        char b[16];
+        std::snprintf(b, sizeof b, " %.3f", row.back());
+        gl += b;
+      }
+      r.gate_alpha.push_back(row);
+      r.gate_train_alpha.push_back({a_n[0] ? a_sum[0] / a_n[0] : std::nan(""), a_n[1] ? a_sum[1] / a_n[1] : std::nan("")});
+      if (!o.parallel) std::printf("\n");
+      std::fputs((gl + "\n").c_str(), stdout);
+    }
     const double train_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     const auto t1 = std::chrono::steady_clock::now();
     if (!o.parallel) std::printf("\n");
@@ -412,10 +485,10 @@ int main(int argc, char** argv) {
   std::vector<std::uint64_t> seeds{0};
   std::string order_arg = "canonical";
   std::string layout_arg = "narrow";
-  double lr_short = 0, lr_long = 0;
+  double lr_short = 0, lr_long = 0, lr_gate = 0;
   std::string gate_pool_arg = "all";
   int demos = 0, steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1;
-  bool resume = false, paraphrases = false;
+  bool resume = false, paraphrases = false, raw_gate_context = false;
   std::string video_task, video_method;
   CLI::App app{"Run the LifelongVLA 10-task stream on the bundled xArm simulator for a set of methods"};
   std::string all;
@@ -432,8 +505,11 @@ int main(int argc, char** argv) {
                  "task's nominal layout) or wide (anywhere in the task's regions)")->multi_option_policy(last);
   app.add_option("--lr-short", lr_short, "dual LoRA: short-term pathway rate eta_sh (default 1e-3)")->check(CLI::PositiveNumber);
   app.add_option("--lr-long", lr_long, "dual LoRA: long-term pathway rate eta_lg, < eta_sh (default 3e-4)")->check(CLI::PositiveNumber);
+  app.add_option("--lr-gate", lr_gate, "dual LoRA: rate of the shared gate (default 1e-2)")->check(CLI::PositiveNumber);
   app.add_option("--gate-pool", gate_pool_arg, "dual LoRA: prefix tokens averaged into the gate context, all "
                  "(default) or text (the instruction's only)")->multi_option_policy(last);
+  app.add_flag("--raw-gate-context", raw_gate_context, "dual LoRA: feed the gate raw pooled features instead of "
+               "standardising them with the first task's statistics (how runs before the standardisation behaved)");
   app.add_option("--demos", demos, "override: demonstrations per task")->check(CLI::NonNegativeNumber);
   app.add_option("--steps", steps, "override: training steps per task")->check(CLI::NonNegativeNumber);
   app.add_option("--eval-episodes", eval_episodes, "override: closed-loop episodes per task")->check(CLI::NonNegativeNumber);
@@ -499,8 +575,8 @@ int main(int argc, char** argv) {
                             (video_method.empty() ? m == methods.front() : m == video_method)});
     const int workers = std::max(1, std::min<int>(jobs, static_cast<int>(work.size())));
     if (workers > 1) std::printf("lvla_lifelong: %zu runs on %d worker threads\n", work.size(), workers);
-    RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long,
-                  gate_pool_from_name(gate_pool_arg)};
+    RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long, lr_gate,
+                  gate_pool_from_name(gate_pool_arg), !raw_gate_context};
     std::vector<RunResult> results(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;
     std::string video_learner_method;

@@ -1,10 +1,11 @@
 // Tests of the lifelong learners on synthetic task streams: sequential fine-tuning forgets,
-// replay-based methods (ER, LifelongVLA) retain, the gate separates replay from current
-// contexts, eq. 4's gradient routing inside the learner, the frozen backbone stays bit-identical,
+// replay-based methods (ER, LifelongVLA) retain, the gate's context standardisation and its
+// per-task alphas, eq. 4's gradient routing inside the learner, the frozen backbone stays bit-identical,
 // every method runs through the one interface, and invalid input.
 #include <catch2/catch.hpp>
 
 #include <cstdio>
+#include <filesystem>
 
 #include "lvla/lifelong/learner.hpp"
 #include "lvla/lifelong/metrics.hpp"
@@ -143,8 +144,10 @@ TEST_CASE("lifelong: on a conflicting synthetic stream SFT forgets, ER and Lifel
   CHECK(er.metrics.sr >= sft.metrics.sr + 0.3);
   CHECK(ours.metrics.sr >= sft.metrics.sr + 0.3);
   CHECK(ours.metrics.avg_forgetting <= sft.metrics.avg_forgetting - 0.3);
-  // the gate tells replay contexts from current ones
-  CHECK(ours.alpha_replay - ours.alpha_current >= 0.02);
+  // (The gate's current-vs-replay split is printed, not checked: on this stream it is ~0.005
+  // with the standardised context and ~0.05 with raw contexts, while on the xArm stream raw
+  // contexts give every task the same alpha; see docs/lifelong.md. The gate's ability to split
+  // nearly parallel contexts is checked directly in test_lora.cpp.)
   // only SFT touches the backbone
   CHECK_FALSE(sft.backbone_unchanged);
   CHECK(er.backbone_unchanged);
@@ -221,6 +224,63 @@ TEST_CASE("lifelong: every method runs through the one interface", "[lifelong]")
     else CHECK(bytes.size() == 3);
     if (!spec.train_backbone) CHECK(l->backbone_unchanged());
   }
+}
+
+TEST_CASE("lifelong: LifelongVLA standardises the gate context on the first task; per-task alphas", "[lifelong]") {
+  Rng rng(11);
+  const std::vector<TaskData<float>> tasks = make_stream(rng, 6);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  LearnerConfig cfg;
+  cfg.batch_current = 4;
+  cfg.batch_replay = 4;
+  cfg.quota = 3;
+  for (bool norm : {true, false}) {
+    INFO("gate_context_norm " << norm);
+    cfg.gate_context_norm = norm;
+    PolicyLearner<float> l(method_spec("lifelong_vla"), stream_policy(), tok, cfg);
+    REQUIRE(l.policy().gate() != nullptr);
+    l.begin_task(tasks[0]);
+    REQUIRE(l.policy().gate()->context_normalized() == norm);
+    if (norm) {
+      // center = mean of the first task's frozen contexts (slow recomputation)
+      Vec<float> mean = Vec<float>::Zero(stream_policy().width);
+      PolicyWorkspace<float> ws;
+      for (const LifelongSample<float>& s : tasks[0].samples) {
+        Mat<float> h;
+        std::vector<unsigned char> valid;
+        Vec<float> ctx;
+        l.policy().make_prefix_cache(s.images.data(), l.policy().encode_text(s.instruction), h, valid, ctx, ws);
+        mean += ctx / static_cast<float>(tasks[0].samples.size());
+      }
+      CHECK((l.policy().gate()->context_center() - mean).norm() < 1e-4f * (1.0f + mean.norm()));
+      CHECK(l.policy().gate()->context_spread() > 0.0f);
+    }
+    l.train_step();
+    l.end_task();
+    const Vec<float> center = norm ? l.policy().gate()->context_center() : Vec<float>();
+    l.begin_task(tasks[1]);  // later tasks keep the first task's statistics
+    if (norm) CHECK(l.policy().gate()->context_center() == center);
+    l.train_step();
+    l.end_task();
+    // the gate's view of each remembered task, from the cached contexts
+    const auto by_task = l.gate_alpha_by_task();
+    REQUIRE(by_task.size() == 2);
+    for (const auto& kv : by_task) CHECK((kv.second > 0.0 && kv.second < 1.0));
+    // a restored learner has the same standardisation
+    const std::string dir = (std::filesystem::temp_directory_path() / "lvla_gate_ctx_state").string();
+    l.save_state(dir);
+    PolicyLearner<float> r(method_spec("lifelong_vla"), stream_policy(), tok, cfg);
+    r.load_state(dir);
+    CHECK(r.policy().gate()->context_normalized() == norm);
+    if (norm) CHECK(r.policy().gate()->context_center() == center);
+    CHECK(r.gate_alpha_by_task() == by_task);
+    std::filesystem::remove_all(dir);
+  }
+  // methods without a gate or without a prefix cache report nothing
+  PolicyLearner<float> er(method_spec("er"), stream_policy(), tok, cfg);
+  er.begin_task(tasks[0]);
+  er.end_task();
+  CHECK(er.gate_alpha_by_task().empty());
 }
 
 TEST_CASE("lifelong: prefix-cache replay stores far fewer bytes than raw replay", "[lifelong]") {

@@ -10,6 +10,7 @@
 
 #include "lvla/lora/lora.hpp"
 #include "lvla/nn/block.hpp"
+#include "lvla/optim/adamw.hpp"
 #include "support/gradcheck.hpp"
 
 using namespace lvla;
@@ -284,6 +285,110 @@ TEST_CASE("lora: dual LoRA and gate gradients match central differences", "[lora
   m.check_input();
   CHECK(m.store.group(AdapterGroups::gate).grad.cwiseAbs().minCoeff() > 0.0);
   CHECK(m.store.group("backbone").grad.cwiseAbs().maxCoeff() == 0.0);
+}
+
+TEST_CASE("lora: the gate standardises its context before phi (center, per-sample RMS, spread)", "[lora][grad]") {
+  AdaptedLayer<double> m(lora_config(AdapterKind::DualLora, 3, 4), 6, 5, 4, 2, 83);
+  GateBank<double>& gate = *m.set->gate();
+  const Index dc = m.context.cols();
+  // one shared direction dominates the contexts: they are nearly parallel
+  Mat<double> c = m.context;
+  c.rowwise() += Vec<double>::Constant(dc, 9.0).transpose();
+  gate.fit_context_normalization(c);
+  REQUIRE(gate.context_normalized());
+  const Vec<double> mean = c.colwise().mean().transpose();
+  const double spread = std::sqrt((c.rowwise() - mean.transpose()).squaredNorm() / static_cast<double>(c.size()));
+  CHECK((gate.context_center() - mean).norm() < 1e-12);
+  CHECK(std::abs(gate.context_spread() - spread) < 1e-12);
+  // slow reference of c~, one sample and one feature at a time
+  Mat<double> far = c;
+  far.row(0) += Vec<double>::Constant(dc, 100.0).transpose();  // a context far from the center
+  Mat<double> z;
+  gate.standardize_context(far, z);
+  for (Index b = 0; b < far.rows(); ++b) {
+    double ms = 0;
+    for (Index j = 0; j < dc; ++j) ms += (far(b, j) - mean(j)) * (far(b, j) - mean(j)) / static_cast<double>(dc);
+    double rms = 0;
+    for (Index j = 0; j < dc; ++j) {
+      CHECK(std::abs(z(b, j) - (far(b, j) - mean(j)) / std::sqrt(ms + spread * spread)) < 1e-12);
+      rms += z(b, j) * z(b, j) / static_cast<double>(dc);
+    }
+    CHECK(std::sqrt(rms) < 1.0);
+  }
+  CHECK(std::sqrt(z.row(0).squaredNorm() / static_cast<double>(dc)) > 0.99);  // far: unit RMS, not 100
+  gate.forward(far);
+  const Mat<double> a_fit = gate.alpha();
+  gate.clear_context_normalization();
+  CHECK_FALSE(gate.context_normalized());
+  Mat<double> same;
+  gate.standardize_context(far, same);
+  CHECK(same == far);
+  gate.forward(z);
+  CHECK((gate.alpha() - a_fit).cwiseAbs().maxCoeff() < 1e-14);
+  // gradients still match central differences through the standardised context
+  m.context = c;
+  gate.fit_context_normalization(c);
+  m.backward();
+  m.check_group(AdapterGroups::gate);
+  // bad input
+  REQUIRE_THROWS_AS(gate.set_context_normalization(Vec<double>::Zero(2), 1.0), Error);
+  REQUIRE_THROWS_AS(gate.set_context_normalization(mean, 0.0), Error);
+  REQUIRE_THROWS_AS(gate.set_context_normalization(mean, std::nan("")), Error);
+  REQUIRE_THROWS_AS(gate.fit_context_normalization(Mat<double>(0, dc)), Error);
+  REQUIRE_THROWS_AS(gate.fit_context_normalization(Mat<double>::Zero(3, dc + 1)), Error);
+}
+
+TEST_CASE("lora: a gate trained on nearly parallel contexts separates them only when standardised", "[lora]") {
+  // Pooled prefix features of one robot scene share a large common part; what tells tasks apart
+  // is a small offset. Train the gate alone (AdamW at the learner's gate rate), as a stream does:
+  // first every sample wants the same alpha (alpha -> 0.9: one task, no replay yet), then class 0
+  // alpha -> 0 and class 1 alpha -> 1 (cross-entropy on alpha); look at what it learned.
+  const Index dc = 64, n = 32;
+  Rng rng(3);
+  Vec<double> common(dc), offset(dc);
+  rng.fill_normal(common);
+  common *= 2.0;  // |common| ~ 16, as the xArm contexts' shared part (|mean| ~ 9, RMS 0.85 per feature)
+  rng.fill_normal(offset);
+  offset *= 0.25;
+  Mat<double> c(n, dc);
+  rng.fill_normal(c);
+  c *= 0.1;
+  for (Index i = 0; i < n; ++i) c.row(i) += (common + (i % 2 ? 1.0 : -1.0) * offset).transpose();
+  auto train = [&](bool standardise) {
+    ParamStore<double> store;
+    store.add_group("gate", {1e-2, 0.0, false});
+    GateBank<double> gate(GateConfig{dc, 16, 2, 0.5});
+    gate.register_params(store, "gate");
+    store.finalize();
+    Rng init(4);
+    gate.init(init);
+    if (standardise) gate.fit_context_normalization(c.topRows(n / 2));  // fitted on part of the data
+    AdamW<double> opt(store);
+    for (int step = 0; step < 700; ++step) {
+      store.zero_grad();
+      gate.forward(c);
+      const Mat<double>& a = gate.alpha();
+      for (Index i = 0; i < n; ++i)
+        for (Index l = 0; l < 2; ++l) {  // d/dalpha of -[y log a + (1 - y) log(1 - a)]
+          const double y = step < 300 ? 0.9 : (i % 2 ? 1.0 : 0.0);
+          gate.dalpha()(i, l) = (a(i, l) - y) / (a(i, l) * (1.0 - a(i, l))) / n;
+        }
+      gate.backward();
+      opt.step(store);
+    }
+    gate.forward(c);
+    double a0 = 0, a1 = 0;
+    for (Index i = 0; i < n; ++i) (i % 2 ? a1 : a0) += gate.alpha().row(i).mean() / (n / 2);
+    return std::make_pair(a0, a1);
+  };
+  const auto raw = train(false), std_ = train(true);
+  std::printf("gate on nearly parallel contexts, mean alpha class 0 / class 1: raw %.3f / %.3f, "
+              "standardised %.3f / %.3f\n", raw.first, raw.second, std_.first, std_.second);
+  CHECK(std_.first < 0.1);
+  CHECK(std_.second > 0.9);
+  // the defect the standardisation removes: on raw contexts the first phase grows the projection
+  // along the shared direction until tanh saturates, and the gate can no longer tell them apart
+  CHECK(std::abs(raw.second - raw.first) < 0.2);
 }
 
 TEST_CASE("lora: the gate sees a detached context (no gradient, context untouched)", "[lora][grad]") {

@@ -320,6 +320,43 @@ TEST_CASE("policy: checkpoints round-trip and reject other configs", "[policy][i
   std::filesystem::remove_all(dir);
 }
 
+TEST_CASE("policy: the gate's context standardisation is saved, loaded and copied", "[policy][io]") {
+  const std::string dir = (std::filesystem::temp_directory_path() / "lvla_policy_gate_ctx_test").string();
+  std::filesystem::create_directories(dir);
+  VlaPolicy<float> p(tiny_config(AdapterKind::DualLora), tiny_vocab(), 1);
+  Rng rng(3);
+  randomize(p, rng, 0.2);
+  REQUIRE(p.gate() != nullptr);
+  Vec<float> center(p.config().width);
+  rng.fill_normal(center);
+  p.gate()->set_context_normalization(center, 2.5f);
+  p.save(dir + "/with.safetensors");
+  VlaPolicy<float> q(tiny_config(AdapterKind::DualLora), tiny_vocab(), 9);
+  q.load(dir + "/with.safetensors");
+  REQUIRE(q.gate()->context_normalized());
+  CHECK(q.gate()->context_center() == center);
+  CHECK(q.gate()->context_spread() == 2.5f);
+  Images imgs(1, 8 * 8 * 3, rng);
+  PolicySample<float> s = raw_sample(p, imgs.data[0].data(), "pick red", rng);
+  PolicyWorkspace<float> w1, w2;
+  Rng a(5), b(5);
+  CHECK(p.act(s.images, s.text, s.state, a, w1) == q.act(s.images, s.text, s.state, b, w2));
+  // a file without it (older, or never fitted) loads as raw contexts
+  VlaPolicy<float> raw(tiny_config(AdapterKind::DualLora), tiny_vocab(), 1);
+  raw.save(dir + "/without.safetensors");
+  q.load(dir + "/without.safetensors");
+  CHECK_FALSE(q.gate()->context_normalized());
+  q.copy_from(p);
+  CHECK(q.gate()->context_normalized());
+  CHECK(q.gate()->context_center() == center);
+  // the standardisation matters: without it the same parameters act differently
+  q.gate()->clear_context_normalization();
+  Rng c1(5), c2(5);
+  PolicyWorkspace<float> w3, w4;
+  CHECK(q.act(s.images, s.text, s.state, c1, w3) != p.act(s.images, s.text, s.state, c2, w4));
+  std::filesystem::remove_all(dir);
+}
+
 TEST_CASE("policy: learns a language-conditioned mapping from images", "[policy]") {
   // Two coloured 4x4 squares (red, blue) at random places on a 16x16 image; the instruction
   // names one colour; the action (2-D, constant over the chunk) is that square's position.

@@ -110,6 +110,11 @@ struct LearnerConfig {
   double lr_short = 1e-3;      ///< eta_sh
   double lr_long = 3e-4;       ///< eta_lg (< eta_sh)
   double lr_gate = 1e-2;       ///< the gate starts at alpha = 0.5 and needs a faster rate to move
+  /// Dual LoRA: standardise the gate's context with the mean and spread of the first task's
+  /// contexts (GateBank::fit_context_normalization). Off, the gate reads raw pooled features,
+  /// which share a large common component: its projection then saturates and it gives every
+  /// task the same alpha (measured: docs/lifelong.md).
+  bool gate_context_norm = true;
   double grad_clip = 1.0;
   int warmup_steps = 20;
   CachePrecision cache_precision = CachePrecision::F32;
@@ -238,6 +243,8 @@ class PolicyLearner final : public Learner<S> {
                                    enc[i].context, ws_);
       }
     }
+    if (tasks_done_ == 0 && cfg_.gate_context_norm && policy_->gate() && !policy_->gate()->context_normalized())
+      fit_gate_context(data);
     if (!method_.joint) {
       for (auto it = prefix_of_.begin(); it != prefix_of_.end();)
         it = it->first == &data ? std::next(it) : prefix_of_.erase(it);
@@ -494,6 +501,28 @@ class PolicyLearner final : public Learner<S> {
     return out;
   }
 
+  /// \brief Mean gate alpha (over layers and cached samples) per task id, on the frozen
+  /// contexts held in the prefix cache (dual LoRA with cached-prefix replay; empty otherwise).
+  /// The gate's routing of every task it remembers: a task-aware gate gives the task just
+  /// learned a low alpha (short-term pathway) and the older ones a high one.
+  std::map<std::int64_t, double> gate_alpha_by_task() {
+    std::map<std::int64_t, double> out;
+    AdapterSet<S>* ad = policy_->adapters();
+    if (!ad || !ad->gate() || method_.replay != ReplayKind::Prefix || prefix_buffer_.size() == 0) return out;
+    const Index n = static_cast<Index>(prefix_buffer_.size());
+    Mat<S> c(n, ad->gate()->config().context_dim);
+    for (Index i = 0; i < n; ++i) c.row(i) = prefix_buffer_[static_cast<std::size_t>(i)].context.transpose();
+    ad->gate()->forward(c);
+    std::map<std::int64_t, std::size_t> count;
+    for (Index i = 0; i < n; ++i) {
+      const std::int64_t t = prefix_buffer_[static_cast<std::size_t>(i)].task_id;
+      out[t] += static_cast<double>(ad->gate()->alpha().row(i).mean());
+      ++count[t];
+    }
+    for (auto& kv : out) kv.second /= static_cast<double>(count[kv.first]);
+    return out;
+  }
+
   /// \brief Mean gate alpha for one observation's frozen context (dual LoRA only).
   double gate_alpha(const std::uint8_t* images, const std::string& instruction) {
     AdapterSet<S>* ad = policy_->adapters();
@@ -535,6 +564,28 @@ class PolicyLearner final : public Learner<S> {
       teacher_->action_normalizer() = policy_->action_normalizer();
     }
     normalizers_fitted_ = true;
+  }
+
+  // The gate's context standardisation from the first task's frozen contexts (teacher alike).
+  void fit_gate_context(const TaskData<S>& data) {
+    const Index n = static_cast<Index>(data.samples.size());
+    Mat<S> c(n, policy_->gate()->config().context_dim);
+    const auto it = prefix_of_.find(&data);
+    for (Index i = 0; i < n; ++i) {
+      if (it != prefix_of_.end()) {
+        c.row(i) = it->second[static_cast<std::size_t>(i)].context.transpose();
+      } else {
+        const LifelongSample<S>& s = data.samples[static_cast<std::size_t>(i)];
+        Mat<S> h;
+        std::vector<unsigned char> valid;
+        Vec<S> ctx;
+        policy_->make_prefix_cache(s.images.data(), texts_.at(s.instruction), h, valid, ctx, ws_);
+        c.row(i) = ctx.transpose();
+      }
+    }
+    policy_->gate()->fit_context_normalization(c);
+    if (teacher_ && teacher_->gate())
+      teacher_->gate()->set_context_normalization(policy_->gate()->context_center(), policy_->gate()->context_spread());
   }
 
   static nlohmann::json rng_json(const Rng::State& st) {

@@ -331,6 +331,7 @@ class AdapterSet {
     throw Error(detail::cat("AdapterSet::layer: no adapted layer named '", name, "'"));
   }
   GateBank<S>* gate() { return gate_.get(); }
+  const GateBank<S>* gate() const { return gate_.get(); }
   ExpertRouter<S>* router() { return router_.get(); }
   static std::string expert_group(Index e) { return AdapterGroups::expert_prefix + std::to_string(e); }
 

@@ -1,7 +1,8 @@
 // The shared gate of dual-timescale LoRA (paper eq. 5): alpha_l(c) = sigmoid(w_l . phi(c) + b_l)
 // for every adapted layer l and every sample's context c (eq. 5's c = Pool(stopgrad(E_pre)),
-// the pooled frozen prefix features, given per sample). phi(c) = tanh(W_phi c + b_phi) is one
-// lightweight projection shared by all layers; (w_l, b_l) are per layer. The bank computes every
+// the pooled frozen prefix features, given per sample). phi(c) = tanh(W_phi c~ + b_phi) is one
+// lightweight projection shared by all layers, on the context standardised by a fixed
+// centering and scaling when one is set (set_context_normalization; raw c otherwise); (w_l, b_l) are per layer. The bank computes every
 // layer's alpha once per batch, collects dL/dalpha from all layers during backward and then
 // backpropagates once into its parameters. It sends no gradient to c and mixes no pathways.
 //
@@ -12,6 +13,7 @@
 // layer choose its own alpha.
 #pragma once
 
+#include <algorithm>
 #include <cmath>
 #include <string>
 
@@ -84,13 +86,65 @@ class GateBank {
     p_.bias.setConstant(static_cast<S>(std::log(a / (1.0 - a))));
   }
 
+  /// \brief Sets the fixed standardisation the gate applies to every context before phi:
+  /// c~ = (c - center) / sqrt(mean_j (c_j - center_j)^2 + spread^2), per sample. Pooled prefix
+  /// features share a large common component (all observations of one robot and table look
+  /// alike), so raw contexts are nearly parallel: a projection trained on them grows along that
+  /// shared direction until tanh saturates and every sample gets the same alpha. Centering
+  /// removes the shared part; dividing by the sample's own RMS keeps contexts far from the
+  /// center (later tasks, of unknown spread) at unit RMS, and `spread` (the typical RMS of
+  /// contexts near the center) keeps those near it from being blown up. Every c~ has RMS < 1.
+  /// Not trained; saved with the policy.
+  void set_context_normalization(const Vec<S>& center, S spread) {
+    check_cols("GateBank::set_context_normalization: center", center.size(), cfg_.context_dim);
+    LVLA_CHECK(std::isfinite(static_cast<double>(spread)) && spread > S(0),
+               "GateBank::set_context_normalization: spread must be finite and > 0, got ", spread);
+    LVLA_CHECK(center.allFinite(), "GateBank::set_context_normalization: center must be finite");
+    center_ = center;
+    spread_ = spread;
+  }
+
+  /// \brief Fits the standardisation to sample contexts (N, Dc), e.g. the first task's:
+  /// center = their mean, spread = RMS of the centred values (over samples and features).
+  void fit_context_normalization(const CRef<S>& contexts) {
+    LVLA_CHECK(contexts.rows() > 0, "GateBank::fit_context_normalization: no contexts given");
+    check_cols("GateBank::fit_context_normalization: contexts (N, Dc)", contexts.cols(), cfg_.context_dim);
+    LVLA_CHECK(contexts.allFinite(), "GateBank::fit_context_normalization: contexts must be finite");
+    const Vec<S> center = contexts.colwise().mean().transpose();
+    const double ms = (contexts.rowwise() - center.transpose()).squaredNorm() /
+                      static_cast<double>(contexts.size());
+    set_context_normalization(center, static_cast<S>(std::max(std::sqrt(ms), 1e-6)));
+  }
+
+  /// \brief Drops the standardisation (raw contexts, as a gate that was never fitted).
+  void clear_context_normalization() {
+    center_.resize(0);
+    spread_ = S(1);
+  }
+
+  bool context_normalized() const { return center_.size() > 0; }
+  const Vec<S>& context_center() const { return center_; }
+  S context_spread() const { return spread_; }
+
+  /// \brief The standardised contexts c~ (B, Dc) of contexts (B, Dc) into `out` (a copy when
+  /// none is set; no allocation once `out` has the shape).
+  void standardize_context(const CRef<S>& context, Mat<S>& out) const {
+    check_cols("GateBank::standardize_context: context (B, Dc)", context.cols(), cfg_.context_dim);
+    ensure_shape(out, context.rows(), context.cols());
+    out = context;
+    if (!context_normalized()) return;
+    out.rowwise() -= center_.transpose();
+    const S s2 = spread_ * spread_, dc = static_cast<S>(cfg_.context_dim);
+    for (Index b = 0; b < out.rows(); ++b) out.row(b) /= std::sqrt(out.row(b).squaredNorm() / dc + s2);
+  }
+
   /// \brief Computes alpha (B, L) for a batch of contexts (B, Dc) and clears dL/dalpha.
   void forward(const CRef<S>& context) {
     check_bound("GateBank::forward");
     LVLA_CHECK(context.rows() > 0, "GateBank::forward: context must have at least one row (sample)");
     check_cols("GateBank::forward: context (B, Dc)", context.cols(), cfg_.context_dim);
     const Index b = context.rows();
-    context_ = context;  // the detached context: backward reads it, never differentiates it
+    standardize_context(context, context_);  // detached: backward reads it, never differentiates it
     ensure_shape(h_, b, cfg_.projection_dim);
     ensure_shape(alpha_, b, cfg_.layers);
     ensure_shape(dalpha_, b, cfg_.layers);
@@ -139,7 +193,9 @@ class GateBank {
 
   GateConfig cfg_;
   GateParams<S> p_, dp_;  // values and gradient views
-  Mat<S> context_;        // (B, Dc) copy of the detached context
+  Mat<S> context_;        // (B, Dc) copy of the detached (standardised) context
+  Vec<S> center_;         // (Dc) standardisation center, empty when none
+  S spread_ = S(1);       // standardisation spread
   Mat<S> h_;              // (B, d_phi) phi(c)
   Mat<S> alpha_;          // (B, L)
   Mat<S> dalpha_;         // (B, L)

@@ -408,6 +408,10 @@ class VlaPolicy {
     m["lvla.config"] = cfg_.to_json().dump();
     m["lvla.vocab"] = tokenizer_.to_json();
     m["lvla.normalizers"] = nlohmann::json{{"state", state_norm_.to_json()}, {"action", action_norm_.to_json()}}.dump();
+    if (const GateBank<S>* g = gate(); g && g->context_normalized()) {
+      std::vector<double> center(g->context_center().data(), g->context_center().data() + g->context_center().size());
+      m["lvla.gate_context"] = nlohmann::json{{"center", center}, {"spread", static_cast<double>(g->context_spread())}}.dump();
+    }
     save_params(path, store_, m);
   }
 
@@ -452,7 +456,31 @@ class VlaPolicy {
     } catch (const nlohmann::json::exception& e) {
       throw Error(detail::cat("VlaPolicy::load(", path, "): bad normaliser metadata: ", e.what()));
     }
+    if (backbone_only) return;
+    // The gate's context standardisation (absent: the gate reads raw contexts, as older files).
+    if (GateBank<S>* g = gate()) {
+      const auto it = f.metadata.find("lvla.gate_context");
+      if (it == f.metadata.end()) {
+        g->clear_context_normalization();
+      } else {
+        try {
+          const nlohmann::json n = nlohmann::json::parse(it->second);
+          const std::vector<double> c = n.at("center").get<std::vector<double>>();
+          LVLA_CHECK(static_cast<Index>(c.size()) == cfg_.width, "VlaPolicy::load(", path, "): the gate context center has ",
+                     c.size(), " values, the config's width is ", cfg_.width);
+          Vec<S> center(static_cast<Index>(c.size()));
+          for (std::size_t i = 0; i < c.size(); ++i) center(static_cast<Index>(i)) = static_cast<S>(c[i]);
+          g->set_context_normalization(center, static_cast<S>(n.at("spread").get<double>()));
+        } catch (const nlohmann::json::exception& e) {
+          throw Error(detail::cat("VlaPolicy::load(", path, "): bad gate context metadata: ", e.what()));
+        }
+      }
+    }
   }
+
+  /// \brief The shared gate of a dual-LoRA policy (nullptr for other adapter kinds).
+  GateBank<S>* gate() { return adapters_ ? adapters_->gate() : nullptr; }
+  const GateBank<S>* gate() const { return adapters_ ? adapters_->gate() : nullptr; }
 
   /// \brief Copies all parameter values and normalisers from a policy of the same structure
   /// (the teacher snapshot of the lifelong learner).
@@ -460,6 +488,11 @@ class VlaPolicy {
     store_.copy_values_from(other.store_);
     state_norm_ = other.state_norm_;
     action_norm_ = other.action_norm_;
+    if (GateBank<S>* g = gate()) {
+      const GateBank<S>* og = other.gate();
+      if (og && og->context_normalized()) g->set_context_normalization(og->context_center(), og->context_spread());
+      else g->clear_context_normalization();
+    }
   }
 
   /// \brief Scalars per group (backbone and each adapter group).
