@@ -35,6 +35,8 @@ struct RunResult {
   double lr_gate = LearnerConfig{}.lr_gate;
   std::string gate_pool = "all";  // tokens of the gate context
   bool gate_context_norm = LearnerConfig{}.gate_context_norm;  // standardised gate context
+  Index lora_rank = 0;        // adapter rank r of the run (0: not recorded, older runs)
+  bool adapt_prefix = false;  // adapters on the prefix encoder too
   // Dual LoRA only (empty otherwise): after task t, the gate's mean alpha on each seen task's
   // cached contexts (row t has t + 1 entries), and the mean alpha of the current and of the
   // replay rows over task t's training steps.
@@ -54,6 +56,8 @@ nlohmann::json run_json(const RunResult& r) {
   j["lr_gate"] = r.lr_gate;
   j["gate_pool"] = r.gate_pool;
   j["gate_context"] = r.gate_context_norm ? "standardised" : "raw";
+  j["lora_rank"] = r.lora_rank;
+  j["adapt_prefix"] = r.adapt_prefix;
   nlohmann::json a = nlohmann::json::array();
   for (Index t = 0; t < r.acc.num_tasks(); ++t) {
     nlohmann::json row = nlohmann::json::array();
@@ -99,6 +103,8 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.lr_gate = j.value("lr_gate", r.lr_gate);
   r.gate_pool = j.value("gate_pool", r.gate_pool);
   r.gate_context_norm = j.value("gate_context", std::string("raw")) == "standardised";  // older runs: raw
+  r.lora_rank = j.value("lora_rank", Index(0));
+  r.adapt_prefix = j.value("adapt_prefix", false);
   r.acc = AccuracyMatrix(tasks);
   const auto& a = j.at("accuracy");
   for (Index t = 0; t < tasks; ++t)
@@ -338,6 +344,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   r.lr_gate = lc.lr_gate;
   r.gate_pool = gate_pool_name(o.gate_pool);
   r.gate_context_norm = lc.gate_context_norm;
+  r.lora_rank = mpc.adapter.lora.rank;
+  r.adapt_prefix = mpc.adapt_prefix;
   r.acc = AccuracyMatrix(T);
   if (o.resume && std::filesystem::exists(run_file)) {
     std::ifstream f(run_file);
@@ -352,8 +360,12 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
                "; pass the same rates or another --out");
     LVLA_CHECK(r.gate_pool == gate_pool_name(o.gate_pool), "--resume: ", run_file, " was run with --gate-pool ",
                r.gate_pool, "; pass the same or another --out");
-    LVLA_CHECK(r.gate_context_norm == lc.gate_context_norm, "--resume: ", run_file, " was run ",
+    // (the gate's context only exists for dual-LoRA methods; other runs record the setting only)
+    LVLA_CHECK(spec.adapter != AdapterKind::DualLora || r.gate_context_norm == lc.gate_context_norm, "--resume: ", run_file, " was run ",
                r.gate_context_norm ? "without" : "with", " --raw-gate-context; pass the same or another --out");
+    LVLA_CHECK((r.lora_rank == 0 || r.lora_rank == mpc.adapter.lora.rank) && r.adapt_prefix == mpc.adapt_prefix,
+               "--resume: ", run_file, " was run with --lora-rank ", r.lora_rank, r.adapt_prefix ? " --adapt-prefix" : "",
+               "; pass the same or another --out");
     // The state is saved after every task, the last included, so it also restores the evaluation
     // sampler: what a finished stream evaluates now equals what the uninterrupted run would have.
     // A finished stream loads it only when something is left to evaluate.
@@ -488,7 +500,8 @@ int main(int argc, char** argv) {
   double lr_short = 0, lr_long = 0, lr_gate = 0;
   std::string gate_pool_arg = "all";
   int demos = 0, steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1;
-  bool resume = false, paraphrases = false, raw_gate_context = false;
+  bool resume = false, paraphrases = false, raw_gate_context = false, adapt_prefix = false;
+  int lora_rank = 0;
   std::string video_task, video_method;
   CLI::App app{"Run the LifelongVLA 10-task stream on the bundled xArm simulator for a set of methods"};
   std::string all;
@@ -510,6 +523,10 @@ int main(int argc, char** argv) {
                  "(default) or text (the instruction's only)")->multi_option_policy(last);
   app.add_flag("--raw-gate-context", raw_gate_context, "dual LoRA: feed the gate raw pooled features instead of "
                "standardising them with the first task's statistics (how runs before the standardisation behaved)");
+  app.add_option("--lora-rank", lora_rank, "adapter rank r of every LoRA pathway (default 16; the scale alpha / r "
+                 "is kept)")->check(CLI::PositiveNumber);
+  app.add_flag("--adapt-prefix", adapt_prefix, "put the adapters on the prefix encoder too (slower: the prefix is "
+               "then re-encoded at every step)");
   app.add_option("--demos", demos, "override: demonstrations per task")->check(CLI::NonNegativeNumber);
   app.add_option("--steps", steps, "override: training steps per task")->check(CLI::NonNegativeNumber);
   app.add_option("--eval-episodes", eval_episodes, "override: closed-loop episodes per task")->check(CLI::NonNegativeNumber);
@@ -541,7 +558,12 @@ int main(int argc, char** argv) {
     LVLA_CHECK(std::filesystem::exists(backbone), "backbone checkpoint '", backbone,
                "' not found: run lvla_pretrain first (or pass --backbone)");
     const auto header = VlaPolicy<float>::read_checkpoint_header(backbone);
-    const PolicyConfig pc = header.first;
+    PolicyConfig pc = header.first;
+    if (lora_rank > 0) {
+      pc.adapter.lora.alpha *= static_cast<double>(lora_rank) / static_cast<double>(pc.adapter.lora.rank);
+      pc.adapter.lora.rank = lora_rank;
+    }
+    if (adapt_prefix) pc.adapt_prefix = true;
     const WordTokenizer& vocab = header.second;
     std::filesystem::create_directories(out);
     std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task, %s layouts), methods %s, %zu seed(s)\n",
@@ -591,9 +613,15 @@ int main(int argc, char** argv) {
             video_learner = std::move(l);
             video_learner_method = work[k].method;
           }
+        } catch (const std::exception& e) {
+          // said at once: the other workers finish the runs they are in before it is rethrown
+          std::fprintf(stderr, "lvla_lifelong: the %s run of seed %llu failed: %s (finishing the runs in progress)\n",
+                       work[k].method.c_str(), static_cast<unsigned long long>(work[k].sd->seed), e.what());
+          errors[k] = std::current_exception();
+          next = work.size();  // stop handing out runs; the first error is rethrown below
         } catch (...) {
           errors[k] = std::current_exception();
-          next = work.size();  // stop handing out runs; the first error is reported below
+          next = work.size();
         }
       }
     };
