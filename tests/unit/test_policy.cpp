@@ -354,6 +354,14 @@ TEST_CASE("policy: the gate's context standardisation is saved, loaded and copie
   Rng c1(5), c2(5);
   PolicyWorkspace<float> w3, w4;
   CHECK(q.act(s.images, s.text, s.state, c1, w3) != p.act(s.images, s.text, s.state, c2, w4));
+  // bad metadata is an error naming the file
+  raw.save(dir + "/bad.safetensors", {{"lvla.gate_context", "{not json"}});
+  REQUIRE_THROWS_WITH(q.load(dir + "/bad.safetensors"), Catch::Contains("bad gate context metadata"));
+  raw.save(dir + "/short.safetensors", {{"lvla.gate_context", R"({"center": [1, 2], "spread": 1})"}});
+  REQUIRE_THROWS_WITH(q.load(dir + "/short.safetensors"), Catch::Contains("gate context center has 2 values"));
+  const std::vector<double> zeros(static_cast<std::size_t>(p.config().width), 0.0);
+  raw.save(dir + "/neg.safetensors", {{"lvla.gate_context", nlohmann::json{{"center", zeros}, {"spread", -1.0}}.dump()}});
+  REQUIRE_THROWS_WITH(q.load(dir + "/neg.safetensors"), Catch::Contains("spread must be finite and > 0"));
   std::filesystem::remove_all(dir);
 }
 

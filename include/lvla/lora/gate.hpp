@@ -1,9 +1,9 @@
 // The shared gate of dual-timescale LoRA (paper eq. 5): alpha_l(c) = sigmoid(w_l . phi(c) + b_l)
 // for every adapted layer l and every sample's context c (eq. 5's c = Pool(stopgrad(E_pre)),
 // the pooled frozen prefix features, given per sample). phi(c) = tanh(W_phi c~ + b_phi) is one
-// lightweight projection shared by all layers, on the context standardised by a fixed
-// centering and scaling when one is set (set_context_normalization; raw c otherwise); (w_l, b_l) are per layer. The bank computes every
-// layer's alpha once per batch, collects dL/dalpha from all layers during backward and then
+// lightweight projection shared by all layers, on the context c~ standardised by a fixed
+// centering and scaling when one is set (set_context_normalization; c~ = c otherwise);
+// (w_l, b_l) are per layer. The bank computes every layer's alpha once per batch, collects dL/dalpha from all layers during backward and then
 // backpropagates once into its parameters. It sends no gradient to c and mixes no pathways.
 //
 // Why phi is shared: every layer sees the same context c, so one (B, Dc) x (Dc, d_phi) product
