@@ -282,7 +282,7 @@ class SeedData {
     std::call_once(once_[k], [&] {
       data_[k] = std::make_unique<TaskData<float>>(collect_task_data(order[k], preset_.demos_per_task,
                                                                      seed * 1000003 + 10007 * static_cast<std::uint64_t>(t),
-                                                                     pc_.horizon, env_options(pc_.image_size, preset_.layout), t));
+                                                                     pc_.horizon, env_options(pc_, preset_.layout), t));
     });
     return *data_[k];
   }
@@ -446,7 +446,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     for (Index i = 0; i <= t; ++i) {
       const double sr = evaluate_task(act, order[static_cast<std::size_t>(i)], P.eval_episodes,
                                       500000 + 1000 * static_cast<std::uint64_t>(i), P.replan,
-                                      env_options(pc.image_size, P.layout));
+                                      env_options(pc, P.layout));
       r.acc.set(t, i, sr);
     }
     const double eval_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
@@ -472,7 +472,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
       double sr = 0;
       const int variants = static_cast<int>(task.paraphrases.size());
       for (int v = 1; v <= variants; ++v) {
-        sim::EnvOptions eo = env_options(pc.image_size, P.layout);
+        sim::EnvOptions eo = env_options(pc, P.layout);
         eo.instruction_variant = v;
         sr += evaluate_task(act, task.name, P.eval_episodes, 700000 + 1000 * static_cast<std::uint64_t>(i), P.replan,
                             eo) / variants;
@@ -678,7 +678,7 @@ int main(int argc, char** argv) {
         std::snprintf(name, sizeof name, "/frame_%05d.png", frame++);
         sim::write_png(vdir + name, f.rgb.data(), 256, 256);
       };
-      const double sr = evaluate_task(act, video_task, 1, 123, P.replan, env_options(pc.image_size, P.layout), hook);
+      const double sr = evaluate_task(act, video_task, 1, 123, P.replan, env_options(pc, P.layout), hook);
       const bool mp4 = sim::encode_video(vdir, vdir + ".mp4");
       std::printf("video: %d frames in %s%s (episode %s)\n", frame, vdir.c_str(), mp4 ? (" and " + vdir + ".mp4").c_str() : "",
                   sr > 0 ? "succeeded" : "failed");

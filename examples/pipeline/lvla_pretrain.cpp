@@ -19,7 +19,8 @@ int main(int argc, char** argv) {
   double lr = 3e-4;
   std::uint64_t seed = 1;
   std::string layout_arg = "narrow";
-  bool canonical_only = false;
+  bool canonical_only = false, wrist_camera = false;
+  int image_size = 0;
   CLI::App app{"Pretrain the policy backbone on the 10 pretraining tasks of the bundled xArm simulator"};
   app.add_option("--out", out, "checkpoint to write (atomically)");
   app.add_option("--report", report, "JSON report of the success rates (default: <out>.json)");
@@ -33,12 +34,19 @@ int main(int argc, char** argv) {
   app.add_option("--layout", layout_arg, "initial-state spread of the episodes: narrow (LIBERO-like) or wide");
   app.add_flag("--canonical-only", canonical_only, "train on the canonical instructions only (default: each sample's "
                "instruction drawn from the task's canonical one and its paraphrases)");
+  app.add_flag("--wrist-camera", wrist_camera, "give the policy the wrist (eye-in-hand) camera besides the agentview "
+               "(twice the image tokens; the lifelong stream then uses it too)");
+  app.add_option("--image-size", image_size, "camera image side in pixels, a multiple of the patch side 8 (default 64)")
+      ->check(CLI::PositiveNumber);
   app.add_option("--seed", seed, "seed of initialisation, data and training");
   CLI11_PARSE(app, argc, argv);
   if (report.empty()) report = out + ".json";
   try {
     const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
-    const PolicyConfig pc = default_policy_config();
+    PolicyConfig pc = default_policy_config();
+    if (wrist_camera) pc.cameras = 2;
+    if (image_size > 0) pc.image_size = image_size;
+    pc.validate();
     const WordTokenizer vocab = task_vocabulary();
     VlaPolicy<float> policy(pc, vocab, seed);
     if (!init.empty()) {
@@ -55,7 +63,7 @@ int main(int argc, char** argv) {
     std::vector<TaskData<float>> data;
     for (std::size_t k = 0; k < pre.size(); ++k)
       data.push_back(collect_task_data(pre[k], demos, seed * 100000 + 1000 * k, pc.horizon,
-                                       env_options(pc.image_size, layout), static_cast<std::int64_t>(k)));
+                                       env_options(pc, layout), static_cast<std::int64_t>(k)));
     // normalisation statistics of the pretraining data, stored with the backbone
     Index n = 0;
     for (const auto& d : data) n += static_cast<Index>(d.samples.size());
@@ -142,7 +150,7 @@ int main(int argc, char** argv) {
       for (auto suite : {std::make_pair("pretrain", pre), std::make_pair("lifelong", life)}) {
         double mean = 0;
         for (const std::string& t : suite.second) {
-          const double sr = evaluate_task(act, t, eval_episodes, 900000, replan, env_options(pc.image_size, layout));
+          const double sr = evaluate_task(act, t, eval_episodes, 900000, replan, env_options(pc, layout));
           rep["success"][suite.first][t] = sr;
           mean += sr / static_cast<double>(suite.second.size());
           std::printf("  %-9s %-45s success %5.1f%%\n", suite.first, t.c_str(), 100 * sr);

@@ -4,6 +4,7 @@
 // them together here.
 #pragma once
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
@@ -61,14 +62,25 @@ inline PolicyConfig default_policy_config() {
   return c;
 }
 
-/// The environment options of the pipeline: square camera images of `image_size` and the
-/// initial-state spread `layout`.
-inline sim::EnvOptions env_options(Index image_size, sim::LayoutSpread layout) {
+/// The environment options of the pipeline for a policy: square camera images of the policy's
+/// image_size, the wrist camera when it reads two cameras, and the initial-state spread `layout`.
+inline sim::EnvOptions env_options(const PolicyConfig& pc, sim::LayoutSpread layout) {
   sim::EnvOptions opt;
-  opt.image_height = static_cast<int>(image_size);
-  opt.image_width = static_cast<int>(image_size);
+  opt.image_height = static_cast<int>(pc.image_size);
+  opt.image_width = static_cast<int>(pc.image_size);
+  opt.wrist_camera = pc.cameras == 2;
   opt.layout = layout;
   return opt;
+}
+
+/// The policy's camera input of an observation: the agentview image, followed by the wrist
+/// image when the environment renders one (cameras * H * W * 3 bytes).
+inline std::vector<std::uint8_t> observation_images(const sim::Observation& obs) {
+  std::vector<std::uint8_t> v;
+  v.reserve(obs.agentview_rgb.size() + obs.wrist_rgb.size());
+  v.insert(v.end(), obs.agentview_rgb.begin(), obs.agentview_rgb.end());
+  v.insert(v.end(), obs.wrist_rgb.begin(), obs.wrist_rgb.end());
+  return v;
 }
 
 /// Vocabulary from every task's instruction and paraphrases (pretraining and lifelong tasks).
@@ -84,8 +96,16 @@ inline WordTokenizer task_vocabulary() {
 /// Collects `demos` successful expert episodes of a task (seeds from `seed` upwards) and turns
 /// every step into a sample: the agentview image, the instruction, the state and the chunk of
 /// the next H actions (the last action repeated past the end of the episode).
+/// `episodes`, when given, receives each kept demonstration's episode seed and first sample.
+struct DemoEpisode {
+  std::uint64_t seed = 0;  ///< the Env::reset seed of the demonstration
+  std::size_t first = 0;   ///< index of its first sample in TaskData::samples
+  std::size_t length = 0;  ///< its samples (control steps)
+};
+
 inline TaskData<float> collect_task_data(const std::string& task, int demos, std::uint64_t seed, Index horizon,
-                                         const sim::EnvOptions& env_opt, std::int64_t task_id, bool verbose = true) {
+                                         const sim::EnvOptions& env_opt, std::int64_t task_id, bool verbose = true,
+                                         std::vector<DemoEpisode>* episodes = nullptr) {
   sim::Env env(task, env_opt);
   TaskData<float> data;
   data.task_id = task_id;
@@ -96,7 +116,8 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
     LVLA_CHECK(tried < 3 * demos + 10, "collect_task_data: the expert of '", task, "' failed ", tried - kept,
                " of ", tried, " episodes");
     sim::ScriptedExpert expert;
-    sim::Observation obs = env.reset(seed + static_cast<std::uint64_t>(tried));
+    const std::uint64_t episode_seed = seed + static_cast<std::uint64_t>(tried);
+    sim::Observation obs = env.reset(episode_seed);
     ++tried;
     std::vector<sim::Observation> observations;
     std::vector<Eigen::Matrix<double, 7, 1>> actions;
@@ -106,14 +127,15 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
       r = env.step(a);
       observations.push_back(std::move(obs));
       actions.push_back(a);
-      obs = r.obs;
+      obs = std::move(r.obs);
     } while (!r.done);
     if (!r.success) continue;
     ++kept;
     const Index n = static_cast<Index>(actions.size());
+    if (episodes) episodes->push_back({episode_seed, data.samples.size(), static_cast<std::size_t>(n)});
     for (Index t = 0; t < n; ++t) {
       LifelongSample<float> s;
-      s.images = observations[static_cast<std::size_t>(t)].agentview_rgb;
+      s.images = observation_images(observations[static_cast<std::size_t>(t)]);
       s.instruction = env.instruction();
       s.state = observations[static_cast<std::size_t>(t)].state_vector();
       s.actions.resize(horizon, 7);
@@ -136,20 +158,24 @@ using ChunkPolicy = std::function<Mat<float>(const std::uint8_t*, const std::str
 /// Optional per-frame hook (for videos): called with the env after every control step.
 using FrameHook = std::function<void(const sim::Env&, int step)>;
 
-/// Closed-loop success rate over `episodes` seeded episodes (seeds from `seed` upwards); the
-/// policy is queried every `replan` steps and its chunk executed open-loop in between.
-/// `env_opt` sets the cameras, the layout spread and the instruction variant.
-inline double evaluate_task(const ChunkPolicy& policy, const std::string& task, int episodes, std::uint64_t seed,
-                            int replan, const sim::EnvOptions& env_opt, const FrameHook& hook = {}) {
+/// Closed-loop outcome (success or not) of one episode per seed in `seeds`; the policy is
+/// queried every `replan` steps and its chunk executed open-loop in between. `env_opt` sets the
+/// cameras, the layout spread and the instruction variant.
+inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std::string& task,
+                                           const std::vector<std::uint64_t>& seeds, int replan,
+                                           const sim::EnvOptions& env_opt, const FrameHook& hook = {}) {
+  LVLA_CHECK(replan > 0, "evaluate_episodes: replan must be > 0, got ", replan);
   sim::Env env(task, env_opt);
-  int ok = 0;
-  for (int e = 0; e < episodes; ++e) {
-    sim::Observation obs = env.reset(seed + static_cast<std::uint64_t>(e));
+  std::vector<bool> out;
+  out.reserve(seeds.size());
+  for (std::uint64_t seed : seeds) {
+    sim::Observation obs = env.reset(seed);
     bool done = false, success = false;
     int step = 0;
     while (!done) {
       const Vec<float> state = obs.state_vector();
-      const Mat<float> chunk = policy(obs.agentview_rgb.data(), env.instruction(), state);
+      const Mat<float> chunk = obs.wrist_rgb.empty() ? policy(obs.agentview_rgb.data(), env.instruction(), state)
+                                                     : policy(observation_images(obs).data(), env.instruction(), state);
       for (Index k = 0; k < std::min<Index>(replan, chunk.rows()) && !done; ++k) {
         Eigen::Matrix<double, 7, 1> a = chunk.row(k).transpose().cast<double>();
         for (int i = 0; i < 7; ++i) a[i] = std::clamp(a[i], -1.0, 1.0);
@@ -161,9 +187,20 @@ inline double evaluate_task(const ChunkPolicy& policy, const std::string& task, 
         success = r.success;
       }
     }
-    ok += success ? 1 : 0;
+    out.push_back(success);
   }
-  return static_cast<double>(ok) / episodes;
+  return out;
+}
+
+/// Closed-loop success rate over `episodes` seeded episodes (seeds from `seed` upwards); see
+/// evaluate_episodes.
+inline double evaluate_task(const ChunkPolicy& policy, const std::string& task, int episodes, std::uint64_t seed,
+                            int replan, const sim::EnvOptions& env_opt, const FrameHook& hook = {}) {
+  LVLA_CHECK(episodes > 0, "evaluate_task: episodes must be > 0, got ", episodes);
+  std::vector<std::uint64_t> seeds;
+  for (int e = 0; e < episodes; ++e) seeds.push_back(seed + static_cast<std::uint64_t>(e));
+  const std::vector<bool> ok = evaluate_episodes(policy, task, seeds, replan, env_opt, hook);
+  return static_cast<double>(std::count(ok.begin(), ok.end(), true)) / episodes;
 }
 
 /// Writes `text` to `path` atomically (temporary file in the same directory, then rename).

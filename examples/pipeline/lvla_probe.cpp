@@ -1,0 +1,259 @@
+// Why does a policy with a low training loss fail closed-loop? lvla_probe trains one method on
+// one task from the pretrained backbone (as the first task of a stream) and, at a few points of
+// training, separates the causes:
+//   - fit:            flow-matching loss on the training demonstrations and on held-out ones;
+//   - open loop:      the predicted chunk's error against the expert's actions on the states of
+//                     held-out demonstrations (position in cm of TCP motion per step, rotation,
+//                     gripper sign), with the true image and with the image of another
+//                     demonstration at the same time step (no change: the policy ignores vision);
+//   - closed loop:    success from the initial states of the training demonstrations and from
+//                     fresh ones, for several replanning intervals.
+// Writes a JSON report (atomically) and, optionally, the frames of failed episodes.
+#include <CLI/CLI.hpp>
+
+#include <iostream>
+#include <sstream>
+
+#include "pipeline.hpp"
+
+using namespace lvla;
+using namespace lvla_pipeline;
+
+namespace {
+
+struct OpenLoopError {
+  double pos_cm = 0;     // mean |dx| of the executed actions, in cm of TCP motion
+  double rot_deg = 0;    // mean |drot| per axis, degrees
+  double grip_agree = 0; // fraction of steps whose gripper command has the expert's sign
+  double loss = 0;       // flow-matching loss (fixed draws)
+};
+
+std::vector<std::size_t> parse_list(const std::string& s) {
+  std::vector<std::size_t> v;
+  std::stringstream ss(s);
+  std::string item;
+  while (std::getline(ss, item, ',')) {
+    LVLA_CHECK(!item.empty() && item.find_first_not_of("0123456789") == std::string::npos,
+               "--replan: expected comma-separated positive integers, got '", s, "'");
+    v.push_back(static_cast<std::size_t>(std::stoul(item)));
+    LVLA_CHECK(v.back() > 0, "--replan: values must be > 0");
+  }
+  LVLA_CHECK(!v.empty(), "--replan: at least one value");
+  return v;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"Train one method on one lifelong task and separate why it fails closed-loop: fit, open-loop "
+               "action error (with true and with mismatched images), closed-loop success on training and fresh "
+               "initial states"};
+  std::string task = "put_red_cube_in_basket", method = "joint", backbone, out, frames_dir, replan_arg = "4";
+  std::string layout_arg = "narrow";
+  int demos = 10, heldout = 5, steps = 1200, batch = 16, episodes = 10, checkpoints = 3;
+  double lr = 0;
+  std::uint64_t seed = 0;
+  bool adapt_prefix = false;
+  app.add_flag("--adapt-prefix", adapt_prefix, "put the adapters on the prefix encoder too");
+  app.add_option("--task", task, "lifelong (or pretraining) task name");
+  app.add_option("--method", method, "learner method (its adapter and rates); joint, er, sft, ...");
+  app.add_option("--backbone", backbone, "pretrained backbone checkpoint (from lvla_pretrain)")->required();
+  app.add_option("--out", out, "JSON report to write (atomically)")->required();
+  app.add_option("--demos", demos, "training demonstrations")->check(CLI::PositiveNumber);
+  app.add_option("--heldout", heldout, "held-out demonstrations for the open-loop errors")->check(CLI::PositiveNumber);
+  app.add_option("--steps", steps, "training steps")->check(CLI::PositiveNumber);
+  app.add_option("--batch", batch, "samples per step")->check(CLI::PositiveNumber);
+  app.add_option("--lr", lr, "learning rate of what the method trains (the LoRA adapters, the short-term pathway, or the backbone for sft; default the method's)")
+      ->check(CLI::PositiveNumber);
+  app.add_option("--episodes", episodes, "closed-loop episodes per initial-state set and replan value")
+      ->check(CLI::PositiveNumber);
+  app.add_option("--checkpoints", checkpoints, "evaluation points, evenly spaced over training")->check(CLI::PositiveNumber);
+  app.add_option("--replan", replan_arg, "comma-separated replanning intervals to evaluate (actions per chunk)");
+  app.add_option("--layout", layout_arg, "initial-state spread: narrow or wide");
+  app.add_option("--frames", frames_dir, "write the agentview frames of the first failed fresh episode per checkpoint here");
+  app.add_option("--seed", seed, "seed of data, training and evaluation");
+  CLI11_PARSE(app, argc, argv);
+  try {
+    const std::vector<std::size_t> replans = parse_list(replan_arg);
+    const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
+    sim::find_task(task);  // a clear error for a wrong name before any work
+    LVLA_CHECK(std::filesystem::exists(backbone), "backbone checkpoint '", backbone, "' not found: run lvla_pretrain first");
+    PolicyConfig pc = VlaPolicy<float>::read_checkpoint_header(backbone).first;  // its cameras and image size
+    const WordTokenizer vocab = VlaPolicy<float>::read_checkpoint_header(backbone).second;
+    const sim::EnvOptions eopt = env_options(pc, layout);
+    std::printf("lvla_probe: %s on %s, %d demos (+%d held out), %d steps of %d, %d episodes per set\n", method.c_str(),
+                task.c_str(), demos, heldout, steps, batch, episodes);
+    std::vector<DemoEpisode> train_eps, held_eps;
+    const TaskData<float> train = collect_task_data(task, demos, seed * 1000003 + 17, pc.horizon, eopt, 0, true, &train_eps);
+    const TaskData<float> held =
+        collect_task_data(task, heldout, seed * 1000003 + 400017, pc.horizon, eopt, 0, true, &held_eps);
+
+    LearnerConfig lc;
+    lc.batch_current = batch;
+    lc.batch_replay = batch;
+    lc.seed = seed;
+    const MethodSpec spec = method_spec(method);
+    if (lr > 0) {
+      if (spec.train_backbone) lc.lr_backbone = lr;
+      else if (spec.adapter == AdapterKind::DualLora) lc.lr_short = std::max(lr, lc.lr_long * 1.01);
+      else lc.lr_lora = lr;
+    }
+    pc.adapt_prefix = adapt_prefix;
+    PolicyLearner<float> L(spec, pc, vocab, lc, backbone);
+    L.begin_task(train);
+    ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
+      return L.predict(img, text, st);
+    };
+
+    // The flow-matching loss of the current policy on `data` with draws fixed by `s`.
+    auto data_loss = [&](const TaskData<float>& data, std::uint64_t s) {
+      const VlaPolicy<float>& P = L.policy();
+      Rng rng(s);
+      PolicyWorkspace<float> ws;
+      double sum = 0;
+      Index n = 0;
+      std::vector<PolicySample<float>> batch;
+      auto flush = [&] {
+        if (batch.empty()) return;
+        const Index b = static_cast<Index>(batch.size());
+        std::vector<double> times;
+        P.scheduler().sample_times(rng, b, times);
+        Mat<float> eps(b * pc.horizon, pc.action_dim), v, target;
+        rng.fill_normal(eps);
+        P.forward(batch, times, eps, v, target, ws);
+        sum += static_cast<double>((v - target).squaredNorm()) / static_cast<double>(pc.action_dim * pc.horizon);
+        n += b;
+        batch.clear();
+      };
+      for (std::size_t i = 0; i < data.samples.size(); i += 3) {
+        const LifelongSample<float>& x = data.samples[i];
+        PolicySample<float> ps;
+        ps.images = x.images.data();
+        ps.text = P.encode_text(x.instruction);
+        ps.state = x.state;
+        ps.actions = x.actions;
+        batch.push_back(std::move(ps));
+        if (batch.size() == 16) flush();
+      }
+      flush();
+      return sum / static_cast<double>(std::max<Index>(1, n));
+    };
+    // Open-loop error of the first `k` predicted actions against the expert's, on every other
+    // step of each held-out demonstration; `mismatch` feeds the image of another demonstration
+    // (the next one, same time step clamped to its length).
+    auto open_loop = [&](std::size_t k, bool mismatch) {
+      OpenLoopError e;
+      long n = 0, g = 0;
+      for (std::size_t d = 0; d < held_eps.size(); ++d) {
+        const DemoEpisode& ep = held_eps[d];
+        const DemoEpisode& other = held_eps[(d + 1) % held_eps.size()];
+        for (std::size_t t = 0; t < ep.length; t += 2) {
+          const LifelongSample<float>& x = held.samples[ep.first + t];
+          const LifelongSample<float>& img = mismatch ? held.samples[other.first + std::min(t, other.length - 1)] : x;
+          const Mat<float> chunk = act(img.images.data(), x.instruction, x.state);
+          for (std::size_t j = 0; j < std::min<std::size_t>(k, static_cast<std::size_t>(chunk.rows())); ++j) {
+            for (int a = 0; a < 3; ++a) e.pos_cm += 5.0 * std::abs(chunk(j, a) - x.actions(j, a));
+            for (int a = 3; a < 6; ++a) e.rot_deg += 28.6479 * std::abs(chunk(j, a) - x.actions(j, a)) / 3.0;
+            g += (chunk(j, 6) > 0) == (x.actions(j, 6) > 0) ? 1 : 0;
+            ++n;
+          }
+        }
+      }
+      e.pos_cm /= std::max(1L, n);
+      e.rot_deg /= std::max(1L, n);
+      e.grip_agree = static_cast<double>(g) / std::max(1L, n);
+      return e;
+    };
+
+    std::vector<std::uint64_t> train_seeds, fresh_seeds;
+    for (int e = 0; e < episodes; ++e) {
+      train_seeds.push_back(train_eps[static_cast<std::size_t>(e) % train_eps.size()].seed);
+      fresh_seeds.push_back(seed * 1000003 + 800017 + static_cast<std::uint64_t>(e));
+    }
+    nlohmann::json report;
+    report["task"] = task;
+    report["method"] = method;
+    report["demos"] = demos;
+    report["heldout"] = heldout;
+    report["steps"] = steps;
+    report["batch"] = batch;
+    report["episodes"] = episodes;
+    report["seed"] = seed;
+    report["layout"] = layout_arg;
+    report["adapt_prefix"] = adapt_prefix;
+    report["lr"] = lr;
+    report["backbone"] = backbone;
+    report["train_samples"] = train.samples.size();
+    report["checkpoints"] = nlohmann::json::array();
+    double avg = 0;
+    const auto t0 = std::chrono::steady_clock::now();
+    for (int s = 1; s <= steps; ++s) {
+      const StepLosses l = L.train_step();
+      avg = s == 1 ? l.total : 0.98 * avg + 0.02 * l.total;
+      if (s % 50 == 0) {
+        const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+        std::printf("\r  step %5d/%d loss %.4f  %s", s, steps, avg, format_duration(el).c_str());
+        std::fflush(stdout);
+      }
+      // at steps k * steps / checkpoints (k = 1 .. checkpoints), the last one at the end
+      const bool at_checkpoint = (static_cast<long>(s) * checkpoints) / steps != (static_cast<long>(s - 1) * checkpoints) / steps;
+      if (!at_checkpoint) continue;
+      std::printf("\n  checkpoint at step %d:\n", s);
+      nlohmann::json c;
+      c["step"] = s;
+      c["train_loss_ema"] = avg;
+      c["loss_train_demos"] = data_loss(train, 99);
+      c["loss_heldout_demos"] = data_loss(held, 99);
+      std::printf("    flow-matching loss: training demos %.4f, held-out demos %.4f\n", c["loss_train_demos"].get<double>(),
+                  c["loss_heldout_demos"].get<double>());
+      for (bool mismatch : {false, true}) {
+        const OpenLoopError e = open_loop(replans.front(), mismatch);
+        nlohmann::json j{{"pos_cm", e.pos_cm}, {"rot_deg", e.rot_deg}, {"grip_agree", e.grip_agree}};
+        c[mismatch ? "open_loop_mismatched_image" : "open_loop"] = j;
+        std::printf("    open loop, %s image: |dpos| %.3f cm/step, |drot| %.3f deg, gripper sign %.1f %%\n",
+                    mismatch ? "another demo's" : "true", e.pos_cm, e.rot_deg, 100 * e.grip_agree);
+      }
+      for (std::size_t rp : replans) {
+        bool frames_written = false;
+        int frame = 0;
+        std::string fdir;
+        FrameHook hook;
+        if (!frames_dir.empty()) {
+          fdir = frames_dir + "/step" + std::to_string(s) + "_replan" + std::to_string(rp);
+          hook = [&](const sim::Env& env, int step) {
+            if (step % 5) return;
+            const sim::CameraFrame f = env.render_agentview(128, 128);
+            std::filesystem::create_directories(fdir + "/tmp");
+            sim::write_png(fdir + "/tmp/" + sim::frame_file_name(frame++), f.rgb.data(), 128, 128);
+          };
+        }
+        const std::vector<bool> tr = evaluate_episodes(act, task, train_seeds, static_cast<int>(rp), eopt);
+        std::vector<bool> fr;
+        for (std::uint64_t fs : fresh_seeds) {  // episode by episode: keep the frames of the first failure
+          frame = 0;
+          if (!fdir.empty()) std::filesystem::remove_all(fdir + "/tmp");
+          const bool ok = evaluate_episodes(act, task, {fs}, static_cast<int>(rp), eopt, frames_written ? FrameHook{} : hook)[0];
+          fr.push_back(ok);
+          if (!ok && !fdir.empty() && !frames_written) {
+            std::filesystem::rename(fdir + "/tmp", fdir + "/seed" + std::to_string(fs));
+            frames_written = true;
+          }
+        }
+        if (!fdir.empty()) std::filesystem::remove_all(fdir + "/tmp");
+        const double sr_tr = static_cast<double>(std::count(tr.begin(), tr.end(), true)) / tr.size();
+        const double sr_fr = static_cast<double>(std::count(fr.begin(), fr.end(), true)) / fr.size();
+        c["closed_loop"].push_back({{"replan", rp}, {"sr_training_states", sr_tr}, {"sr_fresh_states", sr_fr}});
+        std::printf("    closed loop, replan %zu: training initial states %.0f %%, fresh %.0f %%\n", rp, 100 * sr_tr,
+                    100 * sr_fr);
+        std::fflush(stdout);
+      }
+      report["checkpoints"].push_back(c);
+      write_text_atomic(out, report.dump(2));
+    }
+    std::printf("lvla_probe: report in %s\n", out.c_str());
+    return 0;
+  } catch (const Error& e) {
+    std::cerr << "\nlvla_probe: " << e.what() << "\n";
+    return 2;
+  }
+}
