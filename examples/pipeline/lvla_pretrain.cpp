@@ -130,6 +130,7 @@ int main(int argc, char** argv) {
     meta["lvla.pretrain.steps"] = std::to_string(steps);
     meta["lvla.pretrain.layout"] = layout_arg;
     meta["lvla.pretrain.paraphrases"] = canonical_only ? "no" : "yes";
+    meta["lvla.pretrain.cameras"] = pc.cameras == 2 ? "agentview+wrist" : "agentview";
     if (!init.empty()) meta["lvla.pretrain.init"] = init;
     const std::filesystem::path outp(out);
     if (outp.has_parent_path()) std::filesystem::create_directories(outp.parent_path());
@@ -141,6 +142,8 @@ int main(int argc, char** argv) {
     rep["seed"] = seed;
     rep["layout"] = layout_arg;
     rep["final_loss"] = avg;
+    rep["cameras"] = pc.cameras;
+    rep["image_size"] = pc.image_size;
     if (eval_episodes > 0) {
       Rng eval_rng(seed + 7);
       PolicyWorkspace<float> ews;

@@ -53,7 +53,8 @@ int main(int argc, char** argv) {
   int demos = 10, heldout = 5, steps = 1200, batch = 16, episodes = 10, checkpoints = 3;
   double lr = 0;
   std::uint64_t seed = 0;
-  bool adapt_prefix = false;
+  bool adapt_prefix = false, blank_images = false;
+  app.add_flag("--blank-images", blank_images, "the no-vision control: train and evaluate on black images");
   app.add_flag("--adapt-prefix", adapt_prefix, "put the adapters on the prefix encoder too");
   app.add_option("--task", task, "lifelong (or pretraining) task name");
   app.add_option("--method", method, "learner method (its adapter and rates); joint, er, sft, ...");
@@ -84,9 +85,15 @@ int main(int argc, char** argv) {
     std::printf("lvla_probe: %s on %s, %d demos (+%d held out), %d steps of %d, %d episodes per set\n", method.c_str(),
                 task.c_str(), demos, heldout, steps, batch, episodes);
     std::vector<DemoEpisode> train_eps, held_eps;
-    const TaskData<float> train = collect_task_data(task, demos, seed * 1000003 + 17, pc.horizon, eopt, 0, true, &train_eps);
-    const TaskData<float> held =
+    TaskData<float> train = collect_task_data(task, demos, seed * 1000003 + 17, pc.horizon, eopt, 0, true, &train_eps);
+    TaskData<float> held =
         collect_task_data(task, heldout, seed * 1000003 + 400017, pc.horizon, eopt, 0, true, &held_eps);
+
+    // --blank-images: the control without vision (black images in training and evaluation)
+    const std::vector<std::uint8_t> black(static_cast<std::size_t>(pc.cameras * pc.image_size * pc.image_size * 3), 0);
+    if (blank_images)
+      for (TaskData<float>* d : {&train, &held})
+        for (LifelongSample<float>& x : d->samples) x.images = black;
 
     LearnerConfig lc;
     lc.batch_current = batch;
@@ -102,7 +109,7 @@ int main(int argc, char** argv) {
     PolicyLearner<float> L(spec, pc, vocab, lc, backbone);
     L.begin_task(train);
     ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
-      return L.predict(img, text, st);
+      return L.predict(blank_images ? black.data() : img, text, st);
     };
 
     // The flow-matching loss of the current policy on `data` with draws fixed by `s`.
@@ -181,6 +188,8 @@ int main(int argc, char** argv) {
     report["seed"] = seed;
     report["layout"] = layout_arg;
     report["adapt_prefix"] = adapt_prefix;
+    report["blank_images"] = blank_images;
+    report["cameras"] = pc.cameras;
     report["lr"] = lr;
     report["backbone"] = backbone;
     report["train_samples"] = train.samples.size();

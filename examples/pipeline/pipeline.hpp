@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cstring>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -76,10 +77,10 @@ inline sim::EnvOptions env_options(const PolicyConfig& pc, sim::LayoutSpread lay
 /// The policy's camera input of an observation: the agentview image, followed by the wrist
 /// image when the environment renders one (cameras * H * W * 3 bytes).
 inline std::vector<std::uint8_t> observation_images(const sim::Observation& obs) {
-  std::vector<std::uint8_t> v;
-  v.reserve(obs.agentview_rgb.size() + obs.wrist_rgb.size());
-  v.insert(v.end(), obs.agentview_rgb.begin(), obs.agentview_rgb.end());
-  v.insert(v.end(), obs.wrist_rgb.begin(), obs.wrist_rgb.end());
+  const std::size_t a = obs.agentview_rgb.size(), w = obs.wrist_rgb.size();
+  std::vector<std::uint8_t> v(a + w);
+  if (a) std::memcpy(v.data(), obs.agentview_rgb.data(), a);
+  if (w) std::memcpy(v.data() + a, obs.wrist_rgb.data(), w);
   return v;
 }
 
@@ -135,9 +136,11 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
     if (episodes) episodes->push_back({episode_seed, data.samples.size(), static_cast<std::size_t>(n)});
     for (Index t = 0; t < n; ++t) {
       LifelongSample<float> s;
-      s.images = observation_images(observations[static_cast<std::size_t>(t)]);
+      const sim::Observation& o = observations[static_cast<std::size_t>(t)];
+      if (o.wrist_rgb.empty()) s.images = o.agentview_rgb;
+      else s.images = observation_images(o);
       s.instruction = env.instruction();
-      s.state = observations[static_cast<std::size_t>(t)].state_vector();
+      s.state = o.state_vector();
       s.actions.resize(horizon, 7);
       for (Index k = 0; k < horizon; ++k)
         s.actions.row(k) = actions[static_cast<std::size_t>(std::min(t + k, n - 1))].cast<float>().transpose();
