@@ -37,6 +37,7 @@ struct RunResult {
   bool gate_context_norm = LearnerConfig{}.gate_context_norm;  // standardised gate context
   Index lora_rank = 0;        // adapter rank r of the run (0: not recorded, older runs)
   bool adapt_prefix = false;  // adapters on the prefix encoder too
+  double temperature = 1.0;   // the action sampler's initial-noise scale at evaluation
   // Dual LoRA only (empty otherwise): after task t, the gate's mean alpha on each seen task's
   // cached contexts (row t has t + 1 entries), and the mean alpha of the current and of the
   // replay rows over task t's training steps.
@@ -58,6 +59,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["gate_context"] = r.gate_context_norm ? "standardised" : "raw";
   j["lora_rank"] = r.lora_rank;
   j["adapt_prefix"] = r.adapt_prefix;
+  j["temperature"] = r.temperature;
   nlohmann::json a = nlohmann::json::array();
   for (Index t = 0; t < r.acc.num_tasks(); ++t) {
     nlohmann::json row = nlohmann::json::array();
@@ -105,6 +107,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.gate_context_norm = j.value("gate_context", std::string("raw")) == "standardised";  // older runs: raw
   r.lora_rank = j.value("lora_rank", Index(0));
   r.adapt_prefix = j.value("adapt_prefix", false);
+  r.temperature = j.value("temperature", 1.0);  // older runs: the default
   r.acc = AccuracyMatrix(tasks);
   const auto& a = j.at("accuracy");
   for (Index t = 0; t < tasks; ++t)
@@ -306,6 +309,7 @@ struct RunOptions {
   double lr_short = 0, lr_long = 0, lr_gate = 0;  // dual-LoRA rates; 0 keeps LearnerConfig's defaults
   GatePool gate_pool = GatePool::All;
   bool gate_context_norm = true;
+  double temperature = 1.0;
 };
 
 // Runs (or resumes) one method's whole stream for one seed, writing its run.json after every
@@ -346,6 +350,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   r.gate_context_norm = lc.gate_context_norm;
   r.lora_rank = mpc.adapter.lora.rank;
   r.adapt_prefix = mpc.adapt_prefix;
+  r.temperature = o.temperature;
   r.acc = AccuracyMatrix(T);
   if (o.resume && std::filesystem::exists(run_file)) {
     std::ifstream f(run_file);
@@ -366,6 +371,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     LVLA_CHECK((r.lora_rank == 0 || r.lora_rank == mpc.adapter.lora.rank) && r.adapt_prefix == mpc.adapt_prefix,
                "--resume: ", run_file, " was run with --lora-rank ", r.lora_rank, r.adapt_prefix ? " --adapt-prefix" : "",
                "; pass the same or another --out");
+    LVLA_CHECK(r.temperature == o.temperature, "--resume: ", run_file, " was evaluated with --temperature ", r.temperature,
+               "; pass the same or another --out");
     // The state is saved after every task, the last included, so it also restores the evaluation
     // sampler: what a finished stream evaluates now equals what the uninterrupted run would have.
     // A finished stream loads it only when something is left to evaluate.
@@ -384,6 +391,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   const int steps_task = spec.joint ? P.steps_per_task * P.joint_steps_factor : P.steps_per_task;
   const int every = o.parallel ? std::max(50, steps_task / 4) : 50;
   PolicyLearner<float>& L = *learner;
+  L.policy().set_sampling_temperature(o.temperature);  // an inference setting: checkpoints do not hold it
   ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
     return L.predict(img, text, st);
   };
@@ -501,6 +509,7 @@ int main(int argc, char** argv) {
   std::string gate_pool_arg = "all";
   int demos = 0, steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1;
   bool resume = false, paraphrases = false, raw_gate_context = false, adapt_prefix = false;
+  double temperature = 1.0;
   int lora_rank = 0;
   std::string video_task, video_method;
   CLI::App app{"Run the LifelongVLA 10-task stream on the bundled xArm simulator for a set of methods"};
@@ -525,6 +534,9 @@ int main(int argc, char** argv) {
                "standardising them with the first task's statistics (how runs before the standardisation behaved)");
   app.add_option("--lora-rank", lora_rank, "adapter rank r of every LoRA pathway (default 16; the scale alpha / r "
                  "is kept)")->check(CLI::PositiveNumber);
+  app.add_option("--temperature", temperature, "scale of the action sampler's initial noise at evaluation (1, the "
+                 "default: the learned distribution; 0: every chunk from the prior's mean, deterministic)")
+      ->check(CLI::Range(0.0, 10.0));
   app.add_flag("--adapt-prefix", adapt_prefix, "put the adapters on the prefix encoder too (slower: the prefix is "
                "then re-encoded at every step)");
   app.add_option("--demos", demos, "override: demonstrations per task")->check(CLI::NonNegativeNumber);
@@ -598,7 +610,7 @@ int main(int argc, char** argv) {
     const int workers = std::max(1, std::min<int>(jobs, static_cast<int>(work.size())));
     if (workers > 1) std::printf("lvla_lifelong: %zu runs on %d worker threads\n", work.size(), workers);
     RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long, lr_gate,
-                  gate_pool_from_name(gate_pool_arg), !raw_gate_context};
+                  gate_pool_from_name(gate_pool_arg), !raw_gate_context, temperature};
     std::vector<RunResult> results(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;
     std::string video_learner_method;

@@ -54,6 +54,13 @@ int main(int argc, char** argv) {
   double lr = 0;
   std::uint64_t seed = 0;
   bool adapt_prefix = false, blank_images = false;
+  double action_noise = 0, temperature = 1.0;
+  app.add_option("--temperature", temperature, "scale of the initial noise of the action sampler at evaluation "
+                 "(1: the learned distribution, 0: from the prior's mean)")
+      ->check(CLI::Range(0.0, 10.0));
+  app.add_option("--action-noise", action_noise, "training demonstrations executed with this Gaussian noise on the "
+                 "position actions, labelled with the expert's own (recovery data; held-out ones stay clean)")
+      ->check(CLI::NonNegativeNumber);
   app.add_flag("--blank-images", blank_images, "the no-vision control: train and evaluate on black images");
   app.add_flag("--adapt-prefix", adapt_prefix, "put the adapters on the prefix encoder too");
   app.add_option("--task", task, "lifelong (or pretraining) task name");
@@ -85,7 +92,8 @@ int main(int argc, char** argv) {
     std::printf("lvla_probe: %s on %s, %d demos (+%d held out), %d steps of %d, %d episodes per set\n", method.c_str(),
                 task.c_str(), demos, heldout, steps, batch, episodes);
     std::vector<DemoEpisode> train_eps, held_eps;
-    TaskData<float> train = collect_task_data(task, demos, seed * 1000003 + 17, pc.horizon, eopt, 0, true, &train_eps);
+    TaskData<float> train =
+        collect_task_data(task, demos, seed * 1000003 + 17, pc.horizon, eopt, 0, true, &train_eps, action_noise);
     TaskData<float> held =
         collect_task_data(task, heldout, seed * 1000003 + 400017, pc.horizon, eopt, 0, true, &held_eps);
 
@@ -108,6 +116,7 @@ int main(int argc, char** argv) {
     pc.adapt_prefix = adapt_prefix;
     PolicyLearner<float> L(spec, pc, vocab, lc, backbone);
     L.begin_task(train);
+    L.policy().set_sampling_temperature(temperature);
     ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
       return L.predict(blank_images ? black.data() : img, text, st);
     };
@@ -189,6 +198,8 @@ int main(int argc, char** argv) {
     report["layout"] = layout_arg;
     report["adapt_prefix"] = adapt_prefix;
     report["blank_images"] = blank_images;
+    report["action_noise"] = action_noise;
+    report["temperature"] = temperature;
     report["cameras"] = pc.cameras;
     report["lr"] = lr;
     report["backbone"] = backbone;

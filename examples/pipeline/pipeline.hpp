@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstring>
 #include <cstdio>
 #include <filesystem>
@@ -98,6 +99,12 @@ inline WordTokenizer task_vocabulary() {
 /// every step into a sample: the agentview image, the instruction, the state and the chunk of
 /// the next H actions (the last action repeated past the end of the episode).
 /// `episodes`, when given, receives each kept demonstration's episode seed and first sample.
+/// `action_noise` > 0 executes each expert action with Gaussian noise of that standard deviation
+/// added to its position entries (not rotation, whose pretraining range is narrow, nor the
+/// gripper) while the samples keep the expert's own actions
+/// as labels: the demonstrations then show how the expert, which re-plans from the state every
+/// step, recovers from small deviations (DART, Laskey et al. 2017). The noise is drawn from the
+/// episode's seed.
 struct DemoEpisode {
   std::uint64_t seed = 0;  ///< the Env::reset seed of the demonstration
   std::size_t first = 0;   ///< index of its first sample in TaskData::samples
@@ -106,7 +113,9 @@ struct DemoEpisode {
 
 inline TaskData<float> collect_task_data(const std::string& task, int demos, std::uint64_t seed, Index horizon,
                                          const sim::EnvOptions& env_opt, std::int64_t task_id, bool verbose = true,
-                                         std::vector<DemoEpisode>* episodes = nullptr) {
+                                         std::vector<DemoEpisode>* episodes = nullptr, double action_noise = 0.0) {
+  LVLA_CHECK(action_noise >= 0.0 && std::isfinite(action_noise), "collect_task_data: action_noise must be >= 0, got ",
+             action_noise);
   sim::Env env(task, env_opt);
   TaskData<float> data;
   data.task_id = task_id;
@@ -119,13 +128,20 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
     sim::ScriptedExpert expert;
     const std::uint64_t episode_seed = seed + static_cast<std::uint64_t>(tried);
     sim::Observation obs = env.reset(episode_seed);
+    Rng noise = Rng(episode_seed).fork(77);  // the executed actions' noise (action_noise > 0)
     ++tried;
     std::vector<sim::Observation> observations;
     std::vector<Eigen::Matrix<double, 7, 1>> actions;
     sim::StepResult r;
     do {
       const Eigen::Matrix<double, 7, 1> a = expert.act(env);
-      r = env.step(a);
+      if (action_noise > 0) {
+        Eigen::Matrix<double, 7, 1> executed = a;
+        for (int i = 0; i < 3; ++i) executed[i] += action_noise * noise.normal();
+        r = env.step(executed);
+      } else {
+        r = env.step(a);
+      }
       observations.push_back(std::move(obs));
       actions.push_back(a);
       obs = std::move(r.obs);

@@ -193,6 +193,42 @@ TEST_CASE("policy: cached-prefix decoding equals full recomputation at every den
   CHECK((chunk - x).norm() < 1e-12 * (1 + x.norm()));
 }
 
+TEST_CASE("policy: the sampling temperature scales the initial noise of act()", "[policy]") {
+  VlaPolicy<double> p(tiny_config(AdapterKind::Lora), tiny_vocab(), 7);
+  Rng rng(8);
+  randomize(p, rng);
+  Images imgs(1, 8 * 8 * 3, rng);
+  PolicySample<double> s = raw_sample(p, imgs.data[0].data(), "push the red cube", rng);
+  PolicyWorkspace<double> ws, ws_ref;
+  CHECK(p.sampling_temperature() == 1.0);
+  // temperature t: the same Euler loop from t * eps (slow reference, prefix recomputed)
+  for (double t : {0.5, 0.0}) {
+    p.set_sampling_temperature(t);
+    Rng r1(11), r2(11);
+    const Mat<double> chunk = p.act(s.images, s.text, s.state, r1, ws);
+    Mat<double> x(2, 2), v;
+    r2.fill_normal(x);
+    x *= t;
+    const std::vector<double>& ts = p.scheduler().timesteps();
+    for (std::size_t k = 0; k + 1 < ts.size(); ++k) {
+      p.velocity({s}, x, {ts[k]}, v, ws_ref);
+      p.scheduler().step(x, v, ts[k], ts[k + 1], r2);
+    }
+    p.action_normalizer().unnormalize(x);
+    CHECK((chunk - x).norm() < 1e-12 * (1 + x.norm()));
+  }
+  // at 0 the flow-matching sampler is deterministic: other draws, the same chunk
+  Rng a(1), b(2);
+  const Mat<double> c0 = p.act(s.images, s.text, s.state, a, ws);
+  CHECK(c0 == p.act(s.images, s.text, s.state, b, ws));
+  p.set_sampling_temperature(1.0);
+  Rng c(1), d(2);
+  CHECK(p.act(s.images, s.text, s.state, c, ws) != p.act(s.images, s.text, s.state, d, ws));
+  CHECK_THROWS_AS(p.set_sampling_temperature(-0.1), Error);
+  CHECK_THROWS_AS(p.set_sampling_temperature(std::nan("")), Error);
+  CHECK_THROWS_AS(p.set_sampling_temperature(11.0), Error);
+}
+
 TEST_CASE("policy: zero-initialised adapters leave the frozen policy unchanged", "[policy]") {
   Rng rng(9);
   Images imgs(2, 8 * 8 * 3, rng);

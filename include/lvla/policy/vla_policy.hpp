@@ -13,6 +13,7 @@
 // workspace per thread (PolicyWorkspace); the model itself is only read during forward passes.
 #pragma once
 
+#include <cmath>
 #include <cstdint>
 #include <memory>
 #include <string>
@@ -374,10 +375,22 @@ class VlaPolicy {
     state_norm_.normalize(ws.state_n);
     Mat<S> x(cfg_.horizon, cfg_.action_dim);
     rng.fill_normal(x);
+    if (temperature_ != 1.0) x *= static_cast<S>(temperature_);
     sample_from_prefix(x, rng, ws);
     action_norm_.unnormalize(x);
     return x;
   }
+
+  /// \brief Scale of the initial noise act() starts from: 1 (default) samples the learned action
+  /// distribution, 0 starts every chunk from the prior's mean (deterministic with flow matching
+  /// and DDIM at eta 0; DDPM's later steps still draw fresh noise). An inference setting, not
+  /// saved in checkpoints.
+  /// \throws lvla::Error unless 0 <= t <= 10.
+  void set_sampling_temperature(double t) {
+    LVLA_CHECK(std::isfinite(t) && t >= 0.0 && t <= 10.0, "VlaPolicy::set_sampling_temperature: expected 0 <= t <= 10, got ", t);
+    temperature_ = t;
+  }
+  double sampling_temperature() const { return temperature_; }
 
   /// \brief Denoises x (H, A) from noise against the prefix prepared in ws (B = 1): the decoder
   /// memory (prefix keys/values) is computed once and reused for every step.
@@ -765,6 +778,7 @@ class VlaPolicy {
   MlpConfig mlp_cfg_;
   Linear<S> patch_embed_;
   MatMap<S> patch_pos_{nullptr, 0, 0}, dpatch_pos_{nullptr, 0, 0};  // (image tokens, C)
+  double temperature_ = 1.0;  // scale of act()'s initial noise
   EmbeddingParams<S> tok_emb_, dtok_emb_;
   TransformerParams<S> prefix_;
   Linear<S> state_proj_, action_in_, action_out_;
