@@ -54,7 +54,10 @@ int main(int argc, char** argv) {
   double lr = 0;
   std::uint64_t seed = 0;
   bool adapt_prefix = false, blank_images = false;
-  double action_noise = 0, temperature = 1.0;
+  double action_noise = 0, temperature = 1.0, ema_decay = 0;
+  app.add_option("--ema", ema_decay, "evaluate an exponential moving average of the trained weights with this "
+                 "decay per step (e.g. 0.99; 0: the weights themselves)")
+      ->check(CLI::Range(0.0, 0.9999));
   app.add_option("--temperature", temperature, "scale of the initial noise of the action sampler at evaluation "
                  "(1: the learned distribution, 0: from the prior's mean)")
       ->check(CLI::Range(0.0, 10.0));
@@ -200,15 +203,26 @@ int main(int argc, char** argv) {
     report["blank_images"] = blank_images;
     report["action_noise"] = action_noise;
     report["temperature"] = temperature;
+    report["ema"] = ema_decay;
     report["cameras"] = pc.cameras;
     report["lr"] = lr;
     report["backbone"] = backbone;
     report["train_samples"] = train.samples.size();
     report["checkpoints"] = nlohmann::json::array();
     double avg = 0;
+    std::vector<Vec<float>> ema;  // --ema: per parameter group
     const auto t0 = std::chrono::steady_clock::now();
     for (int s = 1; s <= steps; ++s) {
       const StepLosses l = L.train_step();
+      if (ema_decay > 0) {  // the average of every trainable group (training itself is unchanged)
+        const auto& groups = L.policy().params().groups();
+        if (ema.empty()) {
+          for (const auto& g : groups) ema.push_back(g.value);
+        } else {
+          for (std::size_t g = 0; g < groups.size(); ++g)
+            if (!groups[g].options.frozen) ema[g] = ema_decay * ema[g] + (1.0f - static_cast<float>(ema_decay)) * groups[g].value;
+        }
+      }
       avg = s == 1 ? l.total : 0.98 * avg + 0.02 * l.total;
       if (s % 50 == 0) {
         const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -218,6 +232,15 @@ int main(int argc, char** argv) {
       // at steps k * steps / checkpoints (k = 1 .. checkpoints), the last one at the end
       const bool at_checkpoint = (static_cast<long>(s) * checkpoints) / steps != (static_cast<long>(s - 1) * checkpoints) / steps;
       if (!at_checkpoint) continue;
+      // --ema: evaluate the averaged weights, then put the trained ones back
+      std::vector<Vec<float>> trained;
+      if (ema_decay > 0) {
+        auto& groups = L.policy().params().groups();
+        for (std::size_t g = 0; g < groups.size(); ++g) {
+          trained.push_back(groups[g].value);
+          groups[g].value = ema[g];
+        }
+      }
       std::printf("\n  checkpoint at step %d:\n", s);
       nlohmann::json c;
       c["step"] = s;
@@ -266,6 +289,10 @@ int main(int argc, char** argv) {
         std::printf("    closed loop, replan %zu: training initial states %.0f %%, fresh %.0f %%\n", rp, 100 * sr_tr,
                     100 * sr_fr);
         std::fflush(stdout);
+      }
+      if (ema_decay > 0) {
+        auto& groups = L.policy().params().groups();
+        for (std::size_t g = 0; g < groups.size(); ++g) groups[g].value = trained[g];
       }
       report["checkpoints"].push_back(c);
       write_text_atomic(out, report.dump(2));
