@@ -73,6 +73,22 @@ void randomize(VlaPolicy<S>& p, Rng& rng, double stddev = 0.3) {
   for (auto& g : p.params().groups()) rng.fill_normal(g.value, stddev);
 }
 
+// The slow reference of act(): the same Euler loop from `scale` * eps (eps drawn from `rng` as
+// act() draws it), recomputing the prefix and its keys/values at every step.
+Mat<double> reference_chunk(const VlaPolicy<double>& p, const PolicySample<double>& s, Rng& rng, double scale = 1.0) {
+  PolicyWorkspace<double> ws;
+  Mat<double> x(p.config().horizon, p.config().action_dim), v;
+  rng.fill_normal(x);
+  x *= scale;
+  const std::vector<double>& ts = p.scheduler().timesteps();
+  for (std::size_t k = 0; k + 1 < ts.size(); ++k) {
+    p.velocity({s}, x, {ts[k]}, v, ws);
+    p.scheduler().step(x, v, ts[k], ts[k + 1], rng);
+  }
+  p.action_normalizer().unnormalize(x);
+  return x;
+}
+
 }  // namespace
 
 TEST_CASE("policy: whole-model gradient check of the backbone (double)", "[policy][grad]") {
@@ -172,49 +188,20 @@ TEST_CASE("policy: gradient check of dual gated adapters on a frozen backbone, m
   }
 }
 
-TEST_CASE("policy: cached-prefix decoding equals full recomputation at every denoising step", "[policy]") {
+TEST_CASE("policy: cached-prefix decoding equals full recomputation at every denoising step, at every "
+          "sampling temperature", "[policy]") {
   VlaPolicy<double> p(tiny_config(AdapterKind::Lora), tiny_vocab(), 7);
   Rng rng(8);
   randomize(p, rng);
   Images imgs(1, 8 * 8 * 3, rng);
   PolicySample<double> s = raw_sample(p, imgs.data[0].data(), "push the red cube", rng);
-  PolicyWorkspace<double> ws, ws_ref;
-  Rng r1(11), r2(11);
-  const Mat<double> chunk = p.act(s.images, s.text, s.state, r1, ws);
-  // reference: the same Euler loop, recomputing the prefix and its keys/values every step
-  Mat<double> x(2, 2), v;
-  r2.fill_normal(x);
-  const std::vector<double>& ts = p.scheduler().timesteps();
-  for (std::size_t k = 0; k + 1 < ts.size(); ++k) {
-    p.velocity({s}, x, {ts[k]}, v, ws_ref);
-    p.scheduler().step(x, v, ts[k], ts[k + 1], r2);
-  }
-  p.action_normalizer().unnormalize(x);
-  CHECK((chunk - x).norm() < 1e-12 * (1 + x.norm()));
-}
-
-TEST_CASE("policy: the sampling temperature scales the initial noise of act()", "[policy]") {
-  VlaPolicy<double> p(tiny_config(AdapterKind::Lora), tiny_vocab(), 7);
-  Rng rng(8);
-  randomize(p, rng);
-  Images imgs(1, 8 * 8 * 3, rng);
-  PolicySample<double> s = raw_sample(p, imgs.data[0].data(), "push the red cube", rng);
-  PolicyWorkspace<double> ws, ws_ref;
+  PolicyWorkspace<double> ws;
   CHECK(p.sampling_temperature() == 1.0);
-  // temperature t: the same Euler loop from t * eps (slow reference, prefix recomputed)
-  for (double t : {0.5, 0.0}) {
+  for (double t : {1.0, 0.5, 0.0}) {  // act() at temperature t against the slow loop from t * eps
     p.set_sampling_temperature(t);
     Rng r1(11), r2(11);
     const Mat<double> chunk = p.act(s.images, s.text, s.state, r1, ws);
-    Mat<double> x(2, 2), v;
-    r2.fill_normal(x);
-    x *= t;
-    const std::vector<double>& ts = p.scheduler().timesteps();
-    for (std::size_t k = 0; k + 1 < ts.size(); ++k) {
-      p.velocity({s}, x, {ts[k]}, v, ws_ref);
-      p.scheduler().step(x, v, ts[k], ts[k + 1], r2);
-    }
-    p.action_normalizer().unnormalize(x);
+    const Mat<double> x = reference_chunk(p, s, r2, t);
     CHECK((chunk - x).norm() < 1e-12 * (1 + x.norm()));
   }
   // at 0 the flow-matching sampler is deterministic: other draws, the same chunk
