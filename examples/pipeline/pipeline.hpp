@@ -95,22 +95,22 @@ inline WordTokenizer task_vocabulary() {
   return WordTokenizer::build(texts);
 }
 
-/// Collects `demos` successful expert episodes of a task (seeds from `seed` upwards) and turns
-/// every step into a sample: the agentview image, the instruction, the state and the chunk of
-/// the next H actions (the last action repeated past the end of the episode).
-/// `episodes`, when given, receives each kept demonstration's episode seed and first sample.
-/// `action_noise` > 0 executes each expert action with Gaussian noise of that standard deviation
-/// added to its position entries (not rotation, whose pretraining range is narrow, nor the
-/// gripper) while the samples keep the expert's own actions
-/// as labels: the demonstrations then show how the expert, which re-plans from the state every
-/// step, recovers from small deviations (DART, Laskey et al. 2017). The noise is drawn from the
-/// episode's seed.
+/// One kept demonstration of collect_task_data.
 struct DemoEpisode {
   std::uint64_t seed = 0;  ///< the Env::reset seed of the demonstration
   std::size_t first = 0;   ///< index of its first sample in TaskData::samples
   std::size_t length = 0;  ///< its samples (control steps)
 };
 
+/// Collects `demos` successful expert episodes of a task (seeds from `seed` upwards) and turns
+/// every step into a sample: the camera images (observation_images), the instruction, the state
+/// and the chunk of the next H actions (the last action repeated past the end of the episode).
+/// `episodes`, when given, receives each kept demonstration's episode seed and sample range.
+/// `action_noise` > 0 executes each expert action with Gaussian noise of that standard deviation
+/// added to its position entries (not rotation, whose pretraining range is narrow, nor the
+/// gripper) while the samples keep the expert's own actions as labels: the demonstrations then
+/// show how the expert, which re-plans from the state every step, recovers from small
+/// deviations (DART, Laskey et al. 2017). The noise is drawn from the episode's seed.
 inline TaskData<float> collect_task_data(const std::string& task, int demos, std::uint64_t seed, Index horizon,
                                          const sim::EnvOptions& env_opt, std::int64_t task_id, bool verbose = true,
                                          std::vector<DemoEpisode>* episodes = nullptr, double action_noise = 0.0) {
