@@ -71,7 +71,8 @@ int main(int argc, char** argv) {
   app.add_option("--backbone", backbone, "pretrained backbone checkpoint (from lvla_pretrain)")->required();
   app.add_option("--out", out, "JSON report to write (atomically)")->required();
   app.add_option("--demos", demos, "training demonstrations")->check(CLI::PositiveNumber);
-  app.add_option("--heldout", heldout, "held-out demonstrations for the open-loop errors")->check(CLI::PositiveNumber);
+  app.add_option("--heldout", heldout, "held-out demonstrations for the open-loop errors (at least 2: the "
+                 "mismatched-image error takes another one's images)")->check(CLI::Range(2, 1000000));
   app.add_option("--steps", steps, "training steps")->check(CLI::PositiveNumber);
   app.add_option("--batch", batch, "samples per step")->check(CLI::PositiveNumber);
   app.add_option("--lr", lr, "learning rate of what the method trains (the LoRA adapters, the short-term pathway, or the backbone for sft; default the method's)")
@@ -220,7 +221,10 @@ int main(int argc, char** argv) {
           for (const auto& g : groups) ema.push_back(g.value);
         } else {
           for (std::size_t g = 0; g < groups.size(); ++g)
-            if (!groups[g].options.frozen) ema[g] = ema_decay * ema[g] + (1.0f - static_cast<float>(ema_decay)) * groups[g].value;
+            if (!groups[g].options.frozen) {
+              const float d = static_cast<float>(ema_decay);
+              ema[g] = d * ema[g] + (1.0f - d) * groups[g].value;
+            }
         }
       }
       avg = s == 1 ? l.total : 0.98 * avg + 0.02 * l.total;
