@@ -90,8 +90,9 @@ int main(int argc, char** argv) {
     const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
     sim::find_task(task);  // a clear error for a wrong name before any work
     LVLA_CHECK(std::filesystem::exists(backbone), "backbone checkpoint '", backbone, "' not found: run lvla_pretrain first");
-    PolicyConfig pc = VlaPolicy<float>::read_checkpoint_header(backbone).first;  // its cameras and image size
-    const WordTokenizer vocab = VlaPolicy<float>::read_checkpoint_header(backbone).second;
+    const auto header = VlaPolicy<float>::read_checkpoint_header(backbone);
+    PolicyConfig pc = header.first;  // its cameras and image size
+    const WordTokenizer& vocab = header.second;
     const sim::EnvOptions eopt = env_options(pc, layout);
     std::printf("lvla_probe: %s on %s, %d demos (+%d held out), %d steps of %d, %d episodes per set\n", method.c_str(),
                 task.c_str(), demos, heldout, steps, batch, episodes);
@@ -141,7 +142,7 @@ int main(int argc, char** argv) {
         Mat<float> eps(b * pc.horizon, pc.action_dim), v, target;
         rng.fill_normal(eps);
         P.forward(batch, times, eps, v, target, ws);
-        sum += static_cast<double>((v - target).squaredNorm()) / static_cast<double>(pc.action_dim * pc.horizon);
+        sum += static_cast<double>(mse_loss<float>(v, target, Vec<float>::Ones(b), nullptr, nullptr));
         n += b;
         batch.clear();
       };
@@ -218,7 +219,7 @@ int main(int argc, char** argv) {
       if (ema_decay > 0) {  // the average of every trainable group (training itself is unchanged)
         const auto& groups = L.policy().params().groups();
         if (ema.empty()) {
-          for (const auto& g : groups) ema.push_back(g.value);
+          for (const auto& g : groups) ema.push_back(g.options.frozen ? Vec<float>() : g.value);  // trained groups only
         } else {
           for (std::size_t g = 0; g < groups.size(); ++g)
             if (!groups[g].options.frozen) {
@@ -241,8 +242,8 @@ int main(int argc, char** argv) {
       if (ema_decay > 0) {
         auto& groups = L.policy().params().groups();
         for (std::size_t g = 0; g < groups.size(); ++g) {
-          trained.push_back(groups[g].value);
-          groups[g].value = ema[g];
+          trained.push_back(groups[g].options.frozen ? Vec<float>() : groups[g].value);
+          if (!groups[g].options.frozen) groups[g].value = ema[g];
         }
       }
       std::printf("\n  checkpoint at step %d:\n", s);
@@ -296,7 +297,8 @@ int main(int argc, char** argv) {
       }
       if (ema_decay > 0) {
         auto& groups = L.policy().params().groups();
-        for (std::size_t g = 0; g < groups.size(); ++g) groups[g].value = trained[g];
+        for (std::size_t g = 0; g < groups.size(); ++g)
+          if (!groups[g].options.frozen) groups[g].value = trained[g];
       }
       report["checkpoints"].push_back(c);
       write_text_atomic(out, report.dump(2));

@@ -153,6 +153,8 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
     for (Index t = 0; t < n; ++t) {
       LifelongSample<float> s;
       const sim::Observation& o = observations[static_cast<std::size_t>(t)];
+      // (the plain copy for one camera: with observation_images alone GCC 12 prints a false
+      // -Wnonnull inside std::vector's copy assignment, depending on inlining)
       if (o.wrist_rgb.empty()) s.images = o.agentview_rgb;
       else s.images = observation_images(o);
       s.instruction = env.instruction();
