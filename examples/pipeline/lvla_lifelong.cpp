@@ -38,6 +38,7 @@ struct RunResult {
   Index lora_rank = 0;        // adapter rank r of the run (0: not recorded, older runs)
   bool adapt_prefix = false;  // adapters on the prefix encoder too
   double temperature = 1.0;   // the action sampler's initial-noise scale at evaluation
+  double ema_decay = 0;       // weight average within each task (LearnerConfig::ema_decay)
   // Dual LoRA only (empty otherwise): after task t, the gate's mean alpha on each seen task's
   // cached contexts (row t has t + 1 entries), and the mean alpha of the current and of the
   // replay rows over task t's training steps.
@@ -60,6 +61,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["lora_rank"] = r.lora_rank;
   j["adapt_prefix"] = r.adapt_prefix;
   j["temperature"] = r.temperature;
+  j["ema_decay"] = r.ema_decay;
   nlohmann::json a = nlohmann::json::array();
   for (Index t = 0; t < r.acc.num_tasks(); ++t) {
     nlohmann::json row = nlohmann::json::array();
@@ -108,6 +110,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.lora_rank = j.value("lora_rank", Index(0));
   r.adapt_prefix = j.value("adapt_prefix", false);
   r.temperature = j.value("temperature", 1.0);  // older runs: the default
+  r.ema_decay = j.value("ema_decay", 0.0);       // older runs: no average
   r.acc = AccuracyMatrix(tasks);
   const auto& a = j.at("accuracy");
   for (Index t = 0; t < tasks; ++t)
@@ -310,6 +313,7 @@ struct RunOptions {
   GatePool gate_pool = GatePool::All;
   bool gate_context_norm = true;
   double temperature = 1.0;
+  double ema_decay = 0;
 };
 
 // Runs (or resumes) one method's whole stream for one seed, writing its run.json after every
@@ -333,6 +337,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   if (o.lr_long > 0) lc.lr_long = o.lr_long;
   if (o.lr_gate > 0) lc.lr_gate = o.lr_gate;
   lc.gate_context_norm = o.gate_context_norm;
+  lc.ema_decay = o.ema_decay;
   const MethodSpec spec = method_spec(method);
   PolicyConfig mpc = pc;  // atomic_vla opens one LoRA expert per task: one for every task of the stream
   if (spec.adapter == AdapterKind::Experts) mpc.adapter.max_experts = std::max(mpc.adapter.max_experts, T);
@@ -351,6 +356,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   r.lora_rank = mpc.adapter.lora.rank;
   r.adapt_prefix = mpc.adapt_prefix;
   r.temperature = o.temperature;
+  r.ema_decay = lc.ema_decay;
   r.acc = AccuracyMatrix(T);
   if (o.resume && std::filesystem::exists(run_file)) {
     std::ifstream f(run_file);
@@ -372,6 +378,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
                "--resume: ", run_file, " was run with --lora-rank ", r.lora_rank, r.adapt_prefix ? " --adapt-prefix" : "",
                "; pass the same or another --out");
     LVLA_CHECK(r.temperature == o.temperature, "--resume: ", run_file, " was evaluated with --temperature ", r.temperature,
+               "; pass the same or another --out");
+    LVLA_CHECK(r.ema_decay == lc.ema_decay, "--resume: ", run_file, " was trained with --ema ", r.ema_decay,
                "; pass the same or another --out");
     // The state is saved after every task, the last included, so it also restores the evaluation
     // sampler: what a finished stream evaluates now equals what the uninterrupted run would have.
@@ -509,7 +517,7 @@ int main(int argc, char** argv) {
   std::string gate_pool_arg = "all";
   int demos = 0, steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1;
   bool resume = false, paraphrases = false, raw_gate_context = false, adapt_prefix = false;
-  double temperature = 1.0;
+  double temperature = 1.0, ema_decay = 0;
   int lora_rank = 0;
   std::string video_task, video_method;
   CLI::App app{"Run the LifelongVLA 10-task stream on the bundled xArm simulator for a set of methods"};
@@ -537,6 +545,10 @@ int main(int argc, char** argv) {
   app.add_option("--temperature", temperature, "scale of the action sampler's initial noise at evaluation (1, the "
                  "default: the learned distribution; 0: every chunk from the prior's mean, deterministic)")
       ->check(CLI::Range(0.0, 10.0));
+  app.add_option("--ema", ema_decay, "average the trained weights within each task with this decay (0, the "
+                 "default: off; 0.99 averages over about 100 steps); the average is what is evaluated, "
+                 "distilled from and trained on from the next task")
+      ->check(CLI::Range(0.0, 0.999999));
   app.add_flag("--adapt-prefix", adapt_prefix, "put the adapters on the prefix encoder too (slower: the prefix is "
                "then re-encoded at every step)");
   app.add_option("--demos", demos, "override: demonstrations per task")->check(CLI::NonNegativeNumber);
@@ -610,7 +622,7 @@ int main(int argc, char** argv) {
     const int workers = std::max(1, std::min<int>(jobs, static_cast<int>(work.size())));
     if (workers > 1) std::printf("lvla_lifelong: %zu runs on %d worker threads\n", work.size(), workers);
     RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long, lr_gate,
-                  gate_pool_from_name(gate_pool_arg), !raw_gate_context, temperature};
+                  gate_pool_from_name(gate_pool_arg), !raw_gate_context, temperature, ema_decay};
     std::vector<RunResult> results(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;
     std::string video_learner_method;

@@ -75,7 +75,7 @@ int main(int argc, char** argv) {
                  "mismatched-image error takes another one's images)")->check(CLI::Range(2, 1000000));
   app.add_option("--steps", steps, "training steps")->check(CLI::PositiveNumber);
   app.add_option("--batch", batch, "samples per step")->check(CLI::PositiveNumber);
-  app.add_option("--lr", lr, "learning rate of what the method trains (the LoRA adapters, the short-term pathway, or the backbone for sft; default the method's)")
+  app.add_option("--lr", lr, "learning rate of what the method trains (the LoRA adapters, the short-term pathway, or the backbone for sft; default the method's; dual LoRA: above eta_lg = 3e-4)")
       ->check(CLI::PositiveNumber);
   app.add_option("--episodes", episodes, "closed-loop episodes per initial-state set and replan value")
       ->check(CLI::PositiveNumber);
@@ -115,9 +115,10 @@ int main(int argc, char** argv) {
     const MethodSpec spec = method_spec(method);
     if (lr > 0) {
       if (spec.train_backbone) lc.lr_backbone = lr;
-      else if (spec.adapter == AdapterKind::DualLora) lc.lr_short = std::max(lr, lc.lr_long * 1.01);
+      else if (spec.adapter == AdapterKind::DualLora) lc.lr_short = lr;  // must stay above eta_lg (validated)
       else lc.lr_lora = lr;
     }
+    lc.ema_decay = ema_decay;
     pc.adapt_prefix = adapt_prefix;
     PolicyLearner<float> L(spec, pc, vocab, lc, backbone);
     L.begin_task(train);
@@ -212,22 +213,9 @@ int main(int argc, char** argv) {
     report["train_samples"] = train.samples.size();
     report["checkpoints"] = nlohmann::json::array();
     double avg = 0;
-    std::vector<Vec<float>> ema;  // --ema: per parameter group
     const auto t0 = std::chrono::steady_clock::now();
     for (int s = 1; s <= steps; ++s) {
       const StepLosses l = L.train_step();
-      if (ema_decay > 0) {  // the average of every trainable group (training itself is unchanged)
-        const auto& groups = L.policy().params().groups();
-        if (ema.empty()) {
-          for (const auto& g : groups) ema.push_back(g.options.frozen ? Vec<float>() : g.value);  // trained groups only
-        } else {
-          for (std::size_t g = 0; g < groups.size(); ++g)
-            if (!groups[g].options.frozen) {
-              const float d = static_cast<float>(ema_decay);
-              ema[g] = d * ema[g] + (1.0f - d) * groups[g].value;
-            }
-        }
-      }
       avg = s == 1 ? l.total : 0.98 * avg + 0.02 * l.total;
       if (s % 50 == 0) {
         const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -238,14 +226,7 @@ int main(int argc, char** argv) {
       const bool at_checkpoint = (static_cast<long>(s) * checkpoints) / steps != (static_cast<long>(s - 1) * checkpoints) / steps;
       if (!at_checkpoint) continue;
       // --ema: evaluate the averaged weights, then put the trained ones back
-      std::vector<Vec<float>> trained;
-      if (ema_decay > 0) {
-        auto& groups = L.policy().params().groups();
-        for (std::size_t g = 0; g < groups.size(); ++g) {
-          trained.push_back(groups[g].options.frozen ? Vec<float>() : groups[g].value);
-          if (!groups[g].options.frozen) groups[g].value = ema[g];
-        }
-      }
+      if (ema_decay > 0) L.swap_averaged_weights();
       std::printf("\n  checkpoint at step %d:\n", s);
       nlohmann::json c;
       c["step"] = s;
@@ -295,11 +276,7 @@ int main(int argc, char** argv) {
                     100 * sr_fr);
         std::fflush(stdout);
       }
-      if (ema_decay > 0) {
-        auto& groups = L.policy().params().groups();
-        for (std::size_t g = 0; g < groups.size(); ++g)
-          if (!groups[g].options.frozen) groups[g].value = trained[g];
-      }
+      if (ema_decay > 0) L.swap_averaged_weights();
       report["checkpoints"].push_back(c);
       write_text_atomic(out, report.dump(2));
     }

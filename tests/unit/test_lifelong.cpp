@@ -1,6 +1,6 @@
 // Tests of the lifelong learners on synthetic task streams: sequential fine-tuning forgets,
 // replay-based methods (ER, LifelongVLA) retain, the gate's context standardisation and its
-// per-task alphas, eq. 4's gradient routing inside the learner, the frozen backbone stays bit-identical,
+// per-task alphas, the weight average, eq. 4's gradient routing inside the learner, the frozen backbone stays bit-identical,
 // every method runs through the one interface, and invalid input.
 #include <catch2/catch.hpp>
 
@@ -281,6 +281,87 @@ TEST_CASE("lifelong: LifelongVLA standardises the gate context on the first task
   er.begin_task(tasks[0]);
   er.end_task();
   CHECK(er.gate_alpha_by_task().empty());
+}
+
+TEST_CASE("lifelong: the weight average (ema_decay) against a slow reference; end_task commits it", "[lifelong]") {
+  Rng rng(21);
+  const std::vector<TaskData<float>> tasks = make_stream(rng, 6);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  LearnerConfig cfg;
+  cfg.batch_current = 4;
+  cfg.batch_replay = 4;
+  cfg.quota = 3;
+  LearnerConfig avg_cfg = cfg;
+  avg_cfg.ema_decay = 0.8;
+  // the average does not change training within a task: a learner without it trains the same
+  // weights, from which the reference average is accumulated in double
+  PolicyLearner<float> a(method_spec("lifelong_vla"), stream_policy(), tok, avg_cfg);
+  PolicyLearner<float> b(method_spec("lifelong_vla"), stream_policy(), tok, cfg);
+  a.begin_task(tasks[0]);
+  b.begin_task(tasks[0]);
+  const auto& groups = b.policy().params().groups();
+  std::vector<Eigen::VectorXd> ref;
+  for (const auto& g : groups) ref.push_back(g.value.cast<double>());
+  for (int s = 0; s < 6; ++s) {
+    a.train_step();
+    b.train_step();
+    for (std::size_t g = 0; g < groups.size(); ++g) ref[g] = 0.8 * ref[g] + 0.2 * groups[g].value.cast<double>();
+  }
+  auto max_diff = [&](PolicyLearner<float>& l, bool against_ref) {
+    double d = 0;
+    int trained = 0;
+    for (std::size_t g = 0; g < groups.size(); ++g) {
+      const Eigen::VectorXd x = l.policy().params().groups()[g].value.cast<double>();
+      const Eigen::VectorXd y = against_ref ? ref[g] : groups[g].value.cast<double>();
+      if (!groups[g].options.frozen && (y - groups[g].value.cast<double>()).norm() > 0) ++trained;
+      d = std::max(d, (x - y).cwiseAbs().maxCoeff());
+    }
+    if (against_ref) CHECK(trained > 0);  // the average differs from the trained weights somewhere
+    return d;
+  };
+  CHECK(max_diff(a, false) == 0.0);  // the trained weights are in place
+  a.swap_averaged_weights();
+  CHECK(a.averaged_weights_swapped());
+  CHECK(max_diff(a, true) < 1e-6);
+  REQUIRE_THROWS_WITH(a.train_step(), Catch::Contains("swap_averaged_weights"));
+  a.swap_averaged_weights();
+  CHECK(max_diff(a, false) == 0.0);  // swapped back bit-exactly
+  CHECK(a.backbone_unchanged());
+  a.end_task();
+  CHECK(max_diff(a, true) < 1e-6);  // end_task put the average in place
+  CHECK(!a.averaged_weights_swapped());
+  REQUIRE_THROWS_WITH(a.swap_averaged_weights(), Catch::Contains("only during a task"));
+  // the teacher is a snapshot of the average: on the next task's first step student and teacher
+  // agree, so the distillation loss is zero (it would not be with the trained weights' snapshot)
+  const std::string dir = (std::filesystem::temp_directory_path() / "lvla_ema_state").string();
+  a.save_state(dir);
+  PolicyLearner<float> r(method_spec("lifelong_vla"), stream_policy(), tok, avg_cfg);
+  r.load_state(dir);
+  std::filesystem::remove_all(dir);
+  a.begin_task(tasks[1]);
+  r.begin_task(tasks[1]);
+  const StepLosses first = a.train_step();
+  CHECK(first.replay > 0.0);
+  CHECK(first.distill == Approx(0.0).margin(1e-12));
+  r.train_step();
+  for (int s = 0; s < 2; ++s) {
+    a.train_step();
+    r.train_step();
+  }
+  a.end_task();
+  r.end_task();
+  // a resumed learner continues with the same weights and the same average
+  for (std::size_t g = 0; g < groups.size(); ++g)
+    CHECK(a.policy().params().groups()[g].value == r.policy().params().groups()[g].value);
+  // with the average off there is nothing to swap; the decay must lie in [0, 1)
+  b.end_task();
+  b.begin_task(tasks[1]);
+  REQUIRE_THROWS_WITH(b.swap_averaged_weights(), Catch::Contains("ema_decay = 0"));
+  for (double bad : {1.0, -0.1, std::nan("")}) {
+    LearnerConfig c = cfg;
+    c.ema_decay = bad;
+    REQUIRE_THROWS_WITH(make_learner<float>("er", stream_policy(), tok, c), Catch::Contains("ema_decay"));
+  }
 }
 
 TEST_CASE("lifelong: prefix-cache replay stores far fewer bytes than raw replay", "[lifelong]") {

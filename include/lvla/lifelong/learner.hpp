@@ -117,6 +117,11 @@ struct LearnerConfig {
   bool gate_context_norm = true;
   double grad_clip = 1.0;
   int warmup_steps = 20;
+  /// Exponential moving average of the trained weights within a task (0: off). After every
+  /// step avg = d avg + (1 - d) theta, starting from the weights at begin_task; end_task puts the
+  /// average in place of the trained weights, so evaluation, the teacher, the replay cache, EWC's
+  /// anchor and the next task all start from it (the optimizer's moments are kept). Typical 0.99.
+  double ema_decay = 0;
   CachePrecision cache_precision = CachePrecision::F32;
   std::uint64_t seed = 0;
 
@@ -141,6 +146,8 @@ struct LearnerConfig {
     LVLA_CHECK(info_nce_temperature > 0, "LearnerConfig: info_nce_temperature must be > 0");
     LVLA_CHECK(grad_clip > 0, "LearnerConfig: grad_clip must be > 0");
     LVLA_CHECK(warmup_steps >= 0 && ewc_batches > 0, "LearnerConfig: warmup_steps >= 0 and ewc_batches > 0");
+    LVLA_CHECK(ema_decay >= 0 && ema_decay < 1, "LearnerConfig: ema_decay must be in [0, 1) (0 turns the weight ",
+               "average off; 0.99 averages over about 100 steps), got ", ema_decay);
   }
 };
 
@@ -249,16 +256,38 @@ class PolicyLearner final : public Learner<S> {
       for (auto it = prefix_of_.begin(); it != prefix_of_.end();)
         it = it->first == &data ? std::next(it) : prefix_of_.erase(it);
     }
+    start_average();
   }
 
   StepLosses train_step() override {
+    LVLA_CHECK(!average_swapped_, "Learner::train_step: the averaged weights are swapped in; call "
+               "swap_averaged_weights() again to put the trained ones back first");
     const StepLosses L = compute_gradients();
     clip_grad_norm(policy_->params(), cfg_.grad_clip);
     ++step_in_task_;
     const double warm = cfg_.warmup_steps > 0 ? std::min(1.0, static_cast<double>(step_in_task_) / cfg_.warmup_steps) : 1.0;
     opt_->step(policy_->params(), warm);
+    update_average();
     return L;
   }
+
+  /// \brief Exchanges the trained weights with their moving average (LearnerConfig::ema_decay),
+  /// e.g. to evaluate the average in the middle of a task; a second call exchanges them back.
+  /// Only during a task (end_task commits the average) and only with ema_decay > 0.
+  void swap_averaged_weights() {
+    LVLA_CHECK(cfg_.ema_decay > 0, "Learner::swap_averaged_weights: the weight average is off (LearnerConfig::ema_decay = 0)");
+    LVLA_CHECK(current_ != nullptr, "Learner::swap_averaged_weights: only during a task (end_task already puts the average in place)");
+    auto& groups = policy_->params().groups();
+    for (std::size_t g = 0; g < groups.size(); ++g)
+      if (average_[g].size()) {  // copies: the layers' views point into the groups' storage
+        swap_tmp_ = groups[g].value;
+        groups[g].value = average_[g];
+        average_[g] = swap_tmp_;
+      }
+    average_swapped_ = !average_swapped_;
+  }
+  /// \brief True between two swap_averaged_weights() calls.
+  bool averaged_weights_swapped() const { return average_swapped_; }
 
   /// \brief Which terms of the objective compute_gradients() includes (the tests of eq. 4
   /// compare one backward over everything with separate backward passes per term).
@@ -345,6 +374,11 @@ class PolicyLearner final : public Learner<S> {
 
   void end_task() override {
     LVLA_CHECK(current_ != nullptr, "Learner::end_task: no task in progress");
+    if (cfg_.ema_decay > 0) {  // the average replaces the trained weights from here on
+      if (!average_swapped_) swap_averaged_weights();
+      average_.clear();
+      average_swapped_ = false;
+    }
     const TaskData<S>& data = *current_;
     if (method_.replay == ReplayKind::Prefix) {
       prefix_buffer_.add_task(data.samples.size(), cfg_.quota, rng_, [&](std::size_t i) {
@@ -542,6 +576,22 @@ class PolicyLearner final : public Learner<S> {
     ParamGroupOptions o = st.group(VlaPolicy<S>::kBackbone).options;
     o.lr = cfg_.lr_backbone;
     st.add_group(VlaPolicy<S>::kBackbone, o);
+  }
+
+  // The weight average (LearnerConfig::ema_decay) over the groups trained in this task.
+  void start_average() {
+    average_.clear();
+    average_swapped_ = false;
+    if (cfg_.ema_decay <= 0) return;
+    for (const auto& g : policy_->params().groups()) average_.push_back(g.options.frozen ? Vec<S>() : g.value);
+  }
+  void update_average() {
+    if (cfg_.ema_decay <= 0) return;
+    const auto& groups = policy_->params().groups();
+    LVLA_CHECK(average_.size() == groups.size(), "Learner: the parameter groups changed during a task");
+    const S d = static_cast<S>(cfg_.ema_decay);
+    for (std::size_t g = 0; g < groups.size(); ++g)
+      if (average_[g].size()) average_[g] = d * average_[g] + (S(1) - d) * groups[g].value;
   }
 
   void fit_normalizers(const TaskData<S>& data) {
@@ -784,6 +834,9 @@ class PolicyLearner final : public Learner<S> {
   std::vector<double> times_;
   Mat<S> eps_, v_, target_, dv_, v_teacher_, teacher_target_;
   std::map<std::string, Vec<S>> ewc_fisher_, ewc_anchor_;
+  std::vector<Vec<S>> average_;  // per parameter group; empty for frozen groups or with the average off
+  bool average_swapped_ = false;
+  Vec<S> swap_tmp_;
   Vec<S> backbone_before_;
   int tasks_done_ = 0;
   int step_in_task_ = 0;
