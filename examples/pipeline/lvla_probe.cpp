@@ -212,6 +212,26 @@ int main(int argc, char** argv) {
     report["backbone"] = backbone;
     report["train_samples"] = train.samples.size();
     report["checkpoints"] = nlohmann::json::array();
+    // Harness check: the training demonstrations' own action chunks, fed back through the
+    // evaluation loop from their initial states (queried every replan steps, as the policy is),
+    // must reproduce the demonstrations; a policy cannot do better than this. Only with clean
+    // demonstrations (with --action-noise the executed actions differ from the labels).
+    if (action_noise == 0) {
+      const int rp = static_cast<int>(replans.front());
+      int ok = 0;
+      for (const DemoEpisode& ep : train_eps) {
+        std::size_t t = 0;
+        const ChunkPolicy demo_chunks = [&](const std::uint8_t*, const std::string&, const Vec<float>&) {
+          const Mat<float> c = train.samples[ep.first + std::min(t, ep.length - 1)].actions;
+          t += static_cast<std::size_t>(rp);
+          return c;
+        };
+        ok += evaluate_episodes(demo_chunks, task, {ep.seed}, rp, eopt)[0] ? 1 : 0;
+      }
+      report["demo_chunk_replay_success"] = static_cast<double>(ok) / static_cast<double>(train_eps.size());
+      std::printf("  harness check: the demonstrations' own chunks (replan %d) succeed in %d of %zu episodes\n", rp, ok,
+                  train_eps.size());
+    }
     double avg = 0;
     const auto t0 = std::chrono::steady_clock::now();
     for (int s = 1; s <= steps; ++s) {
