@@ -69,6 +69,15 @@ std::vector<TaskData<float>> make_stream(Rng& rng, int per_task) {
   return tasks;
 }
 
+// Batches of 4 current + 4 replay samples and `quota` cached samples per task (the short tests).
+LearnerConfig small_batches(std::size_t quota) {
+  LearnerConfig cfg;
+  cfg.batch_current = 4;
+  cfg.batch_replay = 4;
+  cfg.quota = quota;
+  return cfg;
+}
+
 double success_rate(PolicyLearner<float>& l, const TaskData<float>& task, int n) {
   int ok = 0;
   for (int i = 0; i < n; ++i) {
@@ -198,10 +207,7 @@ TEST_CASE("lifelong: every method runs through the one interface", "[lifelong]")
   Rng rng(7);
   const std::vector<TaskData<float>> tasks = make_stream(rng, 8);
   WordTokenizer tok = WordTokenizer::build({"do the task"});
-  LearnerConfig cfg;
-  cfg.batch_current = 4;
-  cfg.batch_replay = 4;
-  cfg.quota = 4;
+  LearnerConfig cfg = small_batches(4);
   cfg.ewc_batches = 2;
   for (const std::string& m : method_names()) {
     INFO("method " << m);
@@ -230,10 +236,7 @@ TEST_CASE("lifelong: LifelongVLA standardises the gate context on the first task
   Rng rng(11);
   const std::vector<TaskData<float>> tasks = make_stream(rng, 6);
   WordTokenizer tok = WordTokenizer::build({"do the task"});
-  LearnerConfig cfg;
-  cfg.batch_current = 4;
-  cfg.batch_replay = 4;
-  cfg.quota = 3;
+  LearnerConfig cfg = small_batches(3);
   for (bool norm : {true, false}) {
     INFO("gate_context_norm " << norm);
     cfg.gate_context_norm = norm;
@@ -287,10 +290,7 @@ TEST_CASE("lifelong: the weight average (ema_decay) against a slow reference; en
   Rng rng(21);
   const std::vector<TaskData<float>> tasks = make_stream(rng, 6);
   WordTokenizer tok = WordTokenizer::build({"do the task"});
-  LearnerConfig cfg;
-  cfg.batch_current = 4;
-  cfg.batch_replay = 4;
-  cfg.quota = 3;
+  LearnerConfig cfg = small_batches(3);
   LearnerConfig avg_cfg = cfg;
   avg_cfg.ema_decay = 0.8;
   // the average does not change training within a task: a learner without it trains the same
