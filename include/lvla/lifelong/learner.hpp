@@ -12,6 +12,7 @@
 // modified only by SFT; task identity is never an input.
 #pragma once
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstring>
@@ -279,11 +280,8 @@ class PolicyLearner final : public Learner<S> {
     LVLA_CHECK(current_ != nullptr, "Learner::swap_averaged_weights: only during a task (end_task already puts the average in place)");
     auto& groups = policy_->params().groups();
     for (std::size_t g = 0; g < groups.size(); ++g)
-      if (average_[g].size()) {  // copies: the layers' views point into the groups' storage
-        swap_tmp_ = groups[g].value;
-        groups[g].value = average_[g];
-        average_[g] = swap_tmp_;
-      }
+      if (average_[g].size())  // contents, not buffers: the layers' views point into the groups' storage
+        std::swap_ranges(average_[g].data(), average_[g].data() + average_[g].size(), groups[g].value.data());
     average_swapped_ = !average_swapped_;
   }
   /// \brief True between two swap_averaged_weights() calls.
@@ -836,7 +834,6 @@ class PolicyLearner final : public Learner<S> {
   std::map<std::string, Vec<S>> ewc_fisher_, ewc_anchor_;
   std::vector<Vec<S>> average_;  // per parameter group; empty for frozen groups or with the average off
   bool average_swapped_ = false;
-  Vec<S> swap_tmp_;
   Vec<S> backbone_before_;
   int tasks_done_ = 0;
   int step_in_task_ = 0;
