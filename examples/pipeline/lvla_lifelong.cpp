@@ -39,6 +39,8 @@ struct RunResult {
   bool adapt_prefix = false;  // adapters on the prefix encoder too
   double temperature = 1.0;   // the action sampler's initial-noise scale at evaluation
   double ema_decay = 0;       // weight average within each task (LearnerConfig::ema_decay)
+  bool lr_decay = false;      // cosine decay of the rate over each task's steps
+  double lr_floor = LearnerConfig{}.lr_floor;  // its final factor
   // Dual LoRA only (empty otherwise): after task t, the gate's mean alpha on each seen task's
   // cached contexts (row t has t + 1 entries), and the mean alpha of the current and of the
   // replay rows over task t's training steps.
@@ -62,6 +64,8 @@ nlohmann::json run_json(const RunResult& r) {
   j["adapt_prefix"] = r.adapt_prefix;
   j["temperature"] = r.temperature;
   j["ema_decay"] = r.ema_decay;
+  j["lr_decay"] = r.lr_decay ? "cosine" : "none";
+  j["lr_floor"] = r.lr_floor;
   nlohmann::json a = nlohmann::json::array();
   for (Index t = 0; t < r.acc.num_tasks(); ++t) {
     nlohmann::json row = nlohmann::json::array();
@@ -111,6 +115,8 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.adapt_prefix = j.value("adapt_prefix", false);
   r.temperature = j.value("temperature", 1.0);  // older runs: the default
   r.ema_decay = j.value("ema_decay", 0.0);       // older runs: no average
+  r.lr_decay = j.value("lr_decay", std::string("none")) == "cosine";  // older runs: constant rate
+  r.lr_floor = j.value("lr_floor", r.lr_floor);
   r.acc = AccuracyMatrix(tasks);
   const auto& a = j.at("accuracy");
   for (Index t = 0; t < tasks; ++t)
@@ -314,6 +320,8 @@ struct RunOptions {
   bool gate_context_norm = true;
   double temperature = 1.0;
   double ema_decay = 0;
+  bool lr_decay = false;  // cosine decay of the rate over each task's steps, to lr_floor
+  double lr_floor = LearnerConfig{}.lr_floor;
 };
 
 // Runs (or resumes) one method's whole stream for one seed, writing its run.json after every
@@ -339,6 +347,9 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   lc.gate_context_norm = o.gate_context_norm;
   lc.ema_decay = o.ema_decay;
   const MethodSpec spec = method_spec(method);
+  const int steps_task = spec.joint ? P.steps_per_task * P.joint_steps_factor : P.steps_per_task;
+  lc.lr_floor = o.lr_floor;
+  if (o.lr_decay) lc.lr_decay_steps = std::max(steps_task, lc.warmup_steps);
   PolicyConfig mpc = pc;  // atomic_vla opens one LoRA expert per task: one for every task of the stream
   if (spec.adapter == AdapterKind::Experts) mpc.adapter.max_experts = std::max(mpc.adapter.max_experts, T);
   mpc.gate_pool = o.gate_pool;
@@ -357,6 +368,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   r.adapt_prefix = mpc.adapt_prefix;
   r.temperature = o.temperature;
   r.ema_decay = lc.ema_decay;
+  r.lr_decay = o.lr_decay;
+  r.lr_floor = lc.lr_floor;
   r.acc = AccuracyMatrix(T);
   if (o.resume && std::filesystem::exists(run_file)) {
     std::ifstream f(run_file);
@@ -381,6 +394,9 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
                "; pass the same or another --out");
     LVLA_CHECK(r.ema_decay == lc.ema_decay, "--resume: ", run_file, " was trained with --ema ", r.ema_decay,
                "; pass the same or another --out");
+    LVLA_CHECK(r.lr_decay == o.lr_decay && (!o.lr_decay || r.lr_floor == lc.lr_floor), "--resume: ", run_file,
+               " was trained with --lr-decay ", r.lr_decay ? "cosine" : "none", " --lr-floor ", r.lr_floor,
+               "; pass the same or another --out");
     // The state is saved after every task, the last included, so it also restores the evaluation
     // sampler: what a finished stream evaluates now equals what the uninterrupted run would have.
     // A finished stream loads it only when something is left to evaluate.
@@ -396,7 +412,6 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     for (int t = 0; t < r.completed; ++t) learner->restore_seen_task(sd.task(t));
     std::printf("%s resuming after task %d/%lld\n", tag.c_str(), r.completed, static_cast<long long>(T));
   }
-  const int steps_task = spec.joint ? P.steps_per_task * P.joint_steps_factor : P.steps_per_task;
   const int every = o.parallel ? std::max(50, steps_task / 4) : 50;
   PolicyLearner<float>& L = *learner;
   L.policy().set_sampling_temperature(o.temperature);  // an inference setting: checkpoints do not hold it
@@ -517,7 +532,8 @@ int main(int argc, char** argv) {
   std::string gate_pool_arg = "all";
   int demos = 0, steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1;
   bool resume = false, paraphrases = false, raw_gate_context = false, adapt_prefix = false;
-  double temperature = 1.0, ema_decay = 0;
+  double temperature = 1.0, ema_decay = 0, lr_floor = LearnerConfig{}.lr_floor;
+  std::string lr_decay_arg = "none";
   int lora_rank = 0;
   std::string video_task, video_method;
   CLI::App app{"Run the LifelongVLA 10-task stream on the bundled xArm simulator for a set of methods"};
@@ -549,6 +565,10 @@ int main(int argc, char** argv) {
                  "default: off; 0.99 averages over about 100 steps); the average is what is evaluated, "
                  "distilled from and trained on from the next task")
       ->check(CLI::Range(0.0, 0.999999));
+  app.add_option("--lr-decay", lr_decay_arg, "learning-rate schedule within each task after the warm-up: none (the "
+                 "default: constant) or cosine (to --lr-floor times the rate at the task's last step)")
+      ->check(CLI::IsMember({"none", "cosine"}))->multi_option_policy(last);
+  app.add_option("--lr-floor", lr_floor, "final factor of --lr-decay cosine (default 0.1)")->check(CLI::Range(0.0, 1.0));
   app.add_flag("--adapt-prefix", adapt_prefix, "put the adapters on the prefix encoder too (slower: the prefix is "
                "then re-encoded at every step)");
   app.add_option("--demos", demos, "override: demonstrations per task")->check(CLI::NonNegativeNumber);
@@ -622,7 +642,8 @@ int main(int argc, char** argv) {
     const int workers = std::max(1, std::min<int>(jobs, static_cast<int>(work.size())));
     if (workers > 1) std::printf("lvla_lifelong: %zu runs on %d worker threads\n", work.size(), workers);
     RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long, lr_gate,
-                  gate_pool_from_name(gate_pool_arg), !raw_gate_context, temperature, ema_decay};
+                  gate_pool_from_name(gate_pool_arg), !raw_gate_context, temperature, ema_decay,
+                  lr_decay_arg == "cosine", lr_floor};
     std::vector<RunResult> results(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;
     std::string video_learner_method;

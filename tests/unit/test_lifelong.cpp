@@ -1,6 +1,6 @@
 // Tests of the lifelong learners on synthetic task streams: sequential fine-tuning forgets,
 // replay-based methods (ER, LifelongVLA) retain, the gate's context standardisation and its
-// per-task alphas, the weight average, eq. 4's gradient routing inside the learner, the frozen backbone stays bit-identical,
+// per-task alphas, the weight average, the per-task learning-rate decay, eq. 4's gradient routing inside the learner, the frozen backbone stays bit-identical,
 // every method runs through the one interface, and invalid input.
 #include <catch2/catch.hpp>
 
@@ -361,6 +361,67 @@ TEST_CASE("lifelong: the weight average (ema_decay) against a slow reference; en
     LearnerConfig c = cfg;
     c.ema_decay = bad;
     REQUIRE_THROWS_WITH(make_learner<float>("er", stream_policy(), tok, c), Catch::Contains("ema_decay"));
+  }
+}
+
+TEST_CASE("lifelong: the per-task learning-rate decay (lr_decay_steps) follows the cosine; the step scales with it", "[lifelong]") {
+  Rng rng(23);
+  const std::vector<TaskData<float>> tasks = make_stream(rng, 6);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  LearnerConfig cfg = small_batches(3);
+  // off (the default): linear warm-up over warmup_steps, then constant
+  PolicyLearner<float> plain(method_spec("er"), stream_policy(), tok, cfg);
+  CHECK(plain.lr_factor(1) == Approx(1.0 / 20));
+  CHECK(plain.lr_factor(20) == 1.0);
+  CHECK(plain.lr_factor(5000) == 1.0);
+  // on: warm-up over 2 steps, cosine from 1 at step 2 to the floor 0.25 at step 6, floor after
+  LearnerConfig dc = cfg;
+  dc.warmup_steps = 2;
+  dc.lr_decay_steps = 6;
+  dc.lr_floor = 0.25;
+  PolicyLearner<float> decayed(method_spec("er"), stream_policy(), tok, dc);
+  const double pi = 3.14159265358979323846;
+  const double expected[] = {0.5, 1.0, 0.25 + 0.75 * 0.5 * (1 + std::cos(pi / 4)), 0.625,
+                             0.25 + 0.75 * 0.5 * (1 + std::cos(3 * pi / 4)), 0.25, 0.25, 0.25};
+  for (int s = 1; s <= 8; ++s) CHECK(decayed.lr_factor(s) == Approx(expected[s - 1]).epsilon(1e-12));
+  REQUIRE_THROWS_WITH(decayed.lr_factor(0), Catch::Contains("count from 1"));
+  // the optimizer step uses it: without warm-up, the first update of a decayed learner is the
+  // plain learner's times the factor (same weights, batch and gradients at step 1; AdamW's step
+  // and its weight decay are linear in the rate)
+  LearnerConfig c0 = cfg, c1 = cfg;
+  c0.warmup_steps = 0;
+  c1.warmup_steps = 0;
+  c1.lr_decay_steps = 3;
+  c1.lr_floor = 0.1;
+  PolicyLearner<float> a(method_spec("er"), stream_policy(), tok, c0);
+  PolicyLearner<float> b(method_spec("er"), stream_policy(), tok, c1);
+  const double f = b.lr_factor(1);
+  CHECK(f == Approx(0.1 + 0.9 * 0.5 * (1 + std::cos(pi / 3))).epsilon(1e-12));
+  std::vector<Eigen::VectorXd> start;
+  for (const auto& g : a.policy().params().groups()) start.push_back(g.value.cast<double>());
+  a.begin_task(tasks[0]);
+  b.begin_task(tasks[0]);
+  const StepLosses la = a.train_step(), lb = b.train_step();
+  CHECK(la.total == lb.total);
+  int moved = 0;
+  for (std::size_t g = 0; g < start.size(); ++g) {
+    const Eigen::VectorXd da = a.policy().params().groups()[g].value.cast<double>() - start[g];
+    const Eigen::VectorXd db = b.policy().params().groups()[g].value.cast<double>() - start[g];
+    if (da.size() == 0 || da.cwiseAbs().maxCoeff() < 1e-5) continue;  // frozen, or moved by weight decay alone
+    ++moved;
+    // float rounding of the weights (about 1e-7 of their size) bounds how exactly the ratio shows
+    const double tol = 1e-3 * da.cwiseAbs().maxCoeff() + 4e-7 * (1 + start[g].cwiseAbs().maxCoeff());
+    CHECK((db - f * da).cwiseAbs().maxCoeff() < tol);
+    CHECK((db - da).cwiseAbs().maxCoeff() > 100 * tol);  // the check tells the factor from 1
+  }
+  CHECK(moved > 0);
+  // bad settings
+  for (auto bad : {std::pair<int, double>{-1, 0.1}, {10, 0.1}, {100, -0.5}, {100, 1.5}}) {
+    LearnerConfig c = cfg;  // warm-up 20: a decay over 10 steps ends before it
+    c.lr_decay_steps = bad.first;
+    c.lr_floor = bad.second;
+    REQUIRE_THROWS_WITH(make_learner<float>("er", stream_policy(), tok, c),
+                        Catch::Contains(bad.second >= 0 && bad.second <= 1 ? "lr_decay_steps" : "lr_floor"));
   }
 }
 

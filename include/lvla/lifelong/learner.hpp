@@ -118,6 +118,12 @@ struct LearnerConfig {
   bool gate_context_norm = true;
   double grad_clip = 1.0;
   int warmup_steps = 20;
+  /// Per-task learning-rate decay (0: off, the rate stays constant after the warm-up). With
+  /// lr_decay_steps = T > 0 every task's rate follows LrSchedule::cosine(warmup_steps, T,
+  /// lr_floor) over its own steps: linear warm-up, cosine decay to lr_floor times the rate at
+  /// step T, lr_floor after. Set T to the steps each task trains for.
+  int lr_decay_steps = 0;
+  double lr_floor = 0.1;  ///< the decay's final factor, in [0, 1]
   /// Exponential moving average of the trained weights within a task (0: off). After every
   /// step avg = d avg + (1 - d) theta, starting from the weights at begin_task; end_task puts the
   /// average in place of the trained weights, so evaluation, the teacher, the replay cache, EWC's
@@ -147,6 +153,11 @@ struct LearnerConfig {
     LVLA_CHECK(info_nce_temperature > 0, "LearnerConfig: info_nce_temperature must be > 0");
     LVLA_CHECK(grad_clip > 0, "LearnerConfig: grad_clip must be > 0");
     LVLA_CHECK(warmup_steps >= 0 && ewc_batches > 0, "LearnerConfig: warmup_steps >= 0 and ewc_batches > 0");
+    LVLA_CHECK(lr_decay_steps >= 0, "LearnerConfig: lr_decay_steps must be >= 0, got ", lr_decay_steps);
+    LVLA_CHECK(lr_decay_steps == 0 || lr_decay_steps >= warmup_steps, "LearnerConfig: lr_decay_steps (",
+               lr_decay_steps, ") must be 0 (no decay) or at least warmup_steps (", warmup_steps,
+               "); set it to the steps each task trains for");
+    LVLA_CHECK(lr_floor >= 0 && lr_floor <= 1, "LearnerConfig: lr_floor must be in [0, 1], got ", lr_floor);
     LVLA_CHECK(ema_decay >= 0 && ema_decay < 1, "LearnerConfig: ema_decay must be in [0, 1) (0 turns the weight ",
                "average off; 0.99 averages over about 100 steps), got ", ema_decay);
   }
@@ -266,10 +277,18 @@ class PolicyLearner final : public Learner<S> {
     const StepLosses L = compute_gradients();
     clip_grad_norm(policy_->params(), cfg_.grad_clip);
     ++step_in_task_;
-    const double warm = cfg_.warmup_steps > 0 ? std::min(1.0, static_cast<double>(step_in_task_) / cfg_.warmup_steps) : 1.0;
-    opt_->step(policy_->params(), warm);
+    opt_->step(policy_->params(), lr_factor(step_in_task_));
     update_average();
     return L;
+  }
+
+  /// \brief The factor of every group's learning rate at the `step`-th step of a task (from 1):
+  /// the linear warm-up, then 1, or LearnerConfig::lr_decay_steps' cosine decay.
+  double lr_factor(int step) const {
+    LVLA_CHECK(step >= 1, "Learner::lr_factor: steps count from 1, got ", step);
+    if (cfg_.lr_decay_steps > 0)
+      return LrSchedule::cosine(cfg_.warmup_steps, cfg_.lr_decay_steps, cfg_.lr_floor).factor(step);
+    return cfg_.warmup_steps > 0 ? std::min(1.0, static_cast<double>(step) / cfg_.warmup_steps) : 1.0;
   }
 
   /// \brief Exchanges the trained weights with their moving average (LearnerConfig::ema_decay),
