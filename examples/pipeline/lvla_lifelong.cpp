@@ -39,6 +39,7 @@ struct RunResult {
   bool adapt_prefix = false;  // adapters on the prefix encoder too
   double temperature = 1.0;   // the action sampler's initial-noise scale at evaluation
   double ema_decay = 0;       // weight average within each task (LearnerConfig::ema_decay)
+  bool ema_warmup = false;    // LearnerConfig::ema_warmup
   bool lr_decay = false;      // cosine decay of the rate over each task's steps
   double lr_floor = LearnerConfig{}.lr_floor;  // its final factor
   // Dual LoRA only (empty otherwise): after task t, the gate's mean alpha on each seen task's
@@ -64,6 +65,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["adapt_prefix"] = r.adapt_prefix;
   j["temperature"] = r.temperature;
   j["ema_decay"] = r.ema_decay;
+  j["ema_warmup"] = r.ema_warmup;
   j["lr_decay"] = r.lr_decay ? "cosine" : "none";
   j["lr_floor"] = r.lr_floor;
   nlohmann::json a = nlohmann::json::array();
@@ -115,6 +117,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.adapt_prefix = j.value("adapt_prefix", false);
   r.temperature = j.value("temperature", 1.0);  // older runs: the default
   r.ema_decay = j.value("ema_decay", 0.0);       // older runs: no average
+  r.ema_warmup = j.value("ema_warmup", false);
   r.lr_decay = j.value("lr_decay", std::string("none")) == "cosine";  // older runs: constant rate
   r.lr_floor = j.value("lr_floor", r.lr_floor);
   r.acc = AccuracyMatrix(tasks);
@@ -320,6 +323,7 @@ struct RunOptions {
   bool gate_context_norm = true;
   double temperature = 1.0;
   double ema_decay = 0;
+  bool ema_warmup = false;
   bool lr_decay = false;  // cosine decay of the rate over each task's steps, to lr_floor
   double lr_floor = LearnerConfig{}.lr_floor;
 };
@@ -346,6 +350,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   if (o.lr_gate > 0) lc.lr_gate = o.lr_gate;
   lc.gate_context_norm = o.gate_context_norm;
   lc.ema_decay = o.ema_decay;
+  lc.ema_warmup = o.ema_warmup;
   const MethodSpec spec = method_spec(method);
   const int steps_task = spec.joint ? P.steps_per_task * P.joint_steps_factor : P.steps_per_task;
   lc.lr_floor = o.lr_floor;
@@ -368,6 +373,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   r.adapt_prefix = mpc.adapt_prefix;
   r.temperature = o.temperature;
   r.ema_decay = lc.ema_decay;
+  r.ema_warmup = lc.ema_warmup;
   r.lr_decay = o.lr_decay;
   r.lr_floor = lc.lr_floor;
   r.acc = AccuracyMatrix(T);
@@ -392,7 +398,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
                "; pass the same or another --out");
     LVLA_CHECK(r.temperature == o.temperature, "--resume: ", run_file, " was evaluated with --temperature ", r.temperature,
                "; pass the same or another --out");
-    LVLA_CHECK(r.ema_decay == lc.ema_decay, "--resume: ", run_file, " was trained with --ema ", r.ema_decay,
+    LVLA_CHECK(r.ema_decay == lc.ema_decay && r.ema_warmup == lc.ema_warmup, "--resume: ", run_file,
+               " was trained with --ema ", r.ema_decay, r.ema_warmup ? " --ema-warmup" : "",
                "; pass the same or another --out");
     LVLA_CHECK(r.lr_decay == o.lr_decay && (!o.lr_decay || r.lr_floor == lc.lr_floor), "--resume: ", run_file,
                " was trained with --lr-decay ", r.lr_decay ? "cosine" : "none", " --lr-floor ", r.lr_floor,
@@ -531,7 +538,7 @@ int main(int argc, char** argv) {
   double lr_short = 0, lr_long = 0, lr_gate = 0;
   std::string gate_pool_arg = "all";
   int demos = 0, steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1;
-  bool resume = false, paraphrases = false, raw_gate_context = false, adapt_prefix = false;
+  bool resume = false, paraphrases = false, raw_gate_context = false, adapt_prefix = false, ema_warmup = false;
   double temperature = 1.0, ema_decay = 0, lr_floor = LearnerConfig{}.lr_floor;
   std::string lr_decay_arg = "none";
   int lora_rank = 0;
@@ -565,6 +572,8 @@ int main(int argc, char** argv) {
                  "default: off; 0.99 averages over about 100 steps); the average is what is evaluated, "
                  "distilled from and trained on from the next task")
       ->check(CLI::Range(0.0, 0.999999));
+  app.add_flag("--ema-warmup", ema_warmup, "warm the average's decay up over each task, min(D, (1 + n) / (10 + n)) "
+               "at step n, so the task's starting weights are forgotten within tens of steps");
   app.add_option("--lr-decay", lr_decay_arg, "learning-rate schedule within each task after the warm-up: none (the "
                  "default: constant) or cosine (to --lr-floor times the rate at the task's last step)")
       ->check(CLI::IsMember({"none", "cosine"}))->multi_option_policy(last);
@@ -597,6 +606,7 @@ int main(int argc, char** argv) {
         if (!m.empty()) methods.push_back((method_spec(m), m));  // validates the name
     }
     LVLA_CHECK(!methods.empty(), "--methods: no method given");
+    LVLA_CHECK(!ema_warmup || ema_decay > 0, "--ema-warmup warms up the weight average: pass --ema D (e.g. 0.99) too");
     LVLA_CHECK(order_arg == "canonical" || order_arg == "reverse" || order_arg == "shuffle",
                "--order must be canonical, reverse or shuffle, got '", order_arg, "'");
     LVLA_CHECK(std::filesystem::exists(backbone), "backbone checkpoint '", backbone,
@@ -643,7 +653,7 @@ int main(int argc, char** argv) {
     if (workers > 1) std::printf("lvla_lifelong: %zu runs on %d worker threads\n", work.size(), workers);
     RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long, lr_gate,
                   gate_pool_from_name(gate_pool_arg), !raw_gate_context, temperature, ema_decay,
-                  lr_decay_arg == "cosine", lr_floor};
+                  ema_warmup, lr_decay_arg == "cosine", lr_floor};
     std::vector<RunResult> results(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;
     std::string video_learner_method;

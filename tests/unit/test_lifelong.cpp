@@ -364,6 +364,50 @@ TEST_CASE("lifelong: the weight average (ema_decay) against a slow reference; en
   }
 }
 
+TEST_CASE("lifelong: the weight average's decay warm-up (ema_warmup) against a slow reference", "[lifelong]") {
+  Rng rng(22);
+  const std::vector<TaskData<float>> tasks = make_stream(rng, 6);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  LearnerConfig cfg = small_batches(3);
+  LearnerConfig wcfg = cfg;
+  wcfg.ema_decay = 0.9;
+  wcfg.ema_warmup = true;
+  PolicyLearner<float> a(method_spec("er"), stream_policy(), tok, wcfg);
+  PolicyLearner<float> b(method_spec("er"), stream_policy(), tok, cfg);
+  CHECK(a.ema_decay_at(1) == Approx(2.0 / 11));
+  CHECK(a.ema_decay_at(80) == Approx(81.0 / 90));
+  CHECK(a.ema_decay_at(81) == Approx(0.9));  // (1 + n) / (10 + n) passes 0.9 at n = 81
+  CHECK(a.ema_decay_at(5000) == Approx(0.9));
+  CHECK(b.ema_decay_at(1) == 0.0);  // off: the configured decay, here 0
+  a.begin_task(tasks[0]);
+  b.begin_task(tasks[0]);
+  const auto& groups = b.policy().params().groups();
+  std::vector<Eigen::VectorXd> ref, plain;
+  for (const auto& g : groups) ref.push_back(g.value.cast<double>());
+  plain = ref;
+  for (int n = 1; n <= 8; ++n) {
+    a.train_step();
+    b.train_step();
+    const double d = std::min(0.9, (1.0 + n) / (10.0 + n));
+    for (std::size_t g = 0; g < groups.size(); ++g) {
+      ref[g] = d * ref[g] + (1 - d) * groups[g].value.cast<double>();
+      plain[g] = 0.9 * plain[g] + 0.1 * groups[g].value.cast<double>();
+    }
+  }
+  a.end_task();  // puts the average in place
+  double err = 0, gap = 0;
+  for (std::size_t g = 0; g < groups.size(); ++g) {
+    const Eigen::VectorXd x = a.policy().params().groups()[g].value.cast<double>();
+    err = std::max(err, (x - ref[g]).cwiseAbs().maxCoeff());
+    gap = std::max(gap, (x - plain[g]).cwiseAbs().maxCoeff());
+  }
+  CHECK(err < 1e-6);
+  CHECK(gap > 100 * 1e-6);  // the warm-up changed the average (it is not the constant decay's)
+  LearnerConfig bad = cfg;
+  bad.ema_warmup = true;  // without an average
+  REQUIRE_THROWS_WITH(make_learner<float>("er", stream_policy(), tok, bad), Catch::Contains("ema_warmup"));
+}
+
 TEST_CASE("lifelong: the per-task learning-rate decay (lr_decay_steps) follows the cosine; the step scales with it", "[lifelong]") {
   Rng rng(23);
   const std::vector<TaskData<float>> tasks = make_stream(rng, 6);

@@ -129,6 +129,10 @@ struct LearnerConfig {
   /// average in place of the trained weights, so evaluation, the teacher, the replay cache, EWC's
   /// anchor and the next task all start from it (the optimizer's moments are kept). Typical 0.99.
   double ema_decay = 0;
+  /// Warm the average's decay up: the n-th update of a task (from 1) uses min(ema_decay,
+  /// (1 + n) / (10 + n)), so the weights at begin_task are forgotten within tens of steps instead
+  /// of weighing ema_decay^n (5 % after 300 steps at 0.99). Off by default.
+  bool ema_warmup = false;
   CachePrecision cache_precision = CachePrecision::F32;
   std::uint64_t seed = 0;
 
@@ -160,6 +164,8 @@ struct LearnerConfig {
     LVLA_CHECK(lr_floor >= 0 && lr_floor <= 1, "LearnerConfig: lr_floor must be in [0, 1], got ", lr_floor);
     LVLA_CHECK(ema_decay >= 0 && ema_decay < 1, "LearnerConfig: ema_decay must be in [0, 1) (0 turns the weight ",
                "average off; 0.99 averages over about 100 steps), got ", ema_decay);
+    LVLA_CHECK(!ema_warmup || ema_decay > 0, "LearnerConfig: ema_warmup warms up the weight average's decay, which is "
+               "off (ema_decay = 0); set ema_decay (e.g. 0.99) or leave ema_warmup false");
   }
 };
 
@@ -289,6 +295,14 @@ class PolicyLearner final : public Learner<S> {
     if (cfg_.lr_decay_steps > 0)
       return LrSchedule::cosine(cfg_.warmup_steps, cfg_.lr_decay_steps, cfg_.lr_floor).factor(step);
     return cfg_.warmup_steps > 0 ? std::min(1.0, static_cast<double>(step) / cfg_.warmup_steps) : 1.0;
+  }
+
+  /// \brief The decay of the weight average's `step`-th update in a task (from 1): ema_decay, or
+  /// with LearnerConfig::ema_warmup min(ema_decay, (1 + step) / (10 + step)).
+  double ema_decay_at(int step) const {
+    LVLA_CHECK(step >= 1, "Learner::ema_decay_at: steps count from 1, got ", step);
+    if (!cfg_.ema_warmup) return cfg_.ema_decay;
+    return std::min(cfg_.ema_decay, (1.0 + step) / (10.0 + step));
   }
 
   /// \brief Exchanges the trained weights with their moving average (LearnerConfig::ema_decay),
@@ -606,7 +620,7 @@ class PolicyLearner final : public Learner<S> {
     if (cfg_.ema_decay <= 0) return;
     const auto& groups = policy_->params().groups();
     LVLA_CHECK(average_.size() == groups.size(), "Learner: the parameter groups changed during a task");
-    const S d = static_cast<S>(cfg_.ema_decay);
+    const S d = static_cast<S>(ema_decay_at(step_in_task_));
     for (std::size_t g = 0; g < groups.size(); ++g)
       if (average_[g].size()) average_[g] = d * average_[g] + (S(1) - d) * groups[g].value;
   }
