@@ -32,8 +32,10 @@ grep -q gate_alpha '${_smoke}/run/runs/lifelong_vla_seed0/run.json' && \
 $<TARGET_FILE:lvla_probe> --backbone '${_smoke}/backbone.safetensors' --demos 1 --heldout 2 --steps 4 --batch 2 --episodes 1 --checkpoints 2 --replan 4,8 --ema 0.9 --out '${_smoke}/probe.json' && \
 grep -q sr_fresh_states '${_smoke}/probe.json' && grep -q open_loop_mismatched_image '${_smoke}/probe.json' && grep -q demo_chunk_replay_success '${_smoke}/probe.json' && \
 $<TARGET_FILE:lvla_pretrain> --wrist-camera --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out '${_smoke}/wrist.safetensors' && \
-$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --ema 0.9 --ema-warmup --lr-decay cosine --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' && \
-grep -q '\"lr_decay\": \"cosine\"' '${_smoke}/wrist_run/runs/er_seed0/run.json' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --steps 30 --methods er --ema 0.9 --ema-warmup --lr-decay cosine --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' && \
+grep -q '\"lr_decay_steps\": 30' '${_smoke}/wrist_run/runs/er_seed0/run.json' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --steps 30 --methods er --ema 0.9 --ema-warmup --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' --resume > '${_smoke}/decay.log' 2>&1; } && \
+grep -q 'was trained with --lr-decay cosine' '${_smoke}/decay.log' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' --resume > '${_smoke}/ema.log' 2>&1; } && \
 grep -q 'was trained with --ema 0.9 --ema-warmup' '${_smoke}/ema.log' && \
 grep -q '\"cameras\": 2' '${_smoke}/wrist.safetensors.json'")

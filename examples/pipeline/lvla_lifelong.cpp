@@ -42,6 +42,7 @@ struct RunResult {
   bool ema_warmup = false;    // LearnerConfig::ema_warmup
   bool lr_decay = false;      // cosine decay of the rate over each task's steps
   double lr_floor = LearnerConfig{}.lr_floor;  // its final factor
+  int lr_decay_steps = 0;     // its length T: the steps of each task (0: no decay)
   // Dual LoRA only (empty otherwise): after task t, the gate's mean alpha on each seen task's
   // cached contexts (row t has t + 1 entries), and the mean alpha of the current and of the
   // replay rows over task t's training steps.
@@ -68,6 +69,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["ema_warmup"] = r.ema_warmup;
   j["lr_decay"] = r.lr_decay ? "cosine" : "none";
   j["lr_floor"] = r.lr_floor;
+  j["lr_decay_steps"] = r.lr_decay_steps;
   nlohmann::json a = nlohmann::json::array();
   for (Index t = 0; t < r.acc.num_tasks(); ++t) {
     nlohmann::json row = nlohmann::json::array();
@@ -120,6 +122,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.ema_warmup = j.value("ema_warmup", false);
   r.lr_decay = j.value("lr_decay", std::string("none")) == "cosine";  // older runs: constant rate
   r.lr_floor = j.value("lr_floor", r.lr_floor);
+  r.lr_decay_steps = j.value("lr_decay_steps", 0);
   r.acc = AccuracyMatrix(tasks);
   const auto& a = j.at("accuracy");
   for (Index t = 0; t < tasks; ++t)
@@ -354,7 +357,10 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   const MethodSpec spec = method_spec(method);
   const int steps_task = spec.joint ? P.steps_per_task * P.joint_steps_factor : P.steps_per_task;
   lc.lr_floor = o.lr_floor;
-  if (o.lr_decay) lc.lr_decay_steps = std::max(steps_task, lc.warmup_steps);
+  LVLA_CHECK(!o.lr_decay || steps_task > lc.warmup_steps, "--lr-decay cosine: ", method, " trains ", steps_task,
+             " steps per task, no more than the ", lc.warmup_steps, " warm-up steps, so there is nothing to decay; "
+             "pass more --steps or leave --lr-decay out");
+  if (o.lr_decay) lc.lr_decay_steps = steps_task;
   PolicyConfig mpc = pc;  // atomic_vla opens one LoRA expert per task: one for every task of the stream
   if (spec.adapter == AdapterKind::Experts) mpc.adapter.max_experts = std::max(mpc.adapter.max_experts, T);
   mpc.gate_pool = o.gate_pool;
@@ -376,6 +382,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   r.ema_warmup = lc.ema_warmup;
   r.lr_decay = o.lr_decay;
   r.lr_floor = lc.lr_floor;
+  r.lr_decay_steps = lc.lr_decay_steps;
   r.acc = AccuracyMatrix(T);
   if (o.resume && std::filesystem::exists(run_file)) {
     std::ifstream f(run_file);
@@ -402,8 +409,10 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
                " was trained with --ema ", r.ema_decay, r.ema_warmup ? " --ema-warmup" : "",
                "; pass the same or another --out");
     LVLA_CHECK(r.lr_decay == o.lr_decay && (!o.lr_decay || r.lr_floor == lc.lr_floor), "--resume: ", run_file,
-               " was trained with --lr-decay ", r.lr_decay ? "cosine" : "none", " --lr-floor ", r.lr_floor,
+               " was trained with --lr-decay ", r.lr_decay ? detail::cat("cosine --lr-floor ", r.lr_floor) : std::string("none"),
                "; pass the same or another --out");
+    LVLA_CHECK(!o.lr_decay || r.lr_decay_steps == lc.lr_decay_steps, "--resume: ", run_file, " decayed the rate over ",
+               r.lr_decay_steps, " steps per task, this run would over ", lc.lr_decay_steps, "; pass the same --steps");
     // The state is saved after every task, the last included, so it also restores the evaluation
     // sampler: what a finished stream evaluates now equals what the uninterrupted run would have.
     // A finished stream loads it only when something is left to evaluate.
@@ -577,7 +586,7 @@ int main(int argc, char** argv) {
   app.add_option("--lr-decay", lr_decay_arg, "learning-rate schedule within each task after the warm-up: none (the "
                  "default: constant) or cosine (to --lr-floor times the rate at the task's last step)")
       ->check(CLI::IsMember({"none", "cosine"}))->multi_option_policy(last);
-  app.add_option("--lr-floor", lr_floor, "final factor of --lr-decay cosine (default 0.1)")->check(CLI::Range(0.0, 1.0));
+  CLI::Option* lr_floor_opt = app.add_option("--lr-floor", lr_floor, "final factor of --lr-decay cosine (default 0.1)")->check(CLI::Range(0.0, 1.0));
   app.add_flag("--adapt-prefix", adapt_prefix, "put the adapters on the prefix encoder too (slower: the prefix is "
                "then re-encoded at every step)");
   app.add_option("--demos", demos, "override: demonstrations per task")->check(CLI::NonNegativeNumber);
@@ -606,6 +615,8 @@ int main(int argc, char** argv) {
         if (!m.empty()) methods.push_back((method_spec(m), m));  // validates the name
     }
     LVLA_CHECK(!methods.empty(), "--methods: no method given");
+    LVLA_CHECK(lr_floor_opt->count() == 0 || lr_decay_arg == "cosine", "--lr-floor sets the end of the cosine decay: "
+               "pass --lr-decay cosine too");
     LVLA_CHECK(!ema_warmup || ema_decay > 0, "--ema-warmup warms up the weight average: pass --ema D (e.g. 0.99) too");
     LVLA_CHECK(order_arg == "canonical" || order_arg == "reverse" || order_arg == "shuffle",
                "--order must be canonical, reverse or shuffle, got '", order_arg, "'");

@@ -375,8 +375,9 @@ TEST_CASE("lifelong: the weight average's decay warm-up (ema_warmup) against a s
   PolicyLearner<float> a(method_spec("er"), stream_policy(), tok, wcfg);
   PolicyLearner<float> b(method_spec("er"), stream_policy(), tok, cfg);
   CHECK(a.ema_decay_at(1) == Approx(2.0 / 11));
-  CHECK(a.ema_decay_at(80) == Approx(81.0 / 90));
-  CHECK(a.ema_decay_at(81) == Approx(0.9));  // (1 + n) / (10 + n) passes 0.9 at n = 81
+  CHECK(a.ema_decay_at(79) == Approx(80.0 / 89));  // (1 + n) / (10 + n) reaches 0.9 at n = 80
+  CHECK(a.ema_decay_at(79) < 0.899);
+  CHECK(a.ema_decay_at(81) == Approx(0.9));
   CHECK(a.ema_decay_at(5000) == Approx(0.9));
   CHECK(b.ema_decay_at(1) == 0.0);  // off: the configured decay, here 0
   a.begin_task(tasks[0]);
@@ -459,9 +460,35 @@ TEST_CASE("lifelong: the per-task learning-rate decay (lr_decay_steps) follows t
     CHECK((db - da).cwiseAbs().maxCoeff() > 100 * tol);  // the check tells the factor from 1
   }
   CHECK(moved > 0);
+  // the next task starts the schedule again: two learners restored from b's state after task 0
+  // (same weights and optimizer moments), one decayed and one not, take task 1's first update
+  // in the same ratio f (it would be the floor 0.1 if the step count ran on across tasks)
+  b.end_task();
+  const std::string dir = (std::filesystem::temp_directory_path() / "lvla_lr_decay_state").string();
+  b.save_state(dir);
+  PolicyLearner<float> b1(method_spec("er"), stream_policy(), tok, c1), b0(method_spec("er"), stream_policy(), tok, c0);
+  b1.load_state(dir);
+  b0.load_state(dir);
+  std::filesystem::remove_all(dir);
+  std::vector<Eigen::VectorXd> mid;
+  for (const auto& g : b1.policy().params().groups()) mid.push_back(g.value.cast<double>());
+  b1.begin_task(tasks[1]);
+  b0.begin_task(tasks[1]);
+  b1.train_step();
+  b0.train_step();
+  moved = 0;
+  for (std::size_t g = 0; g < mid.size(); ++g) {
+    const Eigen::VectorXd d0 = b0.policy().params().groups()[g].value.cast<double>() - mid[g];
+    const Eigen::VectorXd d1 = b1.policy().params().groups()[g].value.cast<double>() - mid[g];
+    if (d0.size() == 0 || d0.cwiseAbs().maxCoeff() < 1e-5) continue;
+    ++moved;
+    const double tol = 1e-3 * d0.cwiseAbs().maxCoeff() + 4e-7 * (1 + mid[g].cwiseAbs().maxCoeff());
+    CHECK((d1 - f * d0).cwiseAbs().maxCoeff() < tol);
+  }
+  CHECK(moved > 0);
   // bad settings
-  for (auto bad : {std::pair<int, double>{-1, 0.1}, {10, 0.1}, {100, -0.5}, {100, 1.5}}) {
-    LearnerConfig c = cfg;  // warm-up 20: a decay over 10 steps ends before it
+  for (auto bad : {std::pair<int, double>{-1, 0.1}, {10, 0.1}, {20, 0.1}, {100, -0.5}, {100, 1.5}}) {
+    LearnerConfig c = cfg;  // warm-up 20: a decay over 10 or 20 steps has nothing left to decay
     c.lr_decay_steps = bad.first;
     c.lr_floor = bad.second;
     REQUIRE_THROWS_WITH(make_learner<float>("er", stream_policy(), tok, c),

@@ -119,7 +119,7 @@ struct LearnerConfig {
   double grad_clip = 1.0;
   int warmup_steps = 20;
   /// Per-task learning-rate decay (0: off, the rate stays constant after the warm-up). With
-  /// lr_decay_steps = T > 0 every task's rate follows LrSchedule::cosine(warmup_steps, T,
+  /// lr_decay_steps = T > warmup_steps every task's rate follows LrSchedule::cosine(warmup_steps, T,
   /// lr_floor) over its own steps: linear warm-up, cosine decay to lr_floor times the rate at
   /// step T, lr_floor after. Set T to the steps each task trains for.
   int lr_decay_steps = 0;
@@ -158,8 +158,8 @@ struct LearnerConfig {
     LVLA_CHECK(grad_clip > 0, "LearnerConfig: grad_clip must be > 0");
     LVLA_CHECK(warmup_steps >= 0 && ewc_batches > 0, "LearnerConfig: warmup_steps >= 0 and ewc_batches > 0");
     LVLA_CHECK(lr_decay_steps >= 0, "LearnerConfig: lr_decay_steps must be >= 0, got ", lr_decay_steps);
-    LVLA_CHECK(lr_decay_steps == 0 || lr_decay_steps >= warmup_steps, "LearnerConfig: lr_decay_steps (",
-               lr_decay_steps, ") must be 0 (no decay) or at least warmup_steps (", warmup_steps,
+    LVLA_CHECK(lr_decay_steps == 0 || lr_decay_steps > warmup_steps, "LearnerConfig: lr_decay_steps (",
+               lr_decay_steps, ") must be 0 (no decay) or more than warmup_steps (", warmup_steps,
                "); set it to the steps each task trains for");
     LVLA_CHECK(lr_floor >= 0 && lr_floor <= 1, "LearnerConfig: lr_floor must be in [0, 1], got ", lr_floor);
     LVLA_CHECK(ema_decay >= 0 && ema_decay < 1, "LearnerConfig: ema_decay must be in [0, 1) (0 turns the weight ",
@@ -292,6 +292,8 @@ class PolicyLearner final : public Learner<S> {
   /// the linear warm-up, then 1, or LearnerConfig::lr_decay_steps' cosine decay.
   double lr_factor(int step) const {
     LVLA_CHECK(step >= 1, "Learner::lr_factor: steps count from 1, got ", step);
+    // LrSchedule counts the updates already taken (from 0); the 1-based step here makes the
+    // warm-up's first factor 1 / W rather than 0 and puts the floor on the T-th update
     if (cfg_.lr_decay_steps > 0)
       return LrSchedule::cosine(cfg_.warmup_steps, cfg_.lr_decay_steps, cfg_.lr_floor).factor(step);
     return cfg_.warmup_steps > 0 ? std::min(1.0, static_cast<double>(step) / cfg_.warmup_steps) : 1.0;
