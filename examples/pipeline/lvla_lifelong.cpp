@@ -122,7 +122,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.ema_warmup = j.value("ema_warmup", false);
   r.lr_decay = j.value("lr_decay", std::string("none")) == "cosine";  // older runs: constant rate
   r.lr_floor = j.value("lr_floor", r.lr_floor);
-  r.lr_decay_steps = j.value("lr_decay_steps", 0);
+  r.lr_decay_steps = j.value("lr_decay_steps", 0);  // 0: not recorded (the first cosine runs)
   r.acc = AccuracyMatrix(tasks);
   const auto& a = j.at("accuracy");
   for (Index t = 0; t < tasks; ++t)
@@ -411,7 +411,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     LVLA_CHECK(r.lr_decay == o.lr_decay && (!o.lr_decay || r.lr_floor == lc.lr_floor), "--resume: ", run_file,
                " was trained with --lr-decay ", r.lr_decay ? detail::cat("cosine --lr-floor ", r.lr_floor) : std::string("none"),
                "; pass the same or another --out");
-    LVLA_CHECK(!o.lr_decay || r.lr_decay_steps == lc.lr_decay_steps, "--resume: ", run_file, " decayed the rate over ",
+    LVLA_CHECK(!o.lr_decay || r.lr_decay_steps == 0 || r.lr_decay_steps == lc.lr_decay_steps, "--resume: ", run_file, " decayed the rate over ",
                r.lr_decay_steps, " steps per task, this run would over ", lc.lr_decay_steps, "; pass the same --steps");
     // The state is saved after every task, the last included, so it also restores the evaluation
     // sampler: what a finished stream evaluates now equals what the uninterrupted run would have.
