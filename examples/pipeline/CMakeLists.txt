@@ -29,7 +29,7 @@ grep -q 'was run with --layout narrow' '${_smoke}/layout.log' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla --raw-gate-context --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/gate.log' 2>&1; } && \
 grep -q 'was run without --raw-gate-context' '${_smoke}/gate.log' && \
 grep -q gate_alpha '${_smoke}/run/runs/lifelong_vla_seed0/run.json' && \
-$<TARGET_FILE:lvla_probe> --backbone '${_smoke}/backbone.safetensors' --demos 1 --heldout 2 --steps 4 --batch 2 --episodes 1 --checkpoints 2 --replan 4,8 --ema 0.9 --out '${_smoke}/probe.json' && \
+$<TARGET_FILE:lvla_probe> --backbone '${_smoke}/backbone.safetensors' --demos 1 --heldout 2 --steps 4 --batch 2 --episodes 1 --checkpoints 2 --replan 4,8 --ema 0.9 --ema-warmup --out '${_smoke}/probe.json' && \
 grep -q sr_fresh_states '${_smoke}/probe.json' && grep -q open_loop_mismatched_image '${_smoke}/probe.json' && grep -q demo_chunk_replay_success '${_smoke}/probe.json' && \
 $<TARGET_FILE:lvla_pretrain> --wrist-camera --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out '${_smoke}/wrist.safetensors' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --steps 30 --methods er --ema 0.9 --ema-warmup --lr-decay cosine --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' && \

@@ -55,9 +55,15 @@ int main(int argc, char** argv) {
   std::uint64_t seed = 0;
   bool adapt_prefix = false, blank_images = false;
   double action_noise = 0, temperature = 1.0, ema_decay = 0;
+  bool ema_warmup = false;
+  std::string lr_decay_arg = "none";
   app.add_option("--ema", ema_decay, "evaluate an exponential moving average of the trained weights with this "
                  "decay per step (e.g. 0.99; 0: the weights themselves)")
       ->check(CLI::Range(0.0, 0.9999));
+  app.add_flag("--ema-warmup", ema_warmup, "warm the average's decay up, min(D, (1 + n) / (10 + n)) at step n "
+               "(LearnerConfig::ema_warmup)");
+  app.add_option("--lr-decay", lr_decay_arg, "none (constant rate after the warm-up) or cosine (to 0.1 of the rate "
+                 "at the last of --steps)")->check(CLI::IsMember({"none", "cosine"}));
   app.add_option("--temperature", temperature, "scale of the initial noise of the action sampler at evaluation "
                  "(1: the learned distribution, 0: from the prior's mean)")
       ->check(CLI::Range(0.0, 10.0));
@@ -119,6 +125,8 @@ int main(int argc, char** argv) {
       else lc.lr_lora = lr;
     }
     lc.ema_decay = ema_decay;
+    lc.ema_warmup = ema_warmup;
+    if (lr_decay_arg == "cosine") lc.lr_decay_steps = steps;
     pc.adapt_prefix = adapt_prefix;
     PolicyLearner<float> L(spec, pc, vocab, lc, backbone);
     L.begin_task(train);
@@ -207,6 +215,8 @@ int main(int argc, char** argv) {
     report["action_noise"] = action_noise;
     report["temperature"] = temperature;
     report["ema"] = ema_decay;
+    report["ema_warmup"] = ema_warmup;
+    report["lr_decay"] = lr_decay_arg;
     report["cameras"] = pc.cameras;
     report["lr"] = lr;
     report["backbone"] = backbone;
