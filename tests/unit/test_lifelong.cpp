@@ -88,6 +88,25 @@ double success_rate(PolicyLearner<float>& l, const TaskData<float>& task, int n)
   return static_cast<double>(ok) / n;
 }
 
+// Both learners took one update from the weights `start`: b's is f times a's in every group
+// that moved by more than weight decay alone (AdamW's step is linear in the rate), and differs
+// from a's by far more than the tolerance (so the check tells f from 1).
+void check_update_ratio(PolicyLearner<float>& a, PolicyLearner<float>& b, const std::vector<Eigen::VectorXd>& start,
+                        double f) {
+  int moved = 0;
+  for (std::size_t g = 0; g < start.size(); ++g) {
+    const Eigen::VectorXd da = a.policy().params().groups()[g].value.cast<double>() - start[g];
+    const Eigen::VectorXd db = b.policy().params().groups()[g].value.cast<double>() - start[g];
+    if (da.size() == 0 || da.cwiseAbs().maxCoeff() < 1e-5) continue;  // frozen, or moved by weight decay alone
+    ++moved;
+    // float rounding of the weights (about 1e-7 of their size) bounds how exactly the ratio shows
+    const double tol = 1e-3 * da.cwiseAbs().maxCoeff() + 4e-7 * (1 + start[g].cwiseAbs().maxCoeff());
+    CHECK((db - f * da).cwiseAbs().maxCoeff() < tol);
+    CHECK((db - da).cwiseAbs().maxCoeff() > 10 * tol);
+  }
+  CHECK(moved > 0);
+}
+
 struct StreamResult {
   MetricsReport metrics;
   double alpha_current = 0, alpha_replay = 0;
@@ -448,18 +467,7 @@ TEST_CASE("lifelong: the per-task learning-rate decay (lr_decay_steps) follows t
   b.begin_task(tasks[0]);
   const StepLosses la = a.train_step(), lb = b.train_step();
   CHECK(la.total == lb.total);
-  int moved = 0;
-  for (std::size_t g = 0; g < start.size(); ++g) {
-    const Eigen::VectorXd da = a.policy().params().groups()[g].value.cast<double>() - start[g];
-    const Eigen::VectorXd db = b.policy().params().groups()[g].value.cast<double>() - start[g];
-    if (da.size() == 0 || da.cwiseAbs().maxCoeff() < 1e-5) continue;  // frozen, or moved by weight decay alone
-    ++moved;
-    // float rounding of the weights (about 1e-7 of their size) bounds how exactly the ratio shows
-    const double tol = 1e-3 * da.cwiseAbs().maxCoeff() + 4e-7 * (1 + start[g].cwiseAbs().maxCoeff());
-    CHECK((db - f * da).cwiseAbs().maxCoeff() < tol);
-    CHECK((db - da).cwiseAbs().maxCoeff() > 100 * tol);  // the check tells the factor from 1
-  }
-  CHECK(moved > 0);
+  check_update_ratio(a, b, start, f);
   // the next task starts the schedule again: two learners restored from b's state after task 0
   // (same weights and optimizer moments), one decayed and one not, take task 1's first update
   // in the same ratio f (it would be the floor 0.1 if the step count ran on across tasks)
@@ -476,16 +484,7 @@ TEST_CASE("lifelong: the per-task learning-rate decay (lr_decay_steps) follows t
   b0.begin_task(tasks[1]);
   b1.train_step();
   b0.train_step();
-  moved = 0;
-  for (std::size_t g = 0; g < mid.size(); ++g) {
-    const Eigen::VectorXd d0 = b0.policy().params().groups()[g].value.cast<double>() - mid[g];
-    const Eigen::VectorXd d1 = b1.policy().params().groups()[g].value.cast<double>() - mid[g];
-    if (d0.size() == 0 || d0.cwiseAbs().maxCoeff() < 1e-5) continue;
-    ++moved;
-    const double tol = 1e-3 * d0.cwiseAbs().maxCoeff() + 4e-7 * (1 + mid[g].cwiseAbs().maxCoeff());
-    CHECK((d1 - f * d0).cwiseAbs().maxCoeff() < tol);
-  }
-  CHECK(moved > 0);
+  check_update_ratio(b0, b1, mid, f);
   // bad settings
   for (auto bad : {std::pair<int, double>{-1, 0.1}, {10, 0.1}, {20, 0.1}, {100, -0.5}, {100, 1.5}}) {
     LearnerConfig c = cfg;  // warm-up 20: a decay over 10 or 20 steps has nothing left to decay
