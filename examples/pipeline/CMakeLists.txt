@@ -10,7 +10,9 @@ endforeach()
 # End-to-end smoke test of the two programs (tiny sizes: a few seconds of training and one
 # evaluation episode per task), including an interrupted-and-resumed stream and a check that
 # --jobs 2 gives byte-identical final policies and results; a wrist-camera backbone and a stream
-# with the weight average, its warm-up and the cosine rate decay (--resume refuses another --ema).
+# with the weight average, its warm-up and the cosine rate decay (--resume refuses another --ema);
+# --final-eval of finished runs (deterministic, reproducing a temperature-0 stream's last row) and
+# its refusals.
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   add_test(NAME pipeline.smoke
@@ -32,12 +34,26 @@ grep -q gate_alpha '${_smoke}/run/runs/lifelong_vla_seed0/run.json' && \
 $<TARGET_FILE:lvla_probe> --backbone '${_smoke}/backbone.safetensors' --demos 1 --heldout 2 --steps 4 --batch 2 --episodes 1 --checkpoints 2 --replan 4,8 --ema 0.9 --ema-warmup --out '${_smoke}/probe.json' && \
 grep -q sr_fresh_states '${_smoke}/probe.json' && grep -q open_loop_mismatched_image '${_smoke}/probe.json' && grep -q demo_chunk_replay_success '${_smoke}/probe.json' && \
 $<TARGET_FILE:lvla_pretrain> --wrist-camera --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out '${_smoke}/wrist.safetensors' && \
-$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --steps 30 --methods er --ema 0.9 --ema-warmup --lr-decay cosine --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --steps 30 --methods er --ema 0.9 --ema-warmup --lr-decay cosine --temperature 0 --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --steps 30 --methods er --ema 0.9 --ema-warmup --lr-decay cosine --temperature 0 --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' --final-eval | grep -q 'reproduces its last evaluation' && \
 grep -q '\"lr_decay_steps\": 30' '${_smoke}/wrist_run/runs/er_seed0/run.json' && \
-{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --steps 30 --methods er --ema 0.9 --ema-warmup --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' --resume > '${_smoke}/decay.log' 2>&1; } && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --steps 30 --methods er --ema 0.9 --ema-warmup --temperature 0 --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' --resume > '${_smoke}/decay.log' 2>&1; } && \
 grep -q 'was trained with --lr-decay cosine' '${_smoke}/decay.log' && \
-{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' --resume > '${_smoke}/ema.log' 2>&1; } && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --temperature 0 --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' --resume > '${_smoke}/ema.log' 2>&1; } && \
 grep -q 'was trained with --ema 0.9 --ema-warmup' '${_smoke}/ema.log' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er,sft --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --final-eval --temperature 0.5 --replan 8 --eval-episodes 2 && \
+test -f '${_smoke}/run/final_eval_temperature0.5_replan8_episodes2.md' && \
+grep -v eval_seconds '${_smoke}/run/runs/er_seed0/final_eval/temperature0.5_replan8_episodes2.json' > '${_smoke}/final_eval_first.json' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --final-eval --temperature 0.5 --replan 8 --eval-episodes 2 && \
+grep -v eval_seconds '${_smoke}/run/runs/er_seed0/final_eval/temperature0.5_replan8_episodes2.json' > '${_smoke}/final_eval_second.json' && \
+cmp '${_smoke}/final_eval_first.json' '${_smoke}/final_eval_second.json' && \
+grep -q '\"replan\": 8' '${_smoke}/final_eval_first.json' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --temperature 0.5 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/temp.log' 2>&1; } && \
+grep -q 'or --final-eval to evaluate' '${_smoke}/temp.log' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/none' --final-eval > '${_smoke}/none.log' 2>&1; } && \
+grep -q 'results directory .*none. not found' '${_smoke}/none.log' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --replan 9 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --final-eval > '${_smoke}/replan.log' 2>&1; } && \
+grep -q 'chunks of 8 actions' '${_smoke}/replan.log' && \
 grep -q '\"cameras\": 2' '${_smoke}/wrist.safetensors.json'")
   set_tests_properties(pipeline.smoke PROPERTIES TIMEOUT 600)
 endif()

@@ -43,6 +43,8 @@ struct RunResult {
   bool lr_decay = false;      // cosine decay of the rate over each task's steps
   double lr_floor = LearnerConfig{}.lr_floor;  // its final factor
   int lr_decay_steps = 0;     // its length T: the steps of each task (0: no decay)
+  int replan = 4;             // actions executed from each predicted chunk at evaluation
+  int eval_episodes = 0;      // closed-loop episodes per task and evaluation (0: not recorded)
   // Dual LoRA only (empty otherwise): after task t, the gate's mean alpha on each seen task's
   // cached contexts (row t has t + 1 entries), and the mean alpha of the current and of the
   // replay rows over task t's training steps.
@@ -70,6 +72,8 @@ nlohmann::json run_json(const RunResult& r) {
   j["lr_decay"] = r.lr_decay ? "cosine" : "none";
   j["lr_floor"] = r.lr_floor;
   j["lr_decay_steps"] = r.lr_decay_steps;
+  j["replan"] = r.replan;
+  j["eval_episodes"] = r.eval_episodes;
   nlohmann::json a = nlohmann::json::array();
   for (Index t = 0; t < r.acc.num_tasks(); ++t) {
     nlohmann::json row = nlohmann::json::array();
@@ -123,6 +127,8 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.lr_decay = j.value("lr_decay", std::string("none")) == "cosine";  // older runs: constant rate
   r.lr_floor = j.value("lr_floor", r.lr_floor);
   r.lr_decay_steps = j.value("lr_decay_steps", 0);  // 0: not recorded (the first cosine runs)
+  r.replan = j.value("replan", 4);                  // older runs: every preset's 4
+  r.eval_episodes = j.value("eval_episodes", 0);
   r.acc = AccuracyMatrix(tasks);
   const auto& a = j.at("accuracy");
   for (Index t = 0; t < tasks; ++t)
@@ -289,6 +295,46 @@ void render_plots(const std::map<std::string, std::vector<RunResult>>& runs, Ind
   else std::printf("gnuplot failed; plot data in %s/*.dat\n", out.c_str());
 }
 
+// A finished run's final policy evaluated again with other sampler settings (--final-eval).
+struct FinalEval {
+  std::string method;
+  std::uint64_t seed = 0;
+  std::vector<double> success;        // per task of the order, at this call's settings
+  std::vector<double> stream_success; // the stream's own last row, for comparison
+  double seconds = 0;
+};
+
+// The final evaluations (--final-eval) as a markdown table: per method, the success per task
+// at this call's settings and the stream's own last row, each the mean (+- std) over seeds.
+std::string render_final_eval(const std::vector<FinalEval>& evals, const std::string& label) {
+  std::map<std::string, std::vector<const FinalEval*>> by_method;
+  for (const FinalEval& e : evals) by_method[e.method].push_back(&e);
+  const std::size_t T = evals.front().success.size();
+  std::ostringstream md;
+  md << "## Final evaluation: " << label << "\n\nSuccess rate (%) of each finished run's final policy, against the "
+     << "stream's own last evaluation on the same episodes.\n\n| Method | evaluation";
+  for (std::size_t i = 0; i < T; ++i) md << " | " << i + 1;
+  md << " | Avg. |\n|---|---";
+  for (std::size_t i = 0; i <= T; ++i) md << "|---";
+  md << "|\n";
+  for (const auto& kv : by_method) {
+    for (int stream = 0; stream < 2; ++stream) {
+      md << "| " << kv.first << " | " << (stream ? "the stream's" : "this one");
+      std::vector<double> avg;
+      for (std::size_t i = 0; i <= T; ++i) {
+        std::vector<double> v;
+        for (const FinalEval* e : kv.second) {
+          const std::vector<double>& row = stream ? e->stream_success : e->success;
+          v.push_back(i < T ? row[i] : std::accumulate(row.begin(), row.end(), 0.0) / static_cast<double>(T));
+        }
+        md << " | " << pct_ms(detail::mean_std(v));
+      }
+      md << " |\n";
+    }
+  }
+  return md.str();
+}
+
 // One seed's task order and its tasks' demonstrations, collected once on first use and shared
 // by every method (and worker thread) of that seed.
 class SeedData {
@@ -329,13 +375,24 @@ struct RunOptions {
   bool ema_warmup = false;
   bool lr_decay = false;  // cosine decay of the rate over each task's steps, to lr_floor
   double lr_floor = LearnerConfig{}.lr_floor;
+  // evaluate finished runs' final policies again (temperature, replan and episodes of this call)
+  // instead of training; written to <run>/final_eval/<final_eval_label>.json
+  bool final_eval = false;
 };
+
+// The name of a final evaluation's settings, e.g. "temperature1_replan8_episodes50".
+std::string final_eval_label(double temperature, int replan, int episodes) {
+  char b[96];
+  std::snprintf(b, sizeof b, "temperature%g_replan%d_episodes%d", temperature, replan, episodes);
+  return b;
+}
+
 
 // Runs (or resumes) one method's whole stream for one seed, writing its run.json after every
 // task; the final learner is handed back in `learner` (for the rollout video: `want_final` makes
 // a finished stream that is resumed load its final policy even when nothing is left to evaluate).
 RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& o, bool want_final,
-                     std::unique_ptr<PolicyLearner<float>>& learner) {
+                     std::unique_ptr<PolicyLearner<float>>& learner, FinalEval* final_eval = nullptr) {
   const Preset& P = o.preset;
   const PolicyConfig& pc = o.pc;
   const std::uint64_t seed = sd.seed;
@@ -383,7 +440,11 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   r.lr_decay = o.lr_decay;
   r.lr_floor = lc.lr_floor;
   r.lr_decay_steps = lc.lr_decay_steps;
+  r.replan = P.replan;
+  r.eval_episodes = P.eval_episodes;
   r.acc = AccuracyMatrix(T);
+  LVLA_CHECK(!o.final_eval || std::filesystem::exists(run_file), "--final-eval: ", run_file,
+             " not found: run the stream first (the same command without --final-eval), or pass its --out");
   if (o.resume && std::filesystem::exists(run_file)) {
     std::ifstream f(run_file);
     nlohmann::json j;
@@ -403,8 +464,13 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     LVLA_CHECK((r.lora_rank == 0 || r.lora_rank == mpc.adapter.lora.rank) && r.adapt_prefix == mpc.adapt_prefix,
                "--resume: ", run_file, " was run with --lora-rank ", r.lora_rank, r.adapt_prefix ? " --adapt-prefix" : "",
                "; pass the same or another --out");
-    LVLA_CHECK(r.temperature == o.temperature, "--resume: ", run_file, " was evaluated with --temperature ", r.temperature,
-               "; pass the same or another --out");
+    // (a final evaluation exists to try other sampler settings on the same policy)
+    LVLA_CHECK(o.final_eval || (r.temperature == o.temperature && r.replan == P.replan), "--resume: ", run_file,
+               " was evaluated with --temperature ", r.temperature, " --replan ", r.replan,
+               "; pass the same or another --out (or --final-eval to evaluate its final policy with other settings)");
+    LVLA_CHECK(o.final_eval || r.eval_episodes == 0 || r.eval_episodes == P.eval_episodes, "--resume: ", run_file,
+               " was evaluated on ", r.eval_episodes, " episodes per task, this run would use ", P.eval_episodes,
+               "; pass the same --eval-episodes or another --out");
     LVLA_CHECK(r.ema_decay == lc.ema_decay && r.ema_warmup == lc.ema_warmup, "--resume: ", run_file,
                " was trained with --ema ", r.ema_decay, r.ema_warmup ? " --ema-warmup" : "",
                "; pass the same or another --out");
@@ -417,7 +483,9 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     // sampler: what a finished stream evaluates now equals what the uninterrupted run would have.
     // A finished stream loads it only when something is left to evaluate.
     const bool finished = r.completed == T;
-    if (r.completed > 0 && (!finished || want_final || (o.paraphrases && r.paraphrase_success.empty()))) {
+    LVLA_CHECK(!o.final_eval || finished, "--final-eval: ", run_file, " has finished ", r.completed, " of ", T,
+               " tasks; finish the stream with --resume first");
+    if (r.completed > 0 && (!finished || want_final || o.final_eval || (o.paraphrases && r.paraphrase_success.empty()))) {
       learner->load_state(run_dir + "/state");
       if (finished && learner->tasks_done() != T) {  // older runs kept no state after the last task
         std::printf("%s note: no state after the last task; evaluating final_policy.safetensors with a fresh sampler\n",
@@ -425,8 +493,10 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
         learner->policy().load(run_dir + "/final_policy.safetensors");
       }
     }
-    for (int t = 0; t < r.completed; ++t) learner->restore_seen_task(sd.task(t));
-    std::printf("%s resuming after task %d/%lld\n", tag.c_str(), r.completed, static_cast<long long>(T));
+    if (!o.final_eval) {  // (the final evaluation needs no training data)
+      for (int t = 0; t < r.completed; ++t) learner->restore_seen_task(sd.task(t));
+      std::printf("%s resuming after task %d/%lld\n", tag.c_str(), r.completed, static_cast<long long>(T));
+    }
   }
   const int every = o.parallel ? std::max(50, steps_task / 4) : 50;
   PolicyLearner<float>& L = *learner;
@@ -434,6 +504,59 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
     return L.predict(img, text, st);
   };
+  if (o.final_eval) {
+    // The same episodes (seeds) as the stream's evaluations, so the two rows are paired. The
+    // sampler continues from the state saved after the last task: the same call gives the same
+    // numbers, and at temperature 0 (no sampler noise) the stream's own settings reproduce its
+    // last row exactly.
+    LVLA_CHECK(final_eval != nullptr, "run_stream: --final-eval needs somewhere to put its results");
+    FinalEval& fe = *final_eval;
+    fe.method = method;
+    fe.seed = seed;
+    const auto t0 = std::chrono::steady_clock::now();
+    for (Index i = 0; i < T; ++i) {
+      fe.success.push_back(evaluate_task(act, order[static_cast<std::size_t>(i)], P.eval_episodes,
+                                         500000 + 1000 * static_cast<std::uint64_t>(i), P.replan,
+                                         env_options(pc, P.layout)));
+      fe.stream_success.push_back(r.acc.at(T - 1, i));
+      std::printf("%s%s final evaluation: task %lld/%lld %-42s %s%%", o.parallel ? "" : "\r", tag.c_str(),
+                  static_cast<long long>(i + 1), static_cast<long long>(T), order[static_cast<std::size_t>(i)].c_str(),
+                  pct(fe.success.back()).c_str());
+      std::printf(o.parallel ? "\n" : "   ");
+      std::fflush(stdout);
+    }
+    fe.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (!o.parallel) std::printf("\n");
+    const std::string label = final_eval_label(o.temperature, P.replan, P.eval_episodes);
+    nlohmann::json j;
+    j["method"] = method;
+    j["seed"] = seed;
+    j["order"] = order;
+    j["temperature"] = o.temperature;
+    j["replan"] = P.replan;
+    j["episodes"] = P.eval_episodes;
+    j["success"] = fe.success;
+    j["sr"] = std::accumulate(fe.success.begin(), fe.success.end(), 0.0) / static_cast<double>(T);
+    j["stream"] = {{"temperature", r.temperature}, {"replan", r.replan}, {"final_success", fe.stream_success},
+                   {"sr", compute_metrics(r.acc).sr}};
+    j["eval_seconds"] = fe.seconds;
+    std::filesystem::create_directories(run_dir + "/final_eval");
+    const std::string file = run_dir + "/final_eval/" + label + ".json";
+    write_text_atomic(file, j.dump(2));
+    std::string line = tag + " final evaluation (" + label + "):";
+    for (double v : fe.success) line += " " + pct(v);
+    line += "  SR " + pct(j["sr"].get<double>()) + "%, the stream's " + pct(j["stream"]["sr"].get<double>()) + "% (" + file + ")\n";
+    std::fputs(line.c_str(), stdout);
+    if (o.temperature == 0 && r.temperature == 0 && P.replan == r.replan) {
+      // deterministic sampling at the stream's settings: a check of the checkpoint and the simulator
+      // (older runs did not record their episodes: only a match says anything there)
+      if (fe.success == fe.stream_success) std::printf("%s at the stream's own settings: reproduces its last evaluation\n", tag.c_str());
+      else if (P.eval_episodes == r.eval_episodes) std::printf("%s note: at the stream's own deterministic settings the success differs from its last evaluation "
+                       "(the simulator or the checkpoint changed)\n", tag.c_str());
+    }
+    std::fflush(stdout);
+    return r;
+  }
   for (Index t = r.completed; t < T; ++t) {
     const TaskData<float>& d = sd.task(t);
     const auto t0 = std::chrono::steady_clock::now();
@@ -546,7 +669,8 @@ int main(int argc, char** argv) {
   std::string layout_arg = "narrow";
   double lr_short = 0, lr_long = 0, lr_gate = 0;
   std::string gate_pool_arg = "all";
-  int demos = 0, steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1;
+  int demos = 0, steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1, replan = 0;
+  bool final_eval = false;
   bool resume = false, paraphrases = false, raw_gate_context = false, adapt_prefix = false, ema_warmup = false;
   double temperature = 1.0, ema_decay = 0, lr_floor = LearnerConfig{}.lr_floor;
   std::string lr_decay_arg = "none";
@@ -595,7 +719,12 @@ int main(int argc, char** argv) {
   app.add_option("--tasks", tasks_limit, "use only the first N tasks of the order (0: all 10)")->check(CLI::NonNegativeNumber);
   app.add_option("--jobs", jobs, "runs (method x seed) trained at once, one thread each; results do not depend on it")
       ->check(CLI::PositiveNumber)->multi_option_policy(last);
+  app.add_option("--replan", replan, "override: actions executed from each predicted chunk before the policy is "
+                 "queried again at evaluation (1 to the chunk length; the presets' 4)")->check(CLI::PositiveNumber);
   app.add_flag("--resume", resume, "continue interrupted runs from their last completed task");
+  app.add_flag("--final-eval", final_eval, "no training: evaluate the final policy of the finished runs in --out again "
+               "with this call's --temperature, --replan and --eval-episodes (the stream's episodes), writing "
+               "<run>/final_eval/<settings>.json and final_eval_<settings>.md; the other options must match the runs'");
   app.add_flag("--paraphrases", paraphrases, "also evaluate the final policy with paraphrased instructions");
   app.add_option("--video-task", video_task, "save a rollout video (PNG frames, mp4 with ffmpeg) of this task after the stream")->multi_option_policy(last);
   app.add_option("--video-method", video_method, "method whose final policy the video shows (default: the first)");
@@ -606,6 +735,7 @@ int main(int argc, char** argv) {
     if (demos) P.demos_per_task = demos;
     if (steps) P.steps_per_task = steps;
     if (eval_episodes) P.eval_episodes = eval_episodes;
+    if (replan) P.replan = replan;
     P.layout = sim::layout_spread_from_name(layout_arg);
     std::vector<std::string> methods;
     if (methods_arg == "all") methods = method_names();
@@ -617,6 +747,8 @@ int main(int argc, char** argv) {
     LVLA_CHECK(!methods.empty(), "--methods: no method given");
     LVLA_CHECK(lr_floor_opt->count() == 0 || lr_decay_arg == "cosine", "--lr-floor sets the end of the cosine decay: "
                "pass --lr-decay cosine too");
+    LVLA_CHECK(!final_eval || !paraphrases, "--final-eval evaluates the canonical instructions: leave --paraphrases out");
+    if (final_eval) resume = true;  // it reads the finished runs
     LVLA_CHECK(!ema_warmup || ema_decay > 0, "--ema-warmup warms up the weight average: pass --ema D (e.g. 0.99) too");
     LVLA_CHECK(order_arg == "canonical" || order_arg == "reverse" || order_arg == "shuffle",
                "--order must be canonical, reverse or shuffle, got '", order_arg, "'");
@@ -629,7 +761,11 @@ int main(int argc, char** argv) {
       pc.adapter.lora.rank = lora_rank;
     }
     if (adapt_prefix) pc.adapt_prefix = true;
+    LVLA_CHECK(P.replan <= pc.horizon, "--replan ", P.replan, ": the policy predicts chunks of ", pc.horizon,
+               " actions, so at most ", pc.horizon, " can be executed before it is queried again");
     const WordTokenizer& vocab = header.second;
+    LVLA_CHECK(!final_eval || std::filesystem::is_directory(out), "--final-eval: results directory '", out,
+               "' not found: run the stream first, or pass its --out");
     std::filesystem::create_directories(out);
     std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task, %s layouts), methods %s, %zu seed(s)\n",
                 P.name.c_str(), P.demos_per_task, P.steps_per_task, P.eval_episodes, sim::layout_spread_name(P.layout),
@@ -664,8 +800,9 @@ int main(int argc, char** argv) {
     if (workers > 1) std::printf("lvla_lifelong: %zu runs on %d worker threads\n", work.size(), workers);
     RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long, lr_gate,
                   gate_pool_from_name(gate_pool_arg), !raw_gate_context, temperature, ema_decay,
-                  ema_warmup, lr_decay_arg == "cosine", lr_floor};
+                  ema_warmup, lr_decay_arg == "cosine", lr_floor, final_eval};
     std::vector<RunResult> results(work.size());
+    std::vector<FinalEval> final_evals(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;
     std::string video_learner_method;
     std::vector<std::exception_ptr> errors(work.size());
@@ -674,7 +811,7 @@ int main(int argc, char** argv) {
       for (std::size_t k; (k = next++) < work.size();) {
         try {
           std::unique_ptr<PolicyLearner<float>> l;
-          results[k] = run_stream(work[k].method, *work[k].sd, ro, work[k].keep_learner, l);
+          results[k] = run_stream(work[k].method, *work[k].sd, ro, work[k].keep_learner, l, &final_evals[k]);
           if (work[k].keep_learner) {
             video_learner = std::move(l);
             video_learner_method = work[k].method;
@@ -701,6 +838,12 @@ int main(int argc, char** argv) {
       if (e) std::rethrow_exception(e);
     std::map<std::string, std::vector<RunResult>> finished;
     for (RunResult& r : results) finished[r.method].push_back(std::move(r));
+    std::string tables;
+    if (final_eval) {
+      const std::string label = final_eval_label(temperature, P.replan, P.eval_episodes);
+      tables = render_final_eval(final_evals, label);
+      write_text_atomic(out + "/final_eval_" + label + ".md", tables);
+    } else {
 
     // results of every method and seed
     nlohmann::json all_runs = nlohmann::json::array();
@@ -726,9 +869,10 @@ int main(int argc, char** argv) {
     write_text_atomic(out + "/summary.json", summary.dump(2));
     write_text_atomic(out + "/results.csv", csv);
     const Index T = static_cast<Index>(finished.begin()->second.front().order.size());
-    const std::string tables = render_tables(finished, T);
+    tables = render_tables(finished, T);
     write_text_atomic(out + "/tables.md", tables);
     render_plots(finished, T, out);
+    }
 
     if (!video_task.empty()) {
       LVLA_CHECK(video_learner != nullptr, "--video-method '", video_method, "' was not run");
@@ -750,9 +894,13 @@ int main(int argc, char** argv) {
                   sr > 0 ? "succeeded" : "failed");
     }
     std::printf("\n%s\n", tables.c_str());
-    std::printf("lvla_lifelong: done in %s. Results in %s/ (tables.md, results.csv, summary.json, runs.json, process.png)\n",
-                format_duration(std::chrono::duration<double>(std::chrono::steady_clock::now() - t_all).count()).c_str(),
-                out.c_str());
+    const std::string took = format_duration(std::chrono::duration<double>(std::chrono::steady_clock::now() - t_all).count());
+    if (final_eval)
+      std::printf("lvla_lifelong: final evaluation done in %s. Results in %s/final_eval_%s.md and <run>/final_eval/\n",
+                  took.c_str(), out.c_str(), final_eval_label(temperature, P.replan, P.eval_episodes).c_str());
+    else
+      std::printf("lvla_lifelong: done in %s. Results in %s/ (tables.md, results.csv, summary.json, runs.json, process.png)\n",
+                  took.c_str(), out.c_str());
     return 0;
   } catch (const Error& e) {
     std::cerr << "\nlvla_lifelong: " << e.what() << "\n";
