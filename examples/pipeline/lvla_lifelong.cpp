@@ -320,7 +320,6 @@ std::string render_final_eval(const std::vector<FinalEval>& evals, const std::st
   for (const auto& kv : by_method) {
     for (int stream = 0; stream < 2; ++stream) {
       md << "| " << kv.first << " | " << (stream ? "the stream's" : "this one");
-      std::vector<double> avg;
       for (std::size_t i = 0; i <= T; ++i) {
         std::vector<double> v;
         for (const FinalEval* e : kv.second) {
@@ -386,7 +385,6 @@ std::string final_eval_label(double temperature, int replan, int episodes) {
   std::snprintf(b, sizeof b, "temperature%g_replan%d_episodes%d", temperature, replan, episodes);
   return b;
 }
-
 
 // Runs (or resumes) one method's whole stream for one seed, writing its run.json after every
 // task; the final learner is handed back in `learner` (for the rollout video: `want_final` makes
