@@ -876,6 +876,11 @@ int main(int argc, char** argv) {
       LVLA_CHECK(video_learner != nullptr, "--video-method '", video_method, "' was not run");
       const std::string vdir = out + "/videos/" + video_learner_method + "_" + video_task;
       std::filesystem::create_directories(vdir);
+      // a shorter episode than the last video's must not leave that one's later frames behind
+      for (const auto& entry : std::filesystem::directory_iterator(vdir)) {
+        const std::string name = entry.path().filename().string();
+        if (name.rfind("frame_", 0) == 0 && entry.path().extension() == ".png") std::filesystem::remove(entry.path());
+      }
       ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
         return video_learner->predict(img, text, st);
       };
