@@ -502,6 +502,11 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
     return L.predict(img, text, st);
   };
+  // success on task i of the order: the same seeded episodes at every evaluation of the stream
+  auto evaluate_seen = [&](Index i) {
+    return evaluate_task(act, order[static_cast<std::size_t>(i)], P.eval_episodes,
+                         500000 + 1000 * static_cast<std::uint64_t>(i), P.replan, env_options(pc, P.layout));
+  };
   if (o.final_eval) {
     // The same episodes (seeds) as the stream's evaluations, so the two rows are paired. The
     // sampler continues from the state saved after the last task: the same call gives the same
@@ -513,9 +518,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     fe.seed = seed;
     const auto t0 = std::chrono::steady_clock::now();
     for (Index i = 0; i < T; ++i) {
-      fe.success.push_back(evaluate_task(act, order[static_cast<std::size_t>(i)], P.eval_episodes,
-                                         500000 + 1000 * static_cast<std::uint64_t>(i), P.replan,
-                                         env_options(pc, P.layout)));
+      fe.success.push_back(evaluate_seen(i));
       fe.stream_success.push_back(r.acc.at(T - 1, i));
       std::printf("%s%s final evaluation: task %lld/%lld %-42s %s%%", o.parallel ? "" : "\r", tag.c_str(),
                   static_cast<long long>(i + 1), static_cast<long long>(T), order[static_cast<std::size_t>(i)].c_str(),
@@ -612,10 +615,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     const auto t1 = std::chrono::steady_clock::now();
     if (!o.parallel) std::printf("\n");
     for (Index i = 0; i <= t; ++i) {
-      const double sr = evaluate_task(act, order[static_cast<std::size_t>(i)], P.eval_episodes,
-                                      500000 + 1000 * static_cast<std::uint64_t>(i), P.replan,
-                                      env_options(pc, P.layout));
-      r.acc.set(t, i, sr);
+      r.acc.set(t, i, evaluate_seen(i));
     }
     const double eval_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
     std::string line = tag + " after task " + std::to_string(t + 1) + ": success";
