@@ -2,7 +2,7 @@
 # lifelong stream experiment. Needs both lvla::lvla and lvla::sim.
 find_package(CLI11 REQUIRED)
 find_package(Threads REQUIRED)  # lvla_lifelong --jobs runs methods on worker threads
-foreach(name lvla_pretrain lvla_lifelong lvla_probe)
+foreach(name lvla_pretrain lvla_lifelong lvla_probe lvla_rollouts)
   add_executable(${name} ${name}.cpp)
   target_link_libraries(${name} PRIVATE lvla::lvla lvla::sim CLI11::CLI11 Threads::Threads lvla_dev_flags)
 endforeach()
@@ -12,7 +12,8 @@ endforeach()
 # --jobs 2 gives byte-identical final policies and results; a wrist-camera backbone and a stream
 # with the weight average, its warm-up and the cosine rate decay (--resume refuses another --ema);
 # --final-eval of finished runs (deterministic, reproducing a temperature-0 stream's last row) and
-# its refusals.
+# its refusals; lvla_rollouts with temporal ensembling and its traces, and a backbone with
+# another patch size.
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   add_test(NAME pipeline.smoke
@@ -54,6 +55,14 @@ grep -q 'or --final-eval to evaluate' '${_smoke}/temp.log' && \
 grep -q 'results directory .*none. not found' '${_smoke}/none.log' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --replan 9 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --final-eval > '${_smoke}/replan.log' 2>&1; } && \
 grep -q 'chunks of 8 actions' '${_smoke}/replan.log' && \
+$<TARGET_FILE:lvla_rollouts> --policy '${_smoke}/run/runs/er_seed0/final_policy.safetensors' --tasks open_drawer,press_button --episodes 1 --ensemble 0.1 --verbose --out '${_smoke}/rollouts.json' && \
+grep -q grasped_not_lifted '${_smoke}/rollouts.json' && grep -q '\"ensemble\": 0.1' '${_smoke}/rollouts.json' && \
+$<TARGET_FILE:lvla_rollouts> --policy '${_smoke}/wrist.safetensors' --tasks pick_up_red_cube --first-seed 3 --episodes 1 --replan 8 --out '${_smoke}/rollouts_wrist.json' && \
+grep -q '\"seed\": 3' '${_smoke}/rollouts_wrist.json' && \
+{ ! $<TARGET_FILE:lvla_rollouts> --policy '${_smoke}/backbone.safetensors' --tasks pick_up_red_cube --out '${_smoke}/r.json' > '${_smoke}/rollouts_seed.log' 2>&1; } && \
+grep -q 'pass --first-seed' '${_smoke}/rollouts_seed.log' && \
+$<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out '${_smoke}/patch16.safetensors' && \
+grep -q '\"patch\": 16' '${_smoke}/patch16.safetensors.json' && \
 grep -q '\"cameras\": 2' '${_smoke}/wrist.safetensors.json'")
   set_tests_properties(pipeline.smoke PROPERTIES TIMEOUT 600)
 endif()

@@ -20,7 +20,7 @@ int main(int argc, char** argv) {
   std::uint64_t seed = 1;
   std::string layout_arg = "narrow";
   bool canonical_only = false, wrist_camera = false;
-  int image_size = 0;
+  int image_size = 0, patch = 0;
   CLI::App app{"Pretrain the policy backbone on the 10 pretraining tasks of the bundled xArm simulator"};
   app.add_option("--out", out, "checkpoint to write (atomically)");
   app.add_option("--report", report, "JSON report of the success rates (default: <out>.json)");
@@ -36,7 +36,10 @@ int main(int argc, char** argv) {
                "instruction drawn from the task's canonical one and its paraphrases)");
   app.add_flag("--wrist-camera", wrist_camera, "give the policy the wrist (eye-in-hand) camera besides the agentview "
                "(twice the image tokens; the lifelong stream then uses it too)");
-  app.add_option("--image-size", image_size, "camera image side in pixels, a multiple of the patch side 8 (default 64)")
+  app.add_option("--image-size", image_size, "camera image side in pixels, a multiple of the patch side (default 64)")
+      ->check(CLI::PositiveNumber);
+  app.add_option("--patch", patch, "side of the image patches in pixels, one prefix token each (default 8; e.g. "
+                 "--image-size 128 --patch 16 keeps the 64 tokens of 64 / 8 with four times the pixels)")
       ->check(CLI::PositiveNumber);
   app.add_option("--seed", seed, "seed of initialisation, data and training");
   CLI11_PARSE(app, argc, argv);
@@ -46,6 +49,7 @@ int main(int argc, char** argv) {
     PolicyConfig pc = default_policy_config();
     if (wrist_camera) pc.cameras = 2;
     if (image_size > 0) pc.image_size = image_size;
+    if (patch > 0) pc.patch = patch;
     pc.validate();
     const WordTokenizer vocab = task_vocabulary();
     VlaPolicy<float> policy(pc, vocab, seed);
@@ -144,6 +148,7 @@ int main(int argc, char** argv) {
     rep["final_loss"] = avg;
     rep["cameras"] = pc.cameras;
     rep["image_size"] = pc.image_size;
+    rep["patch"] = pc.patch;
     if (eval_episodes > 0) {
       Rng eval_rng(seed + 7);
       PolicyWorkspace<float> ews;

@@ -181,22 +181,32 @@ using FrameHook = std::function<void(const sim::Env&, int step)>;
 
 /// Closed-loop outcome (success or not) of one episode per seed in `seeds`; the policy is
 /// queried every `replan` steps and its chunk executed open-loop in between. `env_opt` sets the
-/// cameras, the layout spread and the instruction variant.
+/// cameras, the layout spread and the instruction variant. A finite `ensemble` m instead queries
+/// the policy at every step and executes the temporal ensemble of the chunks that cover it
+/// (lvla::TemporalEnsemble with decay m; `replan` is then unused); NaN (the default) is off.
 inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std::string& task,
                                            const std::vector<std::uint64_t>& seeds, int replan,
-                                           const sim::EnvOptions& env_opt, const FrameHook& hook = {}) {
+                                           const sim::EnvOptions& env_opt, const FrameHook& hook = {},
+                                           double ensemble = std::nan("")) {
   LVLA_CHECK(replan > 0, "evaluate_episodes: replan must be > 0, got ", replan);
+  const bool ensembled = !std::isnan(ensemble);
+  TemporalEnsemble<float> te(ensembled ? ensemble : 0.0);
   sim::Env env(task, env_opt);
   std::vector<bool> out;
   out.reserve(seeds.size());
   for (std::uint64_t seed : seeds) {
     sim::Observation obs = env.reset(seed);
+    te.reset();
     bool done = false, success = false;
     int step = 0;
     while (!done) {
       const Vec<float> state = obs.state_vector();
-      const Mat<float> chunk = obs.wrist_rgb.empty() ? policy(obs.agentview_rgb.data(), env.instruction(), state)
-                                                     : policy(observation_images(obs).data(), env.instruction(), state);
+      Mat<float> chunk = obs.wrist_rgb.empty() ? policy(obs.agentview_rgb.data(), env.instruction(), state)
+                                               : policy(observation_images(obs).data(), env.instruction(), state);
+      if (ensembled) {
+        te.add(chunk);
+        chunk = te.next();  // one action, then query again
+      }
       for (Index k = 0; k < std::min<Index>(replan, chunk.rows()) && !done; ++k) {
         Eigen::Matrix<double, 7, 1> a = chunk.row(k).transpose().cast<double>();
         for (int i = 0; i < 7; ++i) a[i] = std::clamp(a[i], -1.0, 1.0);
@@ -216,11 +226,12 @@ inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std:
 /// Closed-loop success rate over `episodes` seeded episodes (seeds from `seed` upwards); see
 /// evaluate_episodes.
 inline double evaluate_task(const ChunkPolicy& policy, const std::string& task, int episodes, std::uint64_t seed,
-                            int replan, const sim::EnvOptions& env_opt, const FrameHook& hook = {}) {
+                            int replan, const sim::EnvOptions& env_opt, const FrameHook& hook = {},
+                            double ensemble = std::nan("")) {
   LVLA_CHECK(episodes > 0, "evaluate_task: episodes must be > 0, got ", episodes);
   std::vector<std::uint64_t> seeds;
   for (int e = 0; e < episodes; ++e) seeds.push_back(seed + static_cast<std::uint64_t>(e));
-  const std::vector<bool> ok = evaluate_episodes(policy, task, seeds, replan, env_opt, hook);
+  const std::vector<bool> ok = evaluate_episodes(policy, task, seeds, replan, env_opt, hook, ensemble);
   return static_cast<double>(std::count(ok.begin(), ok.end(), true)) / episodes;
 }
 

@@ -576,3 +576,61 @@ TEST_CASE("policy: the scheduler is swapped by config (DDIM and DDPM heads)", "[
     CHECK(PolicyConfig::from_json(c.to_json()).to_json() == c.to_json());
   }
 }
+
+TEST_CASE("policy: temporal ensembling averages the chunks that cover a step", "[policy][ensemble]") {
+  // three chunks of H = 3, A = 2 predicted at steps 0, 1, 2; chunk c's row k is c * 10 + k
+  auto chunk = [](int c) {
+    Mat<double> m(3, 2);
+    for (int k = 0; k < 3; ++k) m.row(k) << c * 10 + k, -(c * 10 + k);
+    return m;
+  };
+  const double m = 0.3;
+  TemporalEnsemble<double> te(m);
+  te.add(chunk(0));
+  Mat<double> a = te.next();  // step 0: chunk 0 alone, row 0
+  CHECK(a(0, 0) == Approx(0.0));
+  te.add(chunk(1));
+  a = te.next();  // step 1: chunk 0 row 1 (age 1), chunk 1 row 0 (age 0)
+  double w0 = std::exp(-m * 1), w1 = 1.0;
+  CHECK(a(0, 0) == Approx((w0 * 1 + w1 * 10) / (w0 + w1)));
+  CHECK(a(0, 1) == Approx(-(w0 * 1 + w1 * 10) / (w0 + w1)));
+  te.add(chunk(2));
+  a = te.next();  // step 2: rows 2, 1, 0 of chunks 0, 1, 2
+  const double e2 = std::exp(-2 * m), e1 = std::exp(-m);
+  CHECK(a(0, 0) == Approx((e2 * 2 + e1 * 11 + 20) / (e2 + e1 + 1)));
+  REQUIRE(te.size() == 3);
+  a = te.next();  // step 3: chunk 0 expired; rows 2 and 1 of chunks 1 and 2 (ages 2, 1)
+  CHECK(te.size() == 2);
+  CHECK(a(0, 0) == Approx((e2 * 12 + e1 * 21) / (e2 + e1)));
+  a = te.next();  // step 4: chunk 2 row 2 alone
+  CHECK(a(0, 0) == Approx(22.0));
+  CHECK_THROWS_AS(te.next(), Error);  // nothing covers step 5
+
+  // m = 0 is the plain mean; a large m executes the newest chunk; a negative m favours the oldest
+  for (double mm : {0.0, 40.0, -40.0}) {
+    TemporalEnsemble<double> t2(mm);
+    t2.add(chunk(0));
+    t2.next();
+    t2.add(chunk(1));
+    const double v = t2.next()(0, 0);
+    if (mm == 0.0) CHECK(v == Approx((1 + 10) / 2.0));
+    if (mm > 0) CHECK(v == Approx(10.0).margin(1e-9));
+    if (mm < 0) CHECK(v == Approx(1.0).margin(1e-9));
+  }
+  // reset forgets the episode
+  te.reset();
+  CHECK(te.size() == 0);
+  CHECK_THROWS_AS(te.next(), Error);
+}
+
+TEST_CASE("policy: temporal ensembling rejects bad input", "[policy][ensemble][bad-input]") {
+  CHECK_THROWS_AS(TemporalEnsemble<float>(std::nan("")), Error);
+  CHECK_THROWS_AS(TemporalEnsemble<float>(51.0), Error);
+  TemporalEnsemble<float> te(0.1);
+  CHECK_THROWS_AS(te.add(Mat<float>()), Error);
+  te.add(Mat<float>::Zero(4, 7));
+  CHECK_THROWS_AS(te.add(Mat<float>::Zero(4, 7)), Error);  // a second chunk at the same step
+  te.next();
+  CHECK_THROWS_AS(te.add(Mat<float>::Zero(3, 7)), Error);  // another shape
+  CHECK_NOTHROW(te.add(Mat<float>::Zero(4, 7)));
+}
