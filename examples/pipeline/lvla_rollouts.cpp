@@ -1,8 +1,9 @@
 // Closed-loop rollouts of a saved policy (a run's final_policy.safetensors, or a backbone) with
 // chosen execution settings, and a trace of how each episode ended: which cubes were grasped and
-// lifted, where every object came to rest, the drawer, the lamp, the door and the gripper. What a
-// success rate alone does not say: whether a failed pick-and-place missed the grasp, dropped the
-// cube, or stalled before the last step.
+// lifted, where the fingers first closed against the nearest cube, where every object came to
+// rest, the drawer, the lamp and the door. What a success rate alone does not say: whether a
+// failed pick-and-place missed the grasp (sideways, or closing too high), dropped the cube, or
+// stalled before the last step.
 //
 // The episodes are the lifelong stream's own by default (task i of the canonical order: seeds
 // 500000 + 1000 i + e), so with the same settings the success rates are those of a stream's final
@@ -32,7 +33,16 @@ struct Trace {
   int first_grasp[kCubes] = {-1, -1, -1};
   double drawer_max = 0;                  // widest drawer opening (m)
   int lamp_step = -1;                     // step at which the lamp came on (-1: never)
+  // the first time the fingers close in (opening below kClosing): where the TCP was against the
+  // nearest cube, to tell a grasp that missed sideways from one closed too high or too early
+  int close_step = -1;
+  Eigen::Vector3d close_tcp = Eigen::Vector3d::Zero(), close_offset = Eigen::Vector3d::Zero();
+  int close_cube = -1;
 };
+
+// Finger opening (sum of both, m) below which the gripper counts as closing: fully open is
+// 0.084, closed on a cube 0.040.
+constexpr double kClosing = 0.06;
 
 std::vector<std::string> split_list(const std::string& s) {
   std::vector<std::string> v;
@@ -134,6 +144,15 @@ int main(int argc, char** argv) {
           }
         }
         cur.drawer_max = std::max(cur.drawer_max, s.drawer_pos(d));
+        if (cur.close_step < 0 && s.finger_qpos(d).sum() < kClosing) {
+          cur.close_step = step + 1;
+          cur.close_tcp = s.tcp_pos(d);
+          double best = 1e9;
+          for (int o = 0; o < kCubes; ++o) {
+            const Eigen::Vector3d off = cur.close_tcp - s.object_pos(d, static_cast<sim::Object>(o));
+            if (off.norm() < best) best = off.norm(), cur.close_cube = o, cur.close_offset = off;
+          }
+        }
         if (cur.lamp_step < 0 && env.task_state().lamp_on) cur.lamp_step = step + 1;
         cur.steps = step + 1;
       };
@@ -179,6 +198,12 @@ int main(int argc, char** argv) {
           je["cubes"][name] = {{"max_z", cur.max_z[o]}, {"grasp_steps", cur.grasp_steps[o]}, {"first_grasp_step", cur.first_grasp[o]}};
         }
         je["drawer_max"] = cur.drawer_max;
+        if (cur.close_step >= 0)
+          je["first_close"] = {{"step", cur.close_step}, {"tcp", vec3_json(cur.close_tcp)},
+                               {"nearest_cube", sim::object_name(static_cast<sim::Object>(cur.close_cube))},
+                               {"tcp_minus_cube", vec3_json(cur.close_offset)}};
+        else
+          je["first_close"] = nullptr;
         je["lamp_on_step"] = cur.lamp_step;
         je["end"] = end;
         jt["episodes"].push_back(je);
