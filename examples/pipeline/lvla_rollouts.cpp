@@ -130,7 +130,6 @@ int main(int argc, char** argv) {
       const std::string& task = tasks[ti];
       const auto pos = std::find(life.begin(), life.end(), task);
       const std::uint64_t base = stream_seeds ? 500000 + 1000 * static_cast<std::uint64_t>(pos - life.begin()) : first_seed;
-      std::vector<Trace> traces;
       Trace cur;
       FrameHook hook = [&](const sim::Env& env, int step) {
         const sim::Scene& s = env.scene();
@@ -238,6 +237,9 @@ int main(int argc, char** argv) {
     return 0;
   } catch (const Error& e) {
     std::cerr << "\nlvla_rollouts: " << e.what() << "\n";
+    return 2;
+  } catch (const nlohmann::json::exception& e) {
+    std::cerr << "\nlvla_rollouts: bad checkpoint metadata: " << e.what() << "\n";
     return 2;
   }
 }
