@@ -38,6 +38,9 @@ struct Trace {
   int close_step = -1;
   Eigen::Vector3d close_tcp = Eigen::Vector3d::Zero(), close_offset = Eigen::Vector3d::Zero();
   int close_cube = -1;
+  // the state after the last step
+  Eigen::Vector3d end_pos[sim::kNumObjects], end_tcp = Eigen::Vector3d::Zero();
+  double end_drawer = 0, end_door = 0;
 };
 
 // Finger opening (sum of both, m) below which the gripper counts as closing: fully open is
@@ -130,8 +133,12 @@ int main(int argc, char** argv) {
       const std::string& task = tasks[ti];
       const auto pos = std::find(life.begin(), life.end(), task);
       const std::uint64_t base = stream_seeds ? 500000 + 1000 * static_cast<std::uint64_t>(pos - life.begin()) : first_seed;
-      Trace cur;
+      // one Env for the task's episodes (as the stream evaluates them); the hook opens a new
+      // trace at the first step of each episode and keeps the latest state as its end state
+      std::vector<Trace> traces;
       FrameHook hook = [&](const sim::Env& env, int step) {
+        if (step == 0) traces.emplace_back();
+        Trace& cur = traces.back();
         const sim::Scene& s = env.scene();
         const mjData* d = env.data();
         for (int o = 0; o < kCubes; ++o) {
@@ -154,29 +161,24 @@ int main(int argc, char** argv) {
         }
         if (cur.lamp_step < 0 && env.task_state().lamp_on) cur.lamp_step = step + 1;
         cur.steps = step + 1;
+        for (int o = 0; o < sim::kNumObjects; ++o) cur.end_pos[o] = s.object_pos(d, static_cast<sim::Object>(o));
+        cur.end_tcp = s.tcp_pos(d);
+        cur.end_drawer = s.drawer_pos(d);
+        cur.end_door = s.door_angle(d);
       };
+      std::vector<std::uint64_t> seeds;
+      for (int e = 0; e < episodes; ++e) seeds.push_back(base + static_cast<std::uint64_t>(e));
+      const auto t0 = std::chrono::steady_clock::now();
+      const std::vector<bool> success = evaluate_episodes(act, task, seeds, replan, eopt, hook, ensemble);
+      LVLA_CHECK(traces.size() == seeds.size(), "lvla_rollouts: ", traces.size(), " traces for ", seeds.size(), " episodes");
       nlohmann::json jt;
       jt["task"] = task;
       jt["episodes"] = nlohmann::json::array();
       int ok = 0, never_grasped = 0, never_lifted = 0, lifted = 0;
-      const auto t0 = std::chrono::steady_clock::now();
-      for (int e = 0; e < episodes; ++e) {
-        cur = Trace{};
-        cur.seed = base + static_cast<std::uint64_t>(e);
-        // (evaluate_episodes owns its Env: the end state is what the hook saw after the last step)
-        nlohmann::json end;
-        FrameHook hook_end = [&](const sim::Env& env, int step) {
-          hook(env, step);
-          const sim::Scene& s = env.scene();
-          const mjData* d = env.data();
-          end = nlohmann::json::object();
-          for (int o = 0; o < sim::kNumObjects; ++o)
-            end[sim::object_name(static_cast<sim::Object>(o))] = vec3_json(s.object_pos(d, static_cast<sim::Object>(o)));
-          end["tcp"] = vec3_json(s.tcp_pos(d));
-          end["drawer"] = s.drawer_pos(d);
-          end["door"] = s.door_angle(d);
-        };
-        cur.success = evaluate_episodes(act, task, {cur.seed}, replan, eopt, hook_end, ensemble)[0];
+      for (std::size_t e = 0; e < seeds.size(); ++e) {
+        Trace& cur = traces[e];
+        cur.seed = seeds[e];
+        cur.success = success[e];
         bool any_grasp = false, any_lift = false;
         for (int o = 0; o < kCubes; ++o) {
           any_grasp = any_grasp || cur.grasp_steps[o] > 0;
@@ -188,6 +190,11 @@ int main(int argc, char** argv) {
           else if (!any_lift) ++never_lifted;
           else ++lifted;
         }
+        nlohmann::json end;
+        for (int o = 0; o < sim::kNumObjects; ++o) end[sim::object_name(static_cast<sim::Object>(o))] = vec3_json(cur.end_pos[o]);
+        end["tcp"] = vec3_json(cur.end_tcp);
+        end["drawer"] = cur.end_drawer;
+        end["door"] = cur.end_door;
         nlohmann::json je;
         je["seed"] = cur.seed;
         je["success"] = cur.success;
@@ -215,7 +222,7 @@ int main(int argc, char** argv) {
                           cur.grasp_steps[o], cur.first_grasp[o], cur.max_z[o]);
             else if (cur.max_z[o] > sim::kCubeHalf + 0.005)
               std::printf(" %s not grasped, tipped or pushed to %.3f m;", sim::object_name(static_cast<sim::Object>(o)), cur.max_z[o]);
-          std::printf(" drawer %.3f m, lamp %s\n", end.value("drawer", 0.0), cur.lamp_step >= 0 ? "on" : "off");
+          std::printf(" drawer %.3f m, lamp %s\n", cur.end_drawer, cur.lamp_step >= 0 ? "on" : "off");
         }
       }
       const double sr = static_cast<double>(ok) / episodes;
