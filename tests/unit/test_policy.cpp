@@ -617,6 +617,17 @@ TEST_CASE("policy: temporal ensembling averages the chunks that cover a step", "
     if (mm > 0) CHECK(v == Approx(10.0).margin(1e-9));
     if (mm < 0) CHECK(v == Approx(1.0).margin(1e-9));
   }
+  // long chunks with the strongest oldest-first decay: the weights stay finite
+  {
+    TemporalEnsemble<double> t3(-50.0);
+    Mat<double> big = Mat<double>::Constant(40, 2, 1.5);
+    for (int k = 0; k < 30; ++k) {
+      t3.add(big);
+      const Mat<double> v = t3.next();
+      REQUIRE(std::isfinite(v(0, 0)));
+      CHECK(v(0, 0) == Approx(1.5));
+    }
+  }
   // reset forgets the episode
   te.reset();
   CHECK(te.size() == 0);

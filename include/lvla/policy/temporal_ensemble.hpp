@@ -6,8 +6,8 @@
 // current step) with weight exp(-m * age), normalised over the contributing chunks. m = 0 is the
 // plain mean; larger m trusts the newest chunks more (m -> infinity executes row 0 of the newest
 // chunk: replanning every step). ACT weighs the oldest chunk highest (w_i = exp(-m i), w_0 the
-// oldest); that order is m < 0 here. On the bundled tasks the newest-first order helped and the
-// oldest-first one did not (docs/results.md), so m is signed and both are available.
+// oldest); that order is m < 0 here, so m is signed and both are available. On the bundled tasks
+// neither lifted the paper-preset Joint policies (docs/results.md, "Why the four tasks fail").
 //
 // Averaging only smooths the executed trajectory: the flow-matching samples of one policy at
 // temperature 1 are noisy, and their mean over overlapping chunks cancels part of that noise while
@@ -55,13 +55,14 @@ class TemporalEnsemble {
   Mat<S> next() {
     while (!chunks_.empty() && step_ - chunks_.front().step >= chunks_.front().actions.rows()) chunks_.pop_front();
     LVLA_CHECK(!chunks_.empty(), "TemporalEnsemble::next: no stored chunk covers step ", step_, "; add() a chunk first");
-    // weights relative to the newest chunk (age a0), so exp() cannot overflow for |m| <= 50
-    const long a0 = step_ - chunks_.back().step;
+    // weights relative to the heaviest chunk (the newest for m >= 0, the oldest for m < 0): every
+    // exponent is <= 0, so exp() cannot overflow whatever the chunk length
+    const long ref = step_ - (m_ >= 0 ? chunks_.back().step : chunks_.front().step);
     Mat<S> out = Mat<S>::Zero(1, chunks_.back().actions.cols());
     double wsum = 0.0;
     for (const Entry& c : chunks_) {
       const long age = step_ - c.step;
-      const double w = std::exp(-m_ * static_cast<double>(age - a0));
+      const double w = std::exp(-m_ * static_cast<double>(age - ref));
       out += static_cast<S>(w) * c.actions.row(age);
       wsum += w;
     }
