@@ -12,8 +12,8 @@ endforeach()
 # --jobs 2 gives byte-identical final policies and results; a wrist-camera backbone and a stream
 # with the weight average, its warm-up and the cosine rate decay (--resume refuses another --ema);
 # --final-eval of finished runs (deterministic, reproducing a temperature-0 stream's last row) and
-# its refusals; lvla_rollouts with temporal ensembling and its traces, and a backbone with
-# another patch size.
+# its refusals; joint_offline (one training stage, the final row only, resumed, its steps checked);
+# lvla_rollouts with temporal ensembling and its traces, and a backbone with another patch size.
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   add_test(NAME pipeline.smoke
@@ -61,6 +61,14 @@ $<TARGET_FILE:lvla_rollouts> --policy '${_smoke}/wrist.safetensors' --tasks pick
 grep -q '\"seed\": 3' '${_smoke}/rollouts_wrist.json' && \
 { ! $<TARGET_FILE:lvla_rollouts> --policy '${_smoke}/backbone.safetensors' --tasks pick_up_red_cube --out '${_smoke}/r.json' > '${_smoke}/rollouts_seed.log' 2>&1; } && \
 grep -q 'pass --first-seed' '${_smoke}/rollouts_seed.log' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline,joint --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/offline' > '${_smoke}/offline.log' && \
+grep -q 'joint_offline seed 0. all 2 tasks .*step   20/20' '${_smoke}/offline.log' && \
+grep -q '\"steps_per_stage\": 20' '${_smoke}/offline/runs/joint_offline_seed0/run.json' && \
+grep -q '\"FOR\": null' '${_smoke}/offline/runs/joint_offline_seed0/run.json' && \
+grep -q '^| joint_offline | - | - |' '${_smoke}/offline/tables.md' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/offline' --resume | grep -q 'resuming after task 2' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --offline-steps 7 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/offline' --resume > '${_smoke}/offline_steps.log' 2>&1; } && \
+grep -q 'trained 20 steps per run' '${_smoke}/offline_steps.log' && \
 $<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out '${_smoke}/patch16.safetensors' && \
 grep -q '\"patch\": 16' '${_smoke}/patch16.safetensors.json' && \
 grep -q '\"cameras\": 2' '${_smoke}/wrist.safetensors.json'")

@@ -45,12 +45,18 @@ struct RunResult {
   int lr_decay_steps = 0;     // its length T: the steps of each task (0: no decay)
   int replan = 4;             // actions executed from each predicted chunk at evaluation
   int eval_episodes = 0;      // closed-loop episodes per task and evaluation (0: not recorded)
+  int steps_per_stage = 0;    // training steps of each stage (joint_offline: its one stage; 0: not recorded)
   // Dual LoRA only (empty otherwise): after task t, the gate's mean alpha on each seen task's
   // cached contexts (row t has t + 1 entries), and the mean alpha of the current and of the
   // replay rows over task t's training steps.
   std::vector<std::vector<double>> gate_alpha;
   std::vector<std::vector<double>> gate_train_alpha;  // per task: {current, replay}
 };
+
+// A finished run's metrics: joint_offline has only the accuracy matrix's final row.
+MetricsReport run_metrics(const RunResult& r) {
+  return method_spec(r.method).offline ? compute_final_metrics(r.acc) : compute_metrics(r.acc);
+}
 
 nlohmann::json run_json(const RunResult& r) {
   nlohmann::json j;
@@ -74,6 +80,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["lr_decay_steps"] = r.lr_decay_steps;
   j["replan"] = r.replan;
   j["eval_episodes"] = r.eval_episodes;
+  j["steps_per_stage"] = r.steps_per_stage;
   nlohmann::json a = nlohmann::json::array();
   for (Index t = 0; t < r.acc.num_tasks(); ++t) {
     nlohmann::json row = nlohmann::json::array();
@@ -91,7 +98,7 @@ nlohmann::json run_json(const RunResult& r) {
     j["gate_alpha"] = r.gate_alpha;
     j["gate_train_alpha"] = r.gate_train_alpha;
   }
-  if (r.completed == r.acc.num_tasks()) j["metrics"] = metrics_to_json(compute_metrics(r.acc));
+  if (r.completed == r.acc.num_tasks()) j["metrics"] = metrics_to_json(run_metrics(r));
   return j;
 }
 
@@ -129,6 +136,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.lr_decay_steps = j.value("lr_decay_steps", 0);  // 0: not recorded (the first cosine runs)
   r.replan = j.value("replan", 4);                  // older runs: every preset's 4
   r.eval_episodes = j.value("eval_episodes", 0);
+  r.steps_per_stage = j.value("steps_per_stage", 0);
   r.acc = AccuracyMatrix(tasks);
   const auto& a = j.at("accuracy");
   for (Index t = 0; t < tasks; ++t)
@@ -168,7 +176,7 @@ std::map<std::string, MethodMetrics> method_metrics(const std::map<std::string, 
   std::map<std::string, MethodMetrics> out;
   for (const auto& kv : runs) {
     MethodMetrics& m = out[kv.first];
-    for (const RunResult& r : kv.second) m.runs.push_back(compute_metrics(r.acc));
+    for (const RunResult& r : kv.second) m.runs.push_back(run_metrics(r));
     m.summary = aggregate_metrics(m.runs);
   }
   return out;
@@ -197,9 +205,10 @@ std::string render_tables(const std::map<std::string, std::vector<RunResult>>& r
   header("Method");
   for (const auto& kv : runs) {
     const MetricsSummary& s = metrics.at(kv.first).summary;
+    const bool offline = method_spec(kv.first).offline;  // evaluated once: no forgetting to measure
     md << "| " << kv.first;
     for (Index i = 0; i < tasks; ++i)
-      md << " | " << (i + 1 < tasks ? pct_ms(s.forgetting[static_cast<std::size_t>(i)]) : std::string("0"));
+      md << " | " << (i + 1 < tasks ? pct_ms(s.forgetting[static_cast<std::size_t>(i)]) : std::string(offline ? "-" : "0"));
     md << " | " << pct_ms(s.avg_forgetting) << " |\n";
   }
   md << "\n## Table 3: memory, trainable parameters, SR and FOR\n\n";
@@ -207,10 +216,12 @@ std::string render_tables(const std::map<std::string, std::vector<RunResult>>& r
   md << "|---|---|---|---|---|---|---|\n";
   for (const auto& kv : runs) {
     double bytes = 0, secs = 0;
-    int nb = 0, ns = 0;
+    Index nb = 0, ns = 0;
+    // (joint_offline's one stage is divided over the stream's tasks, as the others' stages are)
+    const Index per_stage = method_spec(kv.first).offline ? tasks : 1;
     for (const RunResult& r : kv.second) {
       for (double b : r.replay_bytes) bytes += b, ++nb;
-      for (std::size_t t = 0; t < r.train_seconds.size(); ++t) secs += r.train_seconds[t] + r.eval_seconds[t], ++ns;
+      for (std::size_t t = 0; t < r.train_seconds.size(); ++t) secs += r.train_seconds[t] + r.eval_seconds[t], ns += per_stage;
     }
     const MetricsSummary& s = metrics.at(kv.first).summary;
     char mem[48], par[32], tm[32];
@@ -254,6 +265,7 @@ void render_plots(const std::map<std::string, std::vector<RunResult>>& runs, Ind
     const MetricsSummary& s = metrics.at(kv.first).summary;
     // plasticity: mean accuracy on a task right after learning it (FWT); stability: 1 - FOR
     const double plast = s.avg_fwt.mean;
+    if (std::isnan(plast)) continue;  // joint_offline: evaluated once, at the end
     scatter << "\"" << kv.first << "\" " << 100 * (1 - (std::isnan(s.avg_forgetting.mean) ? 0 : s.avg_forgetting.mean)) << " "
             << 100 * plast << "\n";
   }
@@ -271,12 +283,16 @@ void render_plots(const std::map<std::string, std::vector<RunResult>>& runs, Ind
   for (const auto& kv : runs) {
     const MetricsSummary& s = metrics.at(kv.first).summary;
     std::vector<double> c;
-    for (Index t = 0; t < tasks; ++t) c.push_back(100 * s.acc[static_cast<std::size_t>(t)].mean);
+    for (Index t = 0; t < tasks; ++t) c.push_back(100 * s.acc[static_cast<std::size_t>(t)].mean);  // NaN: not evaluated
     cols.push_back(c);
   }
   for (Index t = 0; t < tasks; ++t) {
     tr << t + 1;
-    for (const auto& c : cols) tr << " " << c[static_cast<std::size_t>(t)];
+    for (const auto& c : cols) {
+      const double v = c[static_cast<std::size_t>(t)];
+      if (std::isnan(v)) tr << " NaN";  // (gnuplot skips it)
+      else tr << " " << v;
+    }
     tr << "\n";
   }
   write_text_atomic(out + "/acc_over_tasks_columns.dat", tr.str());
@@ -410,7 +426,11 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   lc.ema_decay = o.ema_decay;
   lc.ema_warmup = o.ema_warmup;
   const MethodSpec spec = method_spec(method);
-  const int steps_task = spec.joint ? P.steps_per_task * P.joint_steps_factor : P.steps_per_task;
+  // joint_offline trains one stage on every task's data and is evaluated once, after it
+  const Index stages = spec.offline ? 1 : T;
+  const int steps_task = spec.offline ? (P.joint_offline_steps > 0 ? P.joint_offline_steps
+                                                                   : P.steps_per_task * P.joint_offline_factor * static_cast<int>(T))
+                         : spec.joint ? P.steps_per_task * P.joint_steps_factor : P.steps_per_task;
   lc.lr_floor = o.lr_floor;
   LVLA_CHECK(!o.lr_decay || steps_task > lc.warmup_steps, "--lr-decay cosine: ", method, " trains ", steps_task,
              " steps per task, no more than the ", lc.warmup_steps, " warm-up steps, so there is nothing to decay; "
@@ -440,6 +460,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   r.lr_decay_steps = lc.lr_decay_steps;
   r.replan = P.replan;
   r.eval_episodes = P.eval_episodes;
+  r.steps_per_stage = steps_task;
   r.acc = AccuracyMatrix(T);
   LVLA_CHECK(!o.final_eval || std::filesystem::exists(run_file), "--final-eval: ", run_file,
              " not found: run the stream first (the same command without --final-eval), or pass its --out");
@@ -477,6 +498,9 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
                "; pass the same or another --out");
     LVLA_CHECK(!o.lr_decay || r.lr_decay_steps == 0 || r.lr_decay_steps == lc.lr_decay_steps, "--resume: ", run_file, " decayed the rate over ",
                r.lr_decay_steps, " steps per task, this run would over ", lc.lr_decay_steps, "; pass the same --steps");
+    LVLA_CHECK(r.steps_per_stage == 0 || r.steps_per_stage == steps_task, "--resume: ", run_file, " trained ",
+               r.steps_per_stage, " steps per ", spec.offline ? "run" : "task", ", this run would train ", steps_task,
+               "; pass the same ", spec.offline ? "--steps / --offline-steps" : "--steps", " or another --out");
     // The state is saved after every task, the last included, so it also restores the evaluation
     // sampler: what a finished stream evaluates now equals what the uninterrupted run would have.
     // A finished stream loads it only when something is left to evaluate.
@@ -485,7 +509,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
                " tasks; finish the stream with --resume first");
     if (r.completed > 0 && (!finished || want_final || o.final_eval || (o.paraphrases && r.paraphrase_success.empty()))) {
       learner->load_state(run_dir + "/state");
-      if (finished && learner->tasks_done() != T) {  // older runs kept no state after the last task
+      if (finished && learner->tasks_done() != stages) {  // older runs kept no state after the last task
         std::printf("%s note: no state after the last task; evaluating final_policy.safetensors with a fresh sampler\n",
                     tag.c_str());
         learner->policy().load(run_dir + "/final_policy.safetensors");
@@ -496,7 +520,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
       std::printf("%s resuming after task %d/%lld\n", tag.c_str(), r.completed, static_cast<long long>(T));
     }
   }
-  const int every = o.parallel ? std::max(50, steps_task / 4) : 50;
+  const int every = o.parallel ? std::clamp(steps_task / 4, 50, 2000) : 50;
   PolicyLearner<float>& L = *learner;
   L.policy().set_sampling_temperature(o.temperature);  // an inference setting: checkpoints do not hold it
   ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
@@ -539,7 +563,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     j["success"] = fe.success;
     j["sr"] = std::accumulate(fe.success.begin(), fe.success.end(), 0.0) / static_cast<double>(T);
     j["stream"] = {{"temperature", r.temperature}, {"replan", r.replan}, {"final_success", fe.stream_success},
-                   {"sr", compute_metrics(r.acc).sr}};
+                   {"sr", run_metrics(r).sr}};
     j["eval_seconds"] = fe.seconds;
     std::filesystem::create_directories(run_dir + "/final_eval");
     const std::string file = run_dir + "/final_eval/" + label + ".json";
@@ -558,10 +582,18 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     std::fflush(stdout);
     return r;
   }
-  for (Index t = r.completed; t < T; ++t) {
-    const TaskData<float>& d = sd.task(t);
+  // joint_offline's one stage stands in the place of the stream's last: it fills the final row
+  for (Index t = spec.offline && r.completed < T ? T - 1 : r.completed; t < T; ++t) {
+    const TaskData<float>& d = sd.task(spec.offline ? 0 : t);
+    if (spec.offline)
+      for (Index i = 1; i < T; ++i) sd.task(i);  // (collected before the training clock starts)
     const auto t0 = std::chrono::steady_clock::now();
     L.begin_task(d);
+    if (spec.offline)
+      for (Index i = 1; i < T; ++i) L.restore_seen_task(sd.task(i));
+    const std::string stage_name = spec.offline ? "all " + std::to_string(T) + " tasks"
+                                                : "task " + std::to_string(t + 1) + "/" + std::to_string(T) + " " +
+                                                      order[static_cast<std::size_t>(t)];
     double avg = 0;
     // the gate's mean alpha on current / replay rows: over the task, and over the progress window
     double a_sum[2] = {0, 0}, a_win[2] = {0, 0};
@@ -587,10 +619,9 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
         }
         a_win[0] = a_win[1] = 0;
         a_wn[0] = a_wn[1] = 0;
-        std::printf("%s%s task %lld/%lld %-42s step %4d/%d loss %.4f%s  ETA task %s%s", o.parallel ? "" : "\r", tag.c_str(),
-                    static_cast<long long>(t + 1), static_cast<long long>(T), order[static_cast<std::size_t>(t)].c_str(), s,
-                    steps_task, avg, gate.c_str(), format_duration(el / s * (steps_task - s)).c_str(),
-                    o.parallel ? "\n" : "   ");
+        std::printf("%s%s %-53s step %4d/%d loss %.4f%s  ETA %s %s%s", o.parallel ? "" : "\r", tag.c_str(),
+                    stage_name.c_str(), s, steps_task, avg, gate.c_str(), spec.offline ? "training" : "task",
+                    format_duration(el / s * (steps_task - s)).c_str(), o.parallel ? "\n" : "   ");
         std::fflush(stdout);
       }
     }
@@ -618,7 +649,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
       r.acc.set(t, i, evaluate_seen(i));
     }
     const double eval_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
-    std::string line = tag + " after task " + std::to_string(t + 1) + ": success";
+    std::string line = tag + (spec.offline ? std::string(" after training on all tasks") : " after task " + std::to_string(t + 1)) + ": success";
     for (Index i = 0; i <= t; ++i) line += " " + pct(r.acc.at(t, i));
     line += "  (train " + format_duration(train_s) + ", eval " + format_duration(eval_s) + ")\n";
     std::fputs(line.c_str(), stdout);
@@ -649,7 +680,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     }
     write_text_atomic(run_file, run_json(r).dump(2));
   }
-  const MetricsReport m = compute_metrics(r.acc);
+  const MetricsReport m = run_metrics(r);
   std::printf("%s SR %.1f%%  FOR %s%%  (%s)\n", tag.c_str(), 100 * m.sr, pct(m.avg_forgetting).c_str(), run_file.c_str());
   std::fflush(stdout);
   return r;
@@ -667,7 +698,7 @@ int main(int argc, char** argv) {
   std::string layout_arg = "narrow";
   double lr_short = 0, lr_long = 0, lr_gate = 0;
   std::string gate_pool_arg = "all";
-  int demos = 0, steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1, replan = 0;
+  int demos = 0, steps = 0, offline_steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1, replan = 0;
   bool final_eval = false;
   bool resume = false, paraphrases = false, raw_gate_context = false, adapt_prefix = false, ema_warmup = false;
   double temperature = 1.0, ema_decay = 0, lr_floor = LearnerConfig{}.lr_floor;
@@ -713,6 +744,8 @@ int main(int argc, char** argv) {
                "then re-encoded at every step)");
   app.add_option("--demos", demos, "override: demonstrations per task")->check(CLI::NonNegativeNumber);
   app.add_option("--steps", steps, "override: training steps per task")->check(CLI::NonNegativeNumber);
+  app.add_option("--offline-steps", offline_steps, "override: joint_offline's training steps (default: 2 x tasks x the "
+                 "steps per task; the paper preset's 40,000 are the paper's Joint steps)")->check(CLI::NonNegativeNumber);
   app.add_option("--eval-episodes", eval_episodes, "override: closed-loop episodes per task")->check(CLI::NonNegativeNumber);
   app.add_option("--tasks", tasks_limit, "use only the first N tasks of the order (0: all 10)")->check(CLI::NonNegativeNumber);
   app.add_option("--jobs", jobs, "runs (method x seed) trained at once, one thread each; results do not depend on it")
@@ -732,6 +765,7 @@ int main(int argc, char** argv) {
     Preset P = preset(preset_name);
     if (demos) P.demos_per_task = demos;
     if (steps) P.steps_per_task = steps;
+    if (offline_steps) P.joint_offline_steps = offline_steps;
     if (eval_episodes) P.eval_episodes = eval_episodes;
     if (replan) P.replan = replan;
     P.layout = sim::layout_spread_from_name(layout_arg);
@@ -743,6 +777,8 @@ int main(int argc, char** argv) {
         if (!m.empty()) methods.push_back((method_spec(m), m));  // validates the name
     }
     LVLA_CHECK(!methods.empty(), "--methods: no method given");
+    LVLA_CHECK(offline_steps == 0 || std::find(methods.begin(), methods.end(), "joint_offline") != methods.end(),
+               "--offline-steps sets joint_offline's training: add joint_offline to --methods, or leave it out");
     LVLA_CHECK(lr_floor_opt->count() == 0 || lr_decay_arg == "cosine", "--lr-floor sets the end of the cosine decay: "
                "pass --lr-decay cosine too");
     LVLA_CHECK(!final_eval || !paraphrases, "--final-eval evaluates the canonical instructions: leave --paraphrases out");
@@ -851,15 +887,19 @@ int main(int argc, char** argv) {
       std::vector<MetricsReport> reps;
       for (const RunResult& r : kv.second) {
         all_runs.push_back(run_json(r));
-        const MetricsReport m = compute_metrics(r.acc);
+        const MetricsReport m = run_metrics(r);
         reps.push_back(m);
         double mib = 0;
         for (double b : r.replay_bytes) mib += b / (1024.0 * 1024.0) / static_cast<double>(r.replay_bytes.size());
-        char line[256];
-        std::snprintf(line, sizeof line, "%s,%llu,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%lld,%.4f\n", kv.first.c_str(),
-                      static_cast<unsigned long long>(r.seed), m.sr, m.avg_forgetting, m.avg_acc, m.avg_fwt, m.avg_nbt,
-                      m.avg_auc, static_cast<long long>(r.trainable), mib);
-        csv += line;
+        csv += kv.first + "," + std::to_string(r.seed);
+        for (double v : {m.sr, m.avg_forgetting, m.avg_acc, m.avg_fwt, m.avg_nbt, m.avg_auc}) {
+          char b[32] = "";  // an empty cell where the metric is undefined (joint_offline's FOR, ...)
+          if (!std::isnan(v)) std::snprintf(b, sizeof b, "%.4f", v);
+          csv += std::string(",") + b;
+        }
+        char tail[64];
+        std::snprintf(tail, sizeof tail, ",%lld,%.4f\n", static_cast<long long>(r.trainable), mib);
+        csv += tail;
       }
       summary[kv.first] = metrics_to_json(aggregate_metrics(reps));
     }

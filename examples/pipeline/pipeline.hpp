@@ -28,6 +28,10 @@ struct Preset {
   int demos_per_task = 10;      ///< expert demonstrations collected per task
   int steps_per_task = 300;     ///< optimisation steps per task (lifelong methods)
   int joint_steps_factor = 4;   ///< Joint trains this many times longer (the paper: 40k vs 10k)
+  /// joint_offline trains once for this many times T x steps_per_task steps (the paper preset:
+  /// 2 x 10 x 2000 = 40,000, the paper's Joint steps; a lifelong stream takes 20,000 in all)
+  int joint_offline_factor = 2;
+  int joint_offline_steps = 0;  ///< joint_offline's steps when > 0 (instead of the factor's)
   int eval_episodes = 5;        ///< closed-loop episodes per task and evaluation
   int batch = 16;               ///< current samples per step (and replay samples per step)
   int replan = 4;               ///< actions executed from each predicted chunk

@@ -229,6 +229,52 @@ TEST_CASE("metrics: mean and standard deviation over runs", "[lifelong]") {
   CHECK(partial.acc[0].count == 2);
 }
 
+TEST_CASE("metrics: a run evaluated once after training on every task (offline Joint)", "[lifelong]") {
+  // Only the final row: 0.2, 0.3, 0.8, 1.0 -> SR 0.575, as from the full matrix.
+  AccuracyMatrix final_only(4);
+  for (lvla::Index i = 0; i < 4; ++i) final_only.set(3, i, four_task_matrix().at(3, i));
+  CHECK_THROWS_WITH(lvla::compute_metrics(final_only), Contains("diagonal entry a[0][0] is missing"));
+  const MetricsReport r = lvla::compute_final_metrics(final_only);
+  CHECK(r.num_tasks == 4);
+  CHECK(r.sr == Approx(0.575).margin(1e-15));
+  REQUIRE(r.final_success.size() == 4);
+  CHECK(r.final_success[2] == 0.8);
+  // ACC_T is the final row's mean; nothing needing an earlier stage is defined.
+  REQUIRE(r.acc.size() == 4);
+  CHECK(r.acc[3] == Approx(0.575).margin(1e-15));
+  CHECK(r.avg_acc == Approx(0.575).margin(1e-15));
+  for (int t = 0; t < 3; ++t) CHECK(std::isnan(r.acc[static_cast<std::size_t>(t)]));
+  REQUIRE(r.forgetting.size() == 3);
+  REQUIRE(r.nbt.size() == 3);
+  REQUIRE(r.fwt.size() == 4);
+  REQUIRE(r.auc.size() == 4);
+  for (double v : r.forgetting) CHECK(std::isnan(v));
+  for (double v : r.fwt) CHECK(std::isnan(v));
+  CHECK(std::isnan(r.avg_forgetting));
+  CHECK(std::isnan(r.avg_fwt));
+  CHECK(std::isnan(r.avg_nbt));
+  CHECK(std::isnan(r.avg_auc));
+  // Earlier rows of a full matrix are ignored, the final row is kept.
+  const MetricsReport full = lvla::compute_final_metrics(four_task_matrix());
+  CHECK(full.sr == r.sr);
+  CHECK(std::isnan(full.accuracy(0, 0)));
+  CHECK(full.accuracy(3, 1) == 0.3);
+  CHECK(std::isnan(full.avg_forgetting));
+  // It aggregates like any report: two runs, SR 0.575 and 0.675.
+  AccuracyMatrix second(4);
+  for (lvla::Index i = 0; i < 4; ++i) second.set(3, i, i == 0 ? 0.6 : four_task_matrix().at(3, i));
+  const lvla::MetricsSummary s = lvla::aggregate_metrics({r, lvla::compute_final_metrics(second)});
+  CHECK(s.sr.mean == Approx(0.625).margin(1e-15));
+  CHECK(s.sr.count == 2);
+  CHECK(s.avg_forgetting.count == 0);
+  CHECK(std::isnan(s.avg_forgetting.mean));
+  CHECK(s.final_success[0].mean == Approx(0.4).margin(1e-15));
+  // An incomplete final row is refused.
+  AccuracyMatrix missing(4);
+  missing.set(3, 0, 0.5);
+  CHECK_THROWS_WITH(lvla::compute_final_metrics(missing), Contains("final-row entry a[3][1] is missing"));
+}
+
 TEST_CASE("metrics: JSON and CSV export", "[lifelong][io]") {
   AccuracyMatrix m = four_task_matrix();
   m.set(1, 0, NaN);

@@ -44,13 +44,19 @@ struct MethodSpec {
   bool info_nce = false;            ///< InfoNCE anchor between student and teacher features on replay
   bool ewc = false;                 ///< online EWC penalty on the trainable parameters
   bool joint = false;               ///< train on the union of all tasks seen so far
+  /// Joint, trained once on every task's data and evaluated once at the end (the paper's Joint
+  /// upper bound): the learner is joint; an experiment hands it the other tasks through
+  /// restore_seen_task after begin_task(first task) and fills only the accuracy matrix's final
+  /// row (compute_final_metrics)
+  bool offline = false;
   bool new_expert_per_task = false; ///< AtomicVLA-style: freeze old experts, open a new one
 };
 
 /// \brief The named methods (the paper's Tables 1-3 and the ablations).
 inline std::vector<std::string> method_names() {
   return {"lifelong_vla", "sft",  "lwf_lora", "er",  "info_vla", "atomic_vla",
-          "joint",        "ewc",  "lifelong_vla_raw_replay",     "lifelong_vla_single_lora"};
+          "joint",        "ewc",  "lifelong_vla_raw_replay",     "lifelong_vla_single_lora",
+          "joint_offline"};
 }
 
 inline MethodSpec method_spec(const std::string& name) {
@@ -76,6 +82,9 @@ inline MethodSpec method_spec(const std::string& name) {
     m.new_expert_per_task = true;
   } else if (name == "joint") {
     m.joint = true;
+  } else if (name == "joint_offline") {
+    m.joint = true;
+    m.offline = true;
   } else if (name == "ewc") {
     m.ewc = true;
   } else if (name == "lifelong_vla_raw_replay") {
@@ -535,7 +544,10 @@ class PolicyLearner final : public Learner<S> {
     tasks_done_ = done;
   }
 
-  /// \brief Hands a finished task's data back to a resumed Joint learner (its training set).
+  /// \brief Adds a task's data to a Joint learner's training set: a finished task's data handed
+  /// back to a resumed learner, or, during the first task of an offline Joint run, every other
+  /// task of the stream. Each training step draws its samples from a uniformly chosen task of
+  /// the set. Other methods ignore it.
   void restore_seen_task(const TaskData<S>& data) {
     if (!method_.joint) return;
     seen_.push_back(&data);

@@ -221,6 +221,39 @@ inline MetricsReport compute_metrics(const AccuracyMatrix& a,
   return r;
 }
 
+/// \brief The metrics of a run evaluated once, after training on every task at once (the
+/// paper's Joint upper bound, which reports its final success only): the final row a[T-1][i].
+///
+/// SR, the final success and ACC_T (= SR) are defined. FOR_i, ACC_t for t < T, FWT, NBT and AUC
+/// need the earlier stages' rows, which such a run does not have: they are NaN, in vectors of the
+/// usual sizes, so the report aggregates with compute_metrics' reports of other runs of the same
+/// method. Other entries than the final row are ignored. Throws unless the final row is complete.
+inline MetricsReport compute_final_metrics(const AccuracyMatrix& a) {
+  const Index T = a.num_tasks();
+  for (Index i = 0; i < T; ++i)
+    LVLA_CHECK(a.evaluated(T - 1, i), "compute_final_metrics: final-row entry a[", T - 1, "][", i,
+               "] is missing (SR needs every task evaluated after the training)");
+  const double nan = detail::nan_value();
+  MetricsReport r;
+  r.num_tasks = T;
+  r.accuracy = Mat<double>::Constant(T, T, nan);
+  r.accuracy.row(T - 1) = a.values().row(T - 1);
+  for (Index i = 0; i < T; ++i) r.final_success.push_back(a.at(T - 1, i));
+  r.sr = detail::mean_defined(r.final_success);
+  r.forgetting.assign(static_cast<std::size_t>(T - 1), nan);
+  r.avg_forgetting = nan;
+  r.acc.assign(static_cast<std::size_t>(T), nan);
+  r.acc.back() = r.sr;
+  r.avg_acc = r.sr;
+  r.fwt.assign(static_cast<std::size_t>(T), nan);
+  r.avg_fwt = nan;
+  r.nbt.assign(static_cast<std::size_t>(T - 1), nan);
+  r.avg_nbt = nan;
+  r.auc.assign(static_cast<std::size_t>(T), nan);
+  r.avg_auc = nan;
+  return r;
+}
+
 /// \brief Mean and sample standard deviation (n - 1 denominator) of one metric over runs; runs
 /// where the metric is NaN are left out (`count` says how many were used). stddev is NaN for
 /// fewer than two runs, mean is NaN for none.
