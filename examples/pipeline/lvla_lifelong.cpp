@@ -515,8 +515,11 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
         learner->policy().load(run_dir + "/final_policy.safetensors");
       }
     }
-    if (!o.final_eval) {  // (the final evaluation needs no training data)
-      for (int t = 0; t < r.completed; ++t) learner->restore_seen_task(sd.task(t));
+    if (!o.final_eval) {
+      // a Joint learner trains on the finished tasks' data again; a finished stream trains no
+      // more (its tables, paraphrases or video need the policy only), so no data is collected
+      if (!finished)
+        for (int t = 0; t < r.completed; ++t) learner->restore_seen_task(sd.task(t));
       std::printf("%s resuming after task %d/%lld\n", tag.c_str(), r.completed, static_cast<long long>(T));
     }
   }
