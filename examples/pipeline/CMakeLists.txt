@@ -12,7 +12,8 @@ endforeach()
 # --jobs 2 gives byte-identical final policies and results; a wrist-camera backbone and a stream
 # with the weight average, its warm-up and the cosine rate decay (--resume refuses another --ema);
 # --final-eval of finished runs (deterministic, reproducing a temperature-0 stream's last row) and
-# its refusals; joint_offline (one training stage, the final row only, resumed, its steps checked);
+# its refusals; joint_offline (one training stage, the final row only, resumed without collecting
+# its data again, its steps checked);
 # lvla_rollouts with temporal ensembling and its traces, and a backbone with another patch size.
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
@@ -66,7 +67,8 @@ grep -q 'joint_offline seed 0. all 2 tasks .*step   20/20' '${_smoke}/offline.lo
 grep -q '\"steps_per_stage\": 20' '${_smoke}/offline/runs/joint_offline_seed0/run.json' && \
 grep -q '\"FOR\": null' '${_smoke}/offline/runs/joint_offline_seed0/run.json' && \
 grep -q '^| joint_offline | - | - |' '${_smoke}/offline/tables.md' && \
-$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/offline' --resume | grep -q 'resuming after task 2' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/offline' --resume > '${_smoke}/offline_resume.log' && \
+grep -q 'resuming after task 2' '${_smoke}/offline_resume.log' && ! grep -q 'collected' '${_smoke}/offline_resume.log' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --offline-steps 7 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/offline' --resume > '${_smoke}/offline_steps.log' 2>&1; } && \
 grep -q 'trained 20 steps per run' '${_smoke}/offline_steps.log' && \
 $<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out '${_smoke}/patch16.safetensors' && \
