@@ -264,19 +264,7 @@ class PolicyLearner final : public Learner<S> {
     if (method_.joint) seen_.push_back(&data);
     if (method_.new_expert_per_task && tasks_done_ > 0) policy_->adapters()->activate_next_expert(policy_->params());
     if (tasks_done_ == 0 && !normalizers_fitted_) fit_normalizers(data);
-    for (const LifelongSample<S>& s : data.samples)
-      if (!texts_.count(s.instruction)) texts_[s.instruction] = policy_->encode_text(s.instruction);
-    // With a frozen, un-adapted prefix encoder h_pre is a fixed function of the observation:
-    // encode every training sample once instead of at every step (exactly the same numbers).
-    if (prefix_is_frozen() && !prefix_of_.count(&data)) {
-      std::vector<Decoded>& enc = prefix_of_[&data];
-      enc.resize(data.samples.size());
-      for (std::size_t i = 0; i < data.samples.size(); ++i) {
-        const LifelongSample<S>& s = data.samples[i];
-        policy_->make_prefix_cache(s.images.data(), texts_.at(s.instruction), enc[i].h_pre, enc[i].valid,
-                                   enc[i].context, ws_);
-      }
-    }
+    encode_task(data);
     if (tasks_done_ == 0 && cfg_.gate_context_norm && policy_->gate() && !policy_->gate()->context_normalized())
       fit_gate_context(data);
     if (!method_.joint) {
@@ -551,16 +539,7 @@ class PolicyLearner final : public Learner<S> {
   void restore_seen_task(const TaskData<S>& data) {
     if (!method_.joint) return;
     seen_.push_back(&data);
-    if (prefix_is_frozen() && !prefix_of_.count(&data)) {
-      std::vector<Decoded>& enc = prefix_of_[&data];
-      enc.resize(data.samples.size());
-      for (std::size_t i = 0; i < data.samples.size(); ++i) {
-        const LifelongSample<S>& s = data.samples[i];
-        if (!texts_.count(s.instruction)) texts_[s.instruction] = policy_->encode_text(s.instruction);
-        policy_->make_prefix_cache(s.images.data(), texts_.at(s.instruction), enc[i].h_pre, enc[i].valid,
-                                   enc[i].context, ws_);
-      }
-    }
+    encode_task(data);
   }
 
   /// \brief True when the frozen backbone's values are bit-identical to those after loading.
@@ -637,6 +616,22 @@ class PolicyLearner final : public Learner<S> {
     const S d = static_cast<S>(ema_decay_at(step_in_task_));
     for (std::size_t g = 0; g < groups.size(); ++g)
       if (average_[g].size()) average_[g] = d * average_[g] + (S(1) - d) * groups[g].value;
+  }
+
+  // Encodes a task's instructions once, and with a frozen, un-adapted prefix encoder (h_pre a
+  // fixed function of the observation) every sample's prefix once instead of at every step
+  // (exactly the same numbers). Already encoded texts and tasks are skipped.
+  void encode_task(const TaskData<S>& data) {
+    for (const LifelongSample<S>& s : data.samples)
+      if (!texts_.count(s.instruction)) texts_[s.instruction] = policy_->encode_text(s.instruction);
+    if (!prefix_is_frozen() || prefix_of_.count(&data)) return;
+    std::vector<Decoded>& enc = prefix_of_[&data];
+    enc.resize(data.samples.size());
+    for (std::size_t i = 0; i < data.samples.size(); ++i) {
+      const LifelongSample<S>& s = data.samples[i];
+      policy_->make_prefix_cache(s.images.data(), texts_.at(s.instruction), enc[i].h_pre, enc[i].valid,
+                                 enc[i].context, ws_);
+    }
   }
 
   void fit_normalizers(const TaskData<S>& data) {
