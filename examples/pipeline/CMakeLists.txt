@@ -2,7 +2,7 @@
 # lifelong stream experiment. Needs both lvla::lvla and lvla::sim.
 find_package(CLI11 REQUIRED)
 find_package(Threads REQUIRED)  # lvla_lifelong --jobs runs methods on worker threads
-foreach(name lvla_pretrain lvla_lifelong lvla_probe lvla_rollouts)
+foreach(name lvla_pretrain lvla_lifelong lvla_probe lvla_rollouts lvla_position_probe)
   add_executable(${name} ${name}.cpp)
   target_link_libraries(${name} PRIVATE lvla::lvla lvla::sim CLI11::CLI11 Threads::Threads lvla_dev_flags)
 endforeach()

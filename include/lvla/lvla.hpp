@@ -10,4 +10,5 @@
 #include "lvla/policy/policy.hpp"
 #include "lvla/replay/replay.hpp"
 #include "lvla/lifelong/metrics.hpp"
+#include "lvla/lifelong/linear_probe.hpp"
 #include "lvla/lifelong/learner.hpp"

@@ -1,7 +1,8 @@
 // Unit tests of the lifelong-learning metrics ([lifelong]): every formula on hand-made accuracy
 // matrices whose expected values are worked out by hand in the comments, edge cases (T = 1,
 // perfect retention, total forgetting, NaN = not evaluated), aggregation over runs, JSON / CSV
-// export, and invalid input ([bad-input]).
+// export, and invalid input ([bad-input]); the ridge-regression linear probe against the primal
+// closed form and on exactly linear data.
 #include <catch2/catch.hpp>
 
 #include <cmath>
@@ -12,6 +13,8 @@
 
 #include <nlohmann/json.hpp>
 
+#include "lvla/core/rng.hpp"
+#include "lvla/lifelong/linear_probe.hpp"
 #include "lvla/lifelong/metrics.hpp"
 
 using Catch::Contains;
@@ -343,4 +346,92 @@ TEST_CASE("metrics: invalid accuracy matrices are rejected", "[lifelong][bad-inp
   CHECK_THROWS_WITH(lvla::aggregate_metrics({lvla::compute_metrics(four_task_matrix()),
                                              lvla::compute_metrics(AccuracyMatrix::from_rows({{0.6}}))}),
                     Contains("run 1 has 1 tasks"));
+}
+
+namespace {
+
+lvla::Mat<double> normal_matrix(lvla::Index rows, lvla::Index cols, lvla::Rng& rng) {
+  lvla::Mat<double> m(rows, cols);
+  for (lvla::Index i = 0; i < rows; ++i)
+    for (lvla::Index j = 0; j < cols; ++j) m(i, j) = rng.normal();
+  return m;
+}
+
+}  // namespace
+
+TEST_CASE("RidgeProbe: the dual fit equals the primal closed form", "[lifelong][probe]") {
+  lvla::Rng rng(11);
+  // both regimes: more samples than features, and more features than samples (the probe's use)
+  for (const auto& dims : std::vector<std::pair<lvla::Index, lvla::Index>>{{30, 6}, {12, 40}}) {
+    const lvla::Index n = dims.first, d = dims.second, k = 3;
+    const lvla::Mat<double> X = normal_matrix(n, d, rng).array() * 2.0 + 0.5;
+    const lvla::Mat<double> Y = normal_matrix(n, k, rng);
+    const double lambda = 0.7;
+    lvla::RidgeProbe p;
+    p.fit(X, Y, lambda);
+    // primal: W = (Xc^T Xc + lambda I)^-1 Xc^T Yc, intercept from the means
+    const Eigen::RowVectorXd mx = X.colwise().mean(), my = Y.colwise().mean();
+    const lvla::Mat<double> Xc = X.rowwise() - mx, Yc = Y.rowwise() - my;
+    lvla::Mat<double> G = Xc.transpose() * Xc;
+    G.diagonal().array() += lambda;
+    const lvla::Mat<double> W = G.ldlt().solve(Xc.transpose() * Yc);
+    CHECK((p.weights() - W).cwiseAbs().maxCoeff() < 1e-9);
+    const lvla::Mat<double> Xt = normal_matrix(5, d, rng);
+    lvla::Mat<double> expected = (Xt.rowwise() - mx) * W;
+    expected.rowwise() += my;
+    CHECK((p.predict(Xt) - expected).cwiseAbs().maxCoeff() < 1e-9);
+    CHECK(p.lambda() == lambda);
+  }
+}
+
+TEST_CASE("fit_ridge_probe: recovers a linear map and picks the smallest penalty on noiseless data",
+          "[lifelong][probe]") {
+  lvla::Rng rng(5);
+  const lvla::Index n = 60, d = 8;
+  const lvla::Mat<double> X = normal_matrix(n, d, rng);
+  const lvla::Mat<double> B = normal_matrix(d, 4, rng);
+  lvla::Mat<double> Y = X * B;
+  Y.rowwise() += Eigen::RowVector4d(1, -2, 0.5, 3);
+  std::vector<int> split(static_cast<std::size_t>(n));
+  for (std::size_t i = 0; i < split.size(); ++i) split[i] = i < 36 ? 0 : (i < 48 ? 1 : 2);
+  const lvla::ProbeResult r = lvla::fit_ridge_probe(X, Y, split);
+  CHECK(r.lambda_rel == 1e-6);
+  REQUIRE(r.test_pred.rows() == 12);
+  CHECK((r.test_pred - Y.bottomRows(12)).cwiseAbs().maxCoeff() < 1e-3);
+  // with targets unrelated to the features the validation split prefers a heavy penalty, and the
+  // test predictions shrink towards the training mean
+  const lvla::Mat<double> noise = normal_matrix(n, 4, rng);
+  const lvla::ProbeResult rn = lvla::fit_ridge_probe(X, noise, split);
+  CHECK(rn.lambda_rel >= 1e-2);
+  // grouped errors: two 2-D points per row, hand-checked
+  const lvla::Mat<double> truth = lvla::Mat<double>::Zero(2, 4);
+  lvla::Mat<double> pred(2, 4);
+  pred << 3, 4, 1, 0,  // point 0: |(3, 4)|^2 = 25, point 1: 1
+      0, 0, 0, 2;      // point 0: 0, point 1: 4
+  const lvla::Vec<double> g = lvla::grouped_mse(pred, truth, 2);
+  REQUIRE(g.size() == 2);
+  CHECK(g[0] == Approx(12.5));
+  CHECK(g[1] == Approx(2.5));
+}
+
+TEST_CASE("RidgeProbe and fit_ridge_probe refuse bad input", "[lifelong][probe][bad-input]") {
+  lvla::Rng rng(3);
+  lvla::RidgeProbe p;
+  const lvla::Mat<double> X = normal_matrix(5, 3, rng), Y = normal_matrix(5, 2, rng);
+  CHECK_THROWS_WITH(p.predict(X), Contains("fit first"));
+  CHECK_THROWS_WITH(p.fit(X, Y, 0.0), Contains("lambda must be finite and > 0"));
+  CHECK_THROWS_WITH(p.fit(X, normal_matrix(4, 2, rng), 1.0), Contains("expected 5 rows"));
+  CHECK_THROWS_WITH(p.fit(X.topRows(1), Y.topRows(1), 1.0), Contains("at least 2 samples"));
+  lvla::Mat<double> bad = X;
+  bad(1, 1) = std::numeric_limits<double>::quiet_NaN();
+  CHECK_THROWS_WITH(p.fit(bad, Y, 1.0), Contains("finite"));
+  p.fit(X, Y, 1.0);
+  CHECK_THROWS_WITH(p.predict(normal_matrix(2, 4, rng)), Contains("4 features"));
+  CHECK_THROWS_WITH(lvla::fit_ridge_probe(X, Y, {0, 0, 1, 1}), Contains("must agree"));
+  CHECK_THROWS_WITH(lvla::fit_ridge_probe(X, Y, {0, 0, 0, 1, 2}), Contains("at least 2 training, 2 validation"));
+  CHECK_THROWS_WITH(lvla::fit_ridge_probe(X, Y, {0, 0, 1, 1, 3}), Contains("0, 1 or 2"));
+  CHECK_THROWS_WITH(lvla::fit_ridge_probe(X, Y, {0, 0, 1, 1, 2}, {}), Contains("grid is empty"));
+  CHECK_THROWS_WITH(lvla::fit_ridge_probe(X, Y, {0, 0, 1, 1, 2}, {-1.0}), Contains("finite and > 0"));
+  CHECK_THROWS_WITH(lvla::grouped_mse(X, Y), Contains("shapes differ"));
+  CHECK_THROWS_WITH(lvla::grouped_mse(Y, Y, 3), Contains("groups of 3"));
 }

@@ -1,0 +1,223 @@
+// Do a backbone's frozen prefix features hold where the objects are, and how precisely? A
+// pick-and-place policy whose grasp lands 4 cm beside the cube either cannot read the cube's
+// position from h_pre (the decoder attends to nothing better) or reads it and still misplaces the
+// grasp. lvla_position_probe tells the two apart with linear probes: for many initial states of
+// each task (optionally after some steps of the scripted expert, with the arm in the view) it
+// fits a ridge regression (lvla/lifelong/linear_probe.hpp) from one set of features to the
+// objects' table positions (x, y) and reports the held-out error in centimetres:
+//   pixels              the camera image itself (every byte / 255): what a linear read-out of the
+//                       raw input achieves;
+//   patch_tokens        the prefix encoder's input, patch embedding + position embedding of the
+//                       image tokens, flattened;
+//   h_pre_tokens        the frozen h_pre's image tokens, flattened: what the action decoder sees;
+//   h_pre_mean          their mean (one C-vector, position pooled away except through content);
+//   random_h_pre_tokens h_pre's image tokens of the same architecture at random initialisation
+//                       (the control: what the architecture alone keeps).
+// Against the baseline of predicting the training mean (the layout's own spread). Each task is
+// probed on its own (one layout); splits 60 / 20 / 20 (train / choose the penalty / test).
+// Writes a JSON report atomically.
+#include <CLI/CLI.hpp>
+
+#include <iostream>
+#include <sstream>
+
+#include "lvla/lifelong/linear_probe.hpp"
+#include "pipeline.hpp"
+
+using namespace lvla;
+using namespace lvla_pipeline;
+
+namespace {
+
+std::vector<std::string> split_list(const std::string& s) {
+  std::vector<std::string> v;
+  std::stringstream ss(s);
+  std::string item;
+  while (std::getline(ss, item, ','))
+    if (!item.empty()) v.push_back(item);
+  return v;
+}
+
+constexpr int kFeatureSets = 5;
+const char* const kFeatureNames[kFeatureSets] = {"pixels", "patch_tokens", "h_pre_tokens", "h_pre_mean",
+                                                 "random_h_pre_tokens"};
+
+// Frozen image-token features of one observation: x_pre's and h_pre's image rows, flattened.
+void prefix_features(const VlaPolicy<float>& policy, const std::uint8_t* images, const TextTokens& text,
+                     PolicyWorkspace<float>& ws, Eigen::Ref<Eigen::RowVectorXd> patch_tokens,
+                     Eigen::Ref<Eigen::RowVectorXd> h_tokens, Eigen::RowVectorXd* h_mean) {
+  Mat<float> h;
+  std::vector<unsigned char> valid;
+  Vec<float> context;
+  policy.make_prefix_cache(images, text, h, valid, context, ws);
+  const PolicyConfig& pc = policy.config();
+  const Index ti = pc.image_tokens(), c = pc.width;
+  for (Index i = 0; i < ti; ++i) {
+    h_tokens.segment(i * c, c) = h.row(i).cast<double>();
+    patch_tokens.segment(i * c, c) = ws.x_pre.row(i).cast<double>();
+  }
+  if (h_mean) *h_mean = h.topRows(ti).colwise().mean().cast<double>();
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"Linear probes of a backbone's frozen prefix features for the objects' table positions: held-out "
+               "error (cm) from the pixels, the patch tokens, h_pre's image tokens and their mean, and the same "
+               "architecture at random initialisation"};
+  std::string backbone, out, tasks_arg = "lifelong", layout_arg = "narrow";
+  int states = 400, expert_steps = 0;
+  std::uint64_t seed = 0, first_seed = 700000;
+  app.add_option("--backbone", backbone, "backbone checkpoint (from lvla_pretrain) or a run's final policy")->required();
+  app.add_option("--out", out, "JSON report to write (atomically)")->required();
+  app.add_option("--tasks", tasks_arg, "comma-separated task names, or 'lifelong' (the 10 lifelong tasks) or 'pretrain'");
+  app.add_option("--states", states, "initial states per task (split 60 / 20 / 20 into training, penalty choice and "
+                 "test; at least 10)")->check(CLI::Range(10, 100000));
+  app.add_option("--expert-steps", expert_steps, "run the scripted expert this many control steps from each initial "
+                 "state before taking the observation (0: the initial view, the arm at home; the positions are the "
+                 "objects' at that step)")->check(CLI::NonNegativeNumber);
+  app.add_option("--first-seed", first_seed, "episode seeds: first_seed + 1000 i + e for task i of the list (by "
+                 "default away from the demonstrations' and the stream evaluation's 500000 + 1000 i)");
+  app.add_option("--seed", seed, "seed of the splits and of the random-initialisation control");
+  app.add_option("--layout", layout_arg, "initial-state spread: narrow (the default of every run) or wide");
+  CLI11_PARSE(app, argc, argv);
+  try {
+    LVLA_CHECK(std::filesystem::exists(backbone), "--backbone '", backbone, "' not found: run lvla_pretrain first");
+    const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
+    std::vector<std::string> tasks;
+    if (tasks_arg == "lifelong") tasks = sim::task_names(sim::TaskSuite::Lifelong);
+    else if (tasks_arg == "pretrain") tasks = sim::task_names(sim::TaskSuite::Pretrain);
+    else tasks = split_list(tasks_arg);
+    LVLA_CHECK(!tasks.empty(), "--tasks: no task given");
+    for (const std::string& t : tasks) sim::find_task(t);  // clear errors before any work
+
+    const auto header = VlaPolicy<float>::read_checkpoint_header(backbone);
+    const PolicyConfig& pc = header.first;
+    VlaPolicy<float> policy(pc, header.second, 0);
+    policy.load(backbone);
+    VlaPolicy<float> random_policy(pc, header.second, seed + 1);  // same architecture, untrained
+    PolicyWorkspace<float> ws, ws_random;
+    const sim::EnvOptions eopt = env_options(pc, layout);
+    const Index ti = pc.image_tokens(), c = pc.width;
+    const Index pixel_dim = pc.cameras * pc.image_size * pc.image_size * 3;
+    const Index dims[kFeatureSets] = {pixel_dim, ti * c, ti * c, c, ti * c};
+    std::printf("lvla_position_probe: %s (%lld image tokens x %lld), %zu task(s) x %d states, expert steps %d\n",
+                backbone.c_str(), static_cast<long long>(ti), static_cast<long long>(c), tasks.size(), states,
+                expert_steps);
+
+    nlohmann::json report;
+    report["backbone"] = backbone;
+    report["states"] = states;
+    report["expert_steps"] = expert_steps;
+    report["first_seed"] = first_seed;
+    report["seed"] = seed;
+    report["layout"] = layout_arg;
+    report["features"] = nlohmann::json::array();
+    for (int f = 0; f < kFeatureSets; ++f) report["features"].push_back({{"name", kFeatureNames[f]}, {"dim", dims[f]}});
+    report["objects"] = nlohmann::json::array();
+    for (int o = 0; o < sim::kNumObjects; ++o) report["objects"].push_back(sim::object_name(static_cast<sim::Object>(o)));
+    report["tasks"] = nlohmann::json::array();
+
+    // summed over tasks, per feature set (and the baseline, index kFeatureSets) and object: RMSE (cm)
+    Mat<double> rmse_sum = Mat<double>::Zero(kFeatureSets + 1, sim::kNumObjects);
+    const auto t_all = std::chrono::steady_clock::now();
+    for (std::size_t ti_task = 0; ti_task < tasks.size(); ++ti_task) {
+      const std::string& task = tasks[ti_task];
+      const auto t0 = std::chrono::steady_clock::now();
+      sim::Env env(task, eopt);
+      Mat<double> X[kFeatureSets];
+      for (int f = 0; f < kFeatureSets; ++f) X[f].resize(states, dims[f]);
+      Mat<double> Y(states, 2 * sim::kNumObjects);  // (x, y) per object, cm
+      for (int e = 0; e < states; ++e) {
+        sim::Observation obs = env.reset(first_seed + 1000 * static_cast<std::uint64_t>(ti_task) + static_cast<std::uint64_t>(e));
+        sim::ScriptedExpert expert;
+        for (int k = 0; k < expert_steps; ++k) {
+          sim::StepResult r = env.step(expert.act(env));
+          obs = std::move(r.obs);
+          if (r.done) break;
+        }
+        const std::vector<std::uint8_t> img = observation_images(obs);
+        for (Index j = 0; j < pixel_dim; ++j) X[0](e, j) = img[static_cast<std::size_t>(j)] / 255.0;
+        const TextTokens text = policy.encode_text(env.instruction());
+        Eigen::RowVectorXd mean;
+        prefix_features(policy, img.data(), text, ws, X[1].row(e), X[2].row(e), &mean);
+        X[3].row(e) = mean;
+        Eigen::RowVectorXd unused(ti * c);
+        prefix_features(random_policy, img.data(), text, ws_random, unused, X[4].row(e), nullptr);
+        for (int o = 0; o < sim::kNumObjects; ++o) {
+          const sim::Vec3 p = env.scene().object_pos(env.data(), static_cast<sim::Object>(o));
+          Y(e, 2 * o) = 100 * p.x();
+          Y(e, 2 * o + 1) = 100 * p.y();
+        }
+      }
+      // one random split per task
+      std::vector<std::size_t> perm(static_cast<std::size_t>(states));
+      for (std::size_t i = 0; i < perm.size(); ++i) perm[i] = i;
+      Rng rng = Rng(seed).fork(1 + ti_task);
+      rng.shuffle(perm);
+      std::vector<int> split(perm.size());
+      for (std::size_t i = 0; i < perm.size(); ++i) {
+        const double q = static_cast<double>(i) / static_cast<double>(perm.size());
+        split[perm[i]] = q < 0.6 ? 0 : (q < 0.8 ? 1 : 2);
+      }
+      std::vector<Index> test_rows, train_rows;
+      for (std::size_t i = 0; i < split.size(); ++i) {
+        if (split[i] == 2) test_rows.push_back(static_cast<Index>(i));
+        else train_rows.push_back(static_cast<Index>(i));
+      }
+      Mat<double> Yt(static_cast<Index>(test_rows.size()), Y.cols());
+      for (std::size_t i = 0; i < test_rows.size(); ++i) Yt.row(static_cast<Index>(i)) = Y.row(test_rows[i]);
+      Eigen::RowVectorXd train_mean = Eigen::RowVectorXd::Zero(Y.cols());
+      for (Index r : train_rows) train_mean += Y.row(r);
+      train_mean /= static_cast<double>(train_rows.size());
+      const Mat<double> base_pred = train_mean.replicate(Yt.rows(), 1);
+
+      nlohmann::json tj;
+      tj["task"] = task;
+      tj["test_states"] = test_rows.size();
+      const Vec<double> base = grouped_mse(base_pred, Yt, 2).array().sqrt();
+      tj["baseline_rmse_cm"] = std::vector<double>(base.data(), base.data() + base.size());
+      for (int o = 0; o < sim::kNumObjects; ++o) rmse_sum(kFeatureSets, o) += base[o];
+      for (int f = 0; f < kFeatureSets; ++f) {
+        const ProbeResult pr = fit_ridge_probe(X[f], Y, split);
+        const Vec<double> rmse = grouped_mse(pr.test_pred, Yt, 2).array().sqrt();
+        for (int o = 0; o < sim::kNumObjects; ++o) rmse_sum(f, o) += rmse[o];
+        tj[kFeatureNames[f]] = {{"rmse_cm", std::vector<double>(rmse.data(), rmse.data() + rmse.size())},
+                                {"lambda_rel", pr.lambda_rel}};
+      }
+      report["tasks"].push_back(tj);
+      const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      std::printf("  %-44s cubes r/g/b RMSE (cm): baseline %.2f %.2f %.2f, h_pre tokens %.2f %.2f %.2f, pixels %.2f "
+                  "%.2f %.2f (%.1f s)\n",
+                  task.c_str(), base[0], base[1], base[2], tj["h_pre_tokens"]["rmse_cm"][0].get<double>(),
+                  tj["h_pre_tokens"]["rmse_cm"][1].get<double>(), tj["h_pre_tokens"]["rmse_cm"][2].get<double>(),
+                  tj["pixels"]["rmse_cm"][0].get<double>(), tj["pixels"]["rmse_cm"][1].get<double>(),
+                  tj["pixels"]["rmse_cm"][2].get<double>(), secs);
+      std::fflush(stdout);
+    }
+    const Mat<double> mean_rmse = rmse_sum / static_cast<double>(tasks.size());
+    nlohmann::json summary;
+    std::printf("\nHeld-out position error (RMSE of (x, y), cm), mean over %zu task(s):\n\n", tasks.size());
+    std::printf("| features | red_cube | green_cube | blue_cube | plate | basket |\n|---|---|---|---|---|---|\n");
+    for (int f = 0; f <= kFeatureSets; ++f) {
+      const char* name = f < kFeatureSets ? kFeatureNames[f] : "baseline (training mean)";
+      std::printf("| %s |", name);
+      std::vector<double> row;
+      for (int o = 0; o < sim::kNumObjects; ++o) {
+        std::printf(" %.2f |", mean_rmse(f, o));
+        row.push_back(mean_rmse(f, o));
+      }
+      std::printf("\n");
+      summary[f < kFeatureSets ? kFeatureNames[f] : "baseline"] = row;
+    }
+    report["mean_rmse_cm"] = summary;
+    write_text_atomic(out, report.dump(1) + "\n");
+    std::printf("\nlvla_position_probe: done in %s. Report in %s\n",
+                format_duration(std::chrono::duration<double>(std::chrono::steady_clock::now() - t_all).count()).c_str(),
+                out.c_str());
+  } catch (const std::exception& e) {
+    std::cerr << "lvla_position_probe: " << e.what() << "\n";
+    return 1;
+  }
+  return 0;
+}
