@@ -37,6 +37,7 @@ struct RunResult {
   bool gate_context_norm = LearnerConfig{}.gate_context_norm;  // standardised gate context
   Index lora_rank = 0;        // adapter rank r of the run (0: not recorded, older runs)
   bool adapt_prefix = false;  // adapters on the prefix encoder too
+  bool train_decoder = false; // joint / joint_offline: the whole decoder fine-tuned instead of adapters
   double temperature = 1.0;   // the action sampler's initial-noise scale at evaluation
   double ema_decay = 0;       // weight average within each task (LearnerConfig::ema_decay)
   bool ema_warmup = false;    // LearnerConfig::ema_warmup
@@ -72,6 +73,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["gate_context"] = r.gate_context_norm ? "standardised" : "raw";
   j["lora_rank"] = r.lora_rank;
   j["adapt_prefix"] = r.adapt_prefix;
+  j["train_decoder"] = r.train_decoder;
   j["temperature"] = r.temperature;
   j["ema_decay"] = r.ema_decay;
   j["ema_warmup"] = r.ema_warmup;
@@ -128,6 +130,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.gate_context_norm = j.value("gate_context", std::string("raw")) == "standardised";  // older runs: raw
   r.lora_rank = j.value("lora_rank", Index(0));
   r.adapt_prefix = j.value("adapt_prefix", false);
+  r.train_decoder = j.value("train_decoder", false);
   r.temperature = j.value("temperature", 1.0);  // older runs: the default
   r.ema_decay = j.value("ema_decay", 0.0);       // older runs: no average
   r.ema_warmup = j.value("ema_warmup", false);
@@ -393,6 +396,7 @@ struct RunOptions {
   // evaluate finished runs' final policies again (temperature, replan and episodes of this call)
   // instead of training; written to <run>/final_eval/<final_eval_label>.json
   bool final_eval = false;
+  bool train_decoder = false;  // joint / joint_offline: fine-tune the decoder instead of adapters
 };
 
 // The name of a final evaluation's settings, e.g. "temperature1_replan8_episodes50".
@@ -425,7 +429,11 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   lc.gate_context_norm = o.gate_context_norm;
   lc.ema_decay = o.ema_decay;
   lc.ema_warmup = o.ema_warmup;
-  const MethodSpec spec = method_spec(method);
+  MethodSpec spec = method_spec(method);
+  if (o.train_decoder) {
+    spec.adapter = AdapterKind::None;
+    spec.train_decoder = true;
+  }
   // joint_offline trains one stage on every task's data and is evaluated once, after it
   const Index stages = spec.offline ? 1 : T;
   const int steps_task = spec.offline ? (P.joint_offline_steps > 0 ? P.joint_offline_steps
@@ -452,6 +460,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   r.gate_context_norm = lc.gate_context_norm;
   r.lora_rank = mpc.adapter.lora.rank;
   r.adapt_prefix = mpc.adapt_prefix;
+  r.train_decoder = spec.train_decoder;
   r.temperature = o.temperature;
   r.ema_decay = lc.ema_decay;
   r.ema_warmup = lc.ema_warmup;
@@ -480,6 +489,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     // (the gate's context only exists for dual-LoRA methods; other runs record the setting only)
     LVLA_CHECK(spec.adapter != AdapterKind::DualLora || r.gate_context_norm == lc.gate_context_norm, "--resume: ", run_file, " was run ",
                r.gate_context_norm ? "without" : "with", " --raw-gate-context; pass the same or another --out");
+    LVLA_CHECK(r.train_decoder == spec.train_decoder, "--resume: ", run_file, " was run ",
+               r.train_decoder ? "with" : "without", " --train-decoder; pass the same or another --out");
     LVLA_CHECK((r.lora_rank == 0 || r.lora_rank == mpc.adapter.lora.rank) && r.adapt_prefix == mpc.adapt_prefix,
                "--resume: ", run_file, " was run with --lora-rank ", r.lora_rank, r.adapt_prefix ? " --adapt-prefix" : "",
                "; pass the same or another --out");
@@ -704,6 +715,7 @@ int main(int argc, char** argv) {
   int demos = 0, steps = 0, offline_steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1, replan = 0;
   bool final_eval = false;
   bool resume = false, paraphrases = false, raw_gate_context = false, adapt_prefix = false, ema_warmup = false;
+  bool train_decoder = false;
   double temperature = 1.0, ema_decay = 0, lr_floor = LearnerConfig{}.lr_floor;
   std::string lr_decay_arg = "none";
   int lora_rank = 0;
@@ -745,6 +757,9 @@ int main(int argc, char** argv) {
   CLI::Option* lr_floor_opt = app.add_option("--lr-floor", lr_floor, "final factor of --lr-decay cosine (default 0.1)")->check(CLI::Range(0.0, 1.0));
   app.add_flag("--adapt-prefix", adapt_prefix, "put the adapters on the prefix encoder too (slower: the prefix is "
                "then re-encoded at every step)");
+  app.add_flag("--train-decoder", train_decoder, "joint and joint_offline only: fine-tune the whole action expert "
+               "(decoder, state / action projections, action-time MLP; at the backbone rate 1e-4) instead of LoRA "
+               "adapters on it, the prefix encoder frozen as before (a check of the adapters' capacity)");
   app.add_option("--demos", demos, "override: demonstrations per task")->check(CLI::NonNegativeNumber);
   app.add_option("--steps", steps, "override: training steps per task")->check(CLI::NonNegativeNumber);
   app.add_option("--offline-steps", offline_steps, "override: joint_offline's training steps (default: 2 x tasks x the "
@@ -786,6 +801,10 @@ int main(int argc, char** argv) {
                "pass --lr-decay cosine too");
     LVLA_CHECK(!final_eval || !paraphrases, "--final-eval evaluates the canonical instructions: leave --paraphrases out");
     if (final_eval) resume = true;  // it reads the finished runs
+    for (const std::string& m : methods)
+      LVLA_CHECK(!train_decoder || m == "joint" || m == "joint_offline", "--train-decoder replaces Joint's adapters by "
+                 "the whole decoder; ", m, " has no such variant: run it without --train-decoder");
+    LVLA_CHECK(!train_decoder || lora_rank == 0, "--train-decoder trains no adapters: leave --lora-rank out");
     LVLA_CHECK(!ema_warmup || ema_decay > 0, "--ema-warmup warms up the weight average: pass --ema D (e.g. 0.99) too");
     LVLA_CHECK(order_arg == "canonical" || order_arg == "reverse" || order_arg == "shuffle",
                "--order must be canonical, reverse or shuffle, got '", order_arg, "'");
@@ -837,7 +856,7 @@ int main(int argc, char** argv) {
     if (workers > 1) std::printf("lvla_lifelong: %zu runs on %d worker threads\n", work.size(), workers);
     RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long, lr_gate,
                   gate_pool_from_name(gate_pool_arg), !raw_gate_context, temperature, ema_decay,
-                  ema_warmup, lr_decay_arg == "cosine", lr_floor, final_eval};
+                  ema_warmup, lr_decay_arg == "cosine", lr_floor, final_eval, train_decoder};
     std::vector<RunResult> results(work.size());
     std::vector<FinalEval> final_evals(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;

@@ -251,6 +251,46 @@ TEST_CASE("lifelong: every method runs through the one interface", "[lifelong]")
   }
 }
 
+TEST_CASE("lifelong: Joint with the whole decoder fine-tuned keeps the prefix frozen", "[lifelong]") {
+  Rng rng(9);
+  const std::vector<TaskData<float>> tasks = make_stream(rng, 8);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  LearnerConfig cfg = small_batches(4);
+  cfg.lr_backbone = 1e-3;
+  MethodSpec spec = method_spec("joint");
+  spec.adapter = AdapterKind::None;
+  spec.train_decoder = true;
+  PolicyLearner<float> l(spec, stream_policy(), tok, cfg);
+  const ParamStore<float>& st = l.policy().params();
+  Index expert = 0;
+  for (const ParamTensorInfo& t : st.tensors())
+    if (t.name.rfind("prefix.", 0) != 0) expert += t.size();
+  CHECK(l.trainable_parameters() == expert);
+  CHECK(l.trainable_parameters() < st.count_all());
+  const Vec<float> before = st.group("backbone").value;
+  double first = 0, last = 0;
+  for (int t = 0; t < 2; ++t) {
+    l.begin_task(tasks[static_cast<std::size_t>(t)]);
+    for (int s = 0; s < 40; ++s) {
+      const double loss = l.train_step().total;
+      REQUIRE(std::isfinite(loss));
+      if (t == 0 && s < 5) first += loss / 5;
+      if (t == 1 && s >= 35) last += loss / 5;
+    }
+    l.end_task();
+  }
+  CHECK(last < first);
+  CHECK_FALSE(l.backbone_unchanged());
+  const Vec<float>& after = st.group("backbone").value;
+  for (const ParamTensorInfo& t : st.tensors()) {
+    if (t.group != st.group_id("backbone")) continue;
+    INFO(t.name);
+    const bool same = after.segment(t.offset, t.size()) == before.segment(t.offset, t.size());
+    if (t.name.rfind("prefix.", 0) == 0) CHECK(same);
+  }
+  CHECK(after != before);
+}
+
 TEST_CASE("lifelong: LifelongVLA standardises the gate context on the first task; per-task alphas", "[lifelong]") {
   Rng rng(11);
   const std::vector<TaskData<float>> tasks = make_stream(rng, 6);

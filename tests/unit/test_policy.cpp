@@ -119,6 +119,71 @@ TEST_CASE("policy: whole-model gradient check of the backbone (double)", "[polic
   CHECK(r.max_rel_error < 1e-6);
 }
 
+TEST_CASE("policy: decoder-only fine-tuning: exact gradients of the action expert, none into the prefix", "[policy][grad]") {
+  VlaPolicy<double> p(tiny_config(), tiny_vocab(), 3);
+  Rng rng(4);
+  randomize(p, rng);
+  CHECK(p.trainable_parameters() == 0);
+  p.set_decoder_trainable(true);
+  CHECK(p.decoder_trainable());
+  CHECK_FALSE(p.backbone_trainable());
+  Index prefix_size = 0, expert_size = 0;
+  for (const ParamTensorInfo& t : p.params().tensors())
+    (t.name.rfind("prefix.", 0) == 0 ? prefix_size : expert_size) += t.size();
+  REQUIRE(prefix_size > 0);
+  REQUIRE(expert_size > 0);
+  CHECK(p.trainable_parameters() == expert_size);
+  Images imgs(2, 8 * 8 * 3, rng);
+  std::vector<PolicySample<double>> batch{raw_sample(p, imgs.data[0].data(), "pick the red cube", rng),
+                                          raw_sample(p, imgs.data[1].data(), "push blue", rng)};
+  std::vector<double> times{0.3, 0.8};
+  Mat<double> eps(4, 2), w(4, 2), v, target;
+  rng.fill_normal(eps);
+  rng.fill_normal(w);
+  PolicyWorkspace<double> ws;
+  auto loss = [&] {
+    p.forward(batch, times, eps, v, target, ws);
+    return (v.array() * w.array()).sum();
+  };
+  loss();
+  p.params().zero_grad();
+  p.backward(w, ws);
+  auto& g = p.params().group("backbone");
+  CHECK_FALSE(g.options.frozen);
+  const Vec<double> analytic = g.grad;
+  for (const ParamTensorInfo& t : p.params().tensors()) {
+    if (t.group != p.params().group_id("backbone")) continue;
+    INFO(t.name);
+    if (t.name.rfind("prefix.", 0) == 0) {
+      CHECK(analytic.segment(t.offset, t.size()).cwiseAbs().maxCoeff() == 0.0);
+      continue;
+    }
+    auto r = grad_check(g.value.data() + t.offset, analytic.data() + t.offset, t.size(), loss);
+    INFO(r.describe(t.name));
+    CHECK(r.max_rel_error < 1e-6);
+  }
+  REQUIRE(analytic.norm() > 0);
+  // one AdamW step moves the action expert and leaves the prefix bit-identical
+  const Vec<double> before = g.value;
+  AdamW<double> opt(p.params());
+  loss();
+  p.params().zero_grad();
+  p.backward(w, ws);
+  opt.step(p.params());
+  bool prefix_same = true, expert_moved = false;
+  for (const ParamTensorInfo& t : p.params().tensors()) {
+    if (t.group != p.params().group_id("backbone")) continue;
+    const bool same = g.value.segment(t.offset, t.size()) == before.segment(t.offset, t.size());
+    if (t.name.rfind("prefix.", 0) == 0) prefix_same = prefix_same && same;
+    else expert_moved = expert_moved || !same;
+  }
+  CHECK(prefix_same);
+  CHECK(expert_moved);
+  p.set_decoder_trainable(false);
+  CHECK(p.trainable_parameters() == 0);
+  CHECK(p.params().group("backbone").options.frozen);
+}
+
 TEST_CASE("policy: gradient check of dual gated adapters on a frozen backbone, mixed batch", "[policy][grad]") {
   VlaPolicy<double> p(tiny_config(AdapterKind::DualLora, true), tiny_vocab(), 5);
   Rng rng(6);

@@ -39,6 +39,10 @@ struct MethodSpec {
   std::string name;
   AdapterKind adapter = AdapterKind::Lora;
   bool train_backbone = false;      ///< SFT: fine-tune every backbone weight
+  /// Fine-tune the action expert's weights (state / action projections, action-time MLP,
+  /// decoder, output head) at lr_backbone while the prefix encoder stays frozen (and cached);
+  /// with adapter None it replaces the adapters by the whole decoder (a capacity check for Joint)
+  bool train_decoder = false;
   ReplayKind replay = ReplayKind::None;
   DistillKind distill = DistillKind::None;
   bool info_nce = false;            ///< InfoNCE anchor between student and teacher features on replay
@@ -220,6 +224,7 @@ class PolicyLearner final : public Learner<S> {
     policy_ = std::make_unique<VlaPolicy<S>>(pc, tokenizer, cfg.seed);
     if (!backbone.empty()) policy_->load(backbone, true);
     if (method.train_backbone) policy_->set_backbone_trainable(true);
+    else if (method.train_decoder) policy_->set_decoder_trainable(true);
     set_rates();
     const bool needs_teacher = method.distill != DistillKind::None || method.info_nce;
     if (needs_teacher) teacher_ = std::make_unique<VlaPolicy<S>>(pc, tokenizer, cfg.seed);
@@ -450,10 +455,10 @@ class PolicyLearner final : public Learner<S> {
   }
 
   Index trainable_parameters() const override {
-    const ParamStore<S>& st = policy_->params();
-    Index n = 0;
-    for (const auto& g : st.groups())
-      if (!g.options.frozen || g.name.rfind("experts.", 0) == 0) n += g.size();
+    // the trained scalars, and AtomicVLA's frozen old experts, which the method keeps as its own
+    Index n = policy_->trainable_parameters();
+    for (const auto& g : policy_->params().groups())
+      if (g.options.frozen && g.name.rfind("experts.", 0) == 0) n += g.size();
     return n;
   }
 

@@ -123,20 +123,17 @@ class VlaPolicy {
   }
 
   /// \brief Makes the backbone trainable (sequential fine-tuning of all weights) or frozen.
-  void set_backbone_trainable(bool trainable) {
-    ParamGroupOptions o = store_.group(kBackbone).options;
-    o.frozen = !trainable;
-    store_.add_group(kBackbone, o);
-    backbone_trainable_ = trainable;
-    for (Linear<S>* l : backbone_linears()) l->trainable = trainable && l->adapter == nullptr;
-    transformer_set_trainable(prefix_, trainable);
-    transformer_set_trainable(decoder_, trainable);
-    if (trainable && adapters_) {
-      // an adapted linear's W0 stays frozen (AdaptedLinear's contract)
-      for (Index i = 0; i < adapters_->size(); ++i) adapters_->layer(i).base().trainable = false;
-    }
-  }
+  void set_backbone_trainable(bool trainable) { set_trainable(trainable, trainable); }
+
+  /// \brief Makes the action expert trainable (the state / action projections, the action-time
+  /// MLP, the decoder and its output head) while the prefix encoder stays frozen, so frozen
+  /// prefix features stay valid and can still be cached; `false` freezes it again (and the prefix).
+  void set_decoder_trainable(bool trainable) { set_trainable(false, trainable); }
+
+  /// \brief Whether the prefix encoder's own weights are trained (set_backbone_trainable).
   bool backbone_trainable() const { return backbone_trainable_; }
+  /// \brief Whether the action expert's own weights are trained (either setter).
+  bool decoder_trainable() const { return decoder_trainable_; }
 
   /// \brief Encodes an instruction with the model's tokenizer.
   TextTokens encode_text(const std::string& instruction) const {
@@ -508,8 +505,15 @@ class VlaPolicy {
     }
   }
 
-  /// \brief Scalars per group (backbone and each adapter group).
-  Index trainable_parameters() const { return store_.count_trainable(); }
+  /// \brief Scalars trained: the unfrozen groups', less the frozen prefix encoder's when only
+  /// the action expert of the backbone trains (set_decoder_trainable).
+  Index trainable_parameters() const {
+    Index n = store_.count_trainable();
+    if (decoder_trainable_ && !backbone_trainable_)
+      for (const ParamTensorInfo& t : store_.tensors())
+        if (t.name.rfind("prefix.", 0) == 0) n -= t.size();
+    return n;
+  }
 
  private:
   void build() {
@@ -566,13 +570,30 @@ class VlaPolicy {
     }
   }
 
-  std::vector<Linear<S>*> backbone_linears() {
-    std::vector<Linear<S>*> out{&patch_embed_, &state_proj_, &action_in_, &action_mlp_.up, &action_mlp_.down, &action_out_};
-    for (TransformerParams<S>* t : {&prefix_, &decoder_})
-      for (BlockParams<S>& b : t->blocks)
-        for (Linear<S>* l : {&b.attn.q, &b.attn.k, &b.attn.v, &b.attn.o, &b.mlp.up, &b.mlp.gate, &b.mlp.down})
-          if (l->w.weight.data()) out.push_back(l);
-    return out;
+  // The backbone is one parameter group: it is unfrozen when any part trains, and a part's
+  // linears and norms that do not train compute no weight gradient, so AdamW leaves them as they
+  // are (zero gradient, zero moments, no weight decay on the group).
+  void set_trainable(bool prefix, bool decoder) {
+    ParamGroupOptions o = store_.group(kBackbone).options;
+    LVLA_CHECK(prefix || !decoder || o.weight_decay == 0.0, "VlaPolicy::set_decoder_trainable: the backbone group has ",
+               "weight decay ", o.weight_decay, ", which would shrink the frozen prefix encoder too; set it to 0");
+    o.frozen = !(prefix || decoder);
+    store_.add_group(kBackbone, o);
+    backbone_trainable_ = prefix;
+    decoder_trainable_ = decoder;
+    patch_embed_.trainable = prefix && patch_embed_.adapter == nullptr;
+    for (Linear<S>* l : decoder_linears()) l->trainable = decoder && l->adapter == nullptr;
+    transformer_set_trainable(prefix_, prefix);
+    transformer_set_trainable(decoder_, decoder);
+    if ((prefix || decoder) && adapters_) {
+      // an adapted linear's W0 stays frozen (AdaptedLinear's contract)
+      for (Index i = 0; i < adapters_->size(); ++i) adapters_->layer(i).base().trainable = false;
+    }
+  }
+
+  // the action expert's linears outside the decoder's blocks
+  std::vector<Linear<S>*> decoder_linears() {
+    return {&state_proj_, &action_in_, &action_mlp_.up, &action_mlp_.down, &action_out_};
   }
 
   void init_backbone(Rng& rng) {
@@ -786,7 +807,8 @@ class VlaPolicy {
   TransformerParams<S> decoder_;
   std::unique_ptr<AdapterSet<S>> adapters_;
   Mask dec_mask_;
-  bool backbone_trainable_ = false;
+  bool backbone_trainable_ = false;  // the prefix encoder trains (and the action expert with it)
+  bool decoder_trainable_ = false;   // the action expert trains
   mutable bool prefix_rows_all_ = false;
 };
 
