@@ -13,8 +13,10 @@ endforeach()
 # with the weight average, its warm-up and the cosine rate decay (--resume refuses another --ema);
 # --final-eval of finished runs (deterministic, reproducing a temperature-0 stream's last row) and
 # its refusals; joint_offline (one training stage, the final row only, resumed without collecting
-# its data again, its steps checked);
-# lvla_rollouts with temporal ensembling and its traces, and a backbone with another patch size.
+# its data again, its steps checked), with --train-decoder (recorded, checked on resume, refused
+# for methods without that variant);
+# lvla_rollouts with temporal ensembling and its traces, a backbone with another patch size, and
+# lvla_position_probe's linear probes (one and two cameras, a missing backbone refused).
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   add_test(NAME pipeline.smoke
@@ -71,8 +73,19 @@ $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --b
 grep -q 'resuming after task 2' '${_smoke}/offline_resume.log' && ! grep -q 'collected' '${_smoke}/offline_resume.log' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --offline-steps 7 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/offline' --resume > '${_smoke}/offline_steps.log' 2>&1; } && \
 grep -q 'trained 20 steps per run' '${_smoke}/offline_steps.log' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --train-decoder --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/offline_dec' > '${_smoke}/offline_dec.log' && \
+grep -q '\"train_decoder\": true' '${_smoke}/offline_dec/runs/joint_offline_seed0/run.json' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/offline_dec' --resume > '${_smoke}/offline_dec_resume.log' 2>&1; } && \
+grep -q 'was run with --train-decoder' '${_smoke}/offline_dec_resume.log' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --methods er --train-decoder --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/er_dec' > '${_smoke}/er_dec.log' 2>&1; } && \
+grep -q 'er has no such variant' '${_smoke}/er_dec.log' && \
 $<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out '${_smoke}/patch16.safetensors' && \
 grep -q '\"patch\": 16' '${_smoke}/patch16.safetensors.json' && \
+$<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/patch16.safetensors' --tasks pick_up_red_cube,open_drawer --states 10 --expert-steps 2 --out '${_smoke}/position_probe.json' && \
+grep -q '\"mean_cubes_rmse_xy_cm\"' '${_smoke}/position_probe.json' && grep -q '\"random_h_pre_tokens\"' '${_smoke}/position_probe.json' && \
+$<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/wrist.safetensors' --tasks pick_up_red_cube --states 10 --out '${_smoke}/position_probe_wrist.json' && \
+{ ! $<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/missing.safetensors' --out '${_smoke}/p.json' > '${_smoke}/probe_missing.log' 2>&1; } && \
+grep -q 'run lvla_pretrain first' '${_smoke}/probe_missing.log' && \
 grep -q '\"cameras\": 2' '${_smoke}/wrist.safetensors.json'")
   set_tests_properties(pipeline.smoke PROPERTIES TIMEOUT 600)
 endif()

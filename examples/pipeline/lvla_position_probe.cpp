@@ -118,8 +118,10 @@ int main(int argc, char** argv) {
     for (int o = 0; o < sim::kNumObjects; ++o) report["objects"].push_back(sim::object_name(static_cast<sim::Object>(o)));
     report["tasks"] = nlohmann::json::array();
 
-    // summed over tasks, per feature set (and the baseline, index kFeatureSets) and object: RMSE (cm)
+    // summed over tasks, per feature set (and the baseline, index kFeatureSets) and object: RMSE (cm);
+    // per axis (x: away from the robot, towards the camera; y: across), over the three cubes
     Mat<double> rmse_sum = Mat<double>::Zero(kFeatureSets + 1, sim::kNumObjects);
+    Mat<double> axis_sum = Mat<double>::Zero(kFeatureSets + 1, 2);
     const auto t_all = std::chrono::steady_clock::now();
     for (std::size_t ti_task = 0; ti_task < tasks.size(); ++ti_task) {
       const std::string& task = tasks[ti_task];
@@ -175,14 +177,26 @@ int main(int argc, char** argv) {
       nlohmann::json tj;
       tj["task"] = task;
       tj["test_states"] = test_rows.size();
+      auto cube_axes = [](const Vec<double>& per_column_mse) {  // RMS over the cubes, per axis
+        Eigen::Vector2d a;
+        for (int k = 0; k < 2; ++k)
+          a[k] = std::sqrt((per_column_mse[k] + per_column_mse[2 + k] + per_column_mse[4 + k]) / 3.0);
+        return a;
+      };
       const Vec<double> base = grouped_mse(base_pred, Yt, 2).array().sqrt();
-      tj["baseline_rmse_cm"] = std::vector<double>(base.data(), base.data() + base.size());
+      const Eigen::Vector2d base_axes = cube_axes(grouped_mse(base_pred, Yt, 1));
+      tj["baseline"] = {{"rmse_cm", std::vector<double>(base.data(), base.data() + base.size())},
+                        {"cubes_rmse_x_cm", base_axes[0]}, {"cubes_rmse_y_cm", base_axes[1]}};
       for (int o = 0; o < sim::kNumObjects; ++o) rmse_sum(kFeatureSets, o) += base[o];
+      axis_sum.row(kFeatureSets) += base_axes.transpose();
       for (int f = 0; f < kFeatureSets; ++f) {
         const ProbeResult pr = fit_ridge_probe(X[f], Y, split);
         const Vec<double> rmse = grouped_mse(pr.test_pred, Yt, 2).array().sqrt();
+        const Eigen::Vector2d axes = cube_axes(grouped_mse(pr.test_pred, Yt, 1));
         for (int o = 0; o < sim::kNumObjects; ++o) rmse_sum(f, o) += rmse[o];
+        axis_sum.row(f) += axes.transpose();
         tj[kFeatureNames[f]] = {{"rmse_cm", std::vector<double>(rmse.data(), rmse.data() + rmse.size())},
+                                {"cubes_rmse_x_cm", axes[0]}, {"cubes_rmse_y_cm", axes[1]},
                                 {"lambda_rel", pr.lambda_rel}};
       }
       report["tasks"].push_back(tj);
@@ -196,9 +210,12 @@ int main(int argc, char** argv) {
       std::fflush(stdout);
     }
     const Mat<double> mean_rmse = rmse_sum / static_cast<double>(tasks.size());
-    nlohmann::json summary;
-    std::printf("\nHeld-out position error (RMSE of (x, y), cm), mean over %zu task(s):\n\n", tasks.size());
-    std::printf("| features | red_cube | green_cube | blue_cube | plate | basket |\n|---|---|---|---|---|---|\n");
+    const Mat<double> mean_axes = axis_sum / static_cast<double>(tasks.size());
+    nlohmann::json summary, summary_axes;
+    std::printf("\nHeld-out position error (RMSE of (x, y), cm), mean over %zu task(s); the cubes' per axis (x "
+                "away from the robot, y across):\n\n", tasks.size());
+    std::printf("| features | red_cube | green_cube | blue_cube | plate | basket | cubes, x | cubes, y |\n"
+                "|---|---|---|---|---|---|---|---|\n");
     for (int f = 0; f <= kFeatureSets; ++f) {
       const char* name = f < kFeatureSets ? kFeatureNames[f] : "baseline (training mean)";
       std::printf("| %s |", name);
@@ -207,10 +224,12 @@ int main(int argc, char** argv) {
         std::printf(" %.2f |", mean_rmse(f, o));
         row.push_back(mean_rmse(f, o));
       }
-      std::printf("\n");
+      std::printf(" %.2f | %.2f |\n", mean_axes(f, 0), mean_axes(f, 1));
       summary[f < kFeatureSets ? kFeatureNames[f] : "baseline"] = row;
+      summary_axes[f < kFeatureSets ? kFeatureNames[f] : "baseline"] = {mean_axes(f, 0), mean_axes(f, 1)};
     }
     report["mean_rmse_cm"] = summary;
+    report["mean_cubes_rmse_xy_cm"] = summary_axes;
     write_text_atomic(out, report.dump(1) + "\n");
     std::printf("\nlvla_position_probe: done in %s. Report in %s\n",
                 format_duration(std::chrono::duration<double>(std::chrono::steady_clock::now() - t_all).count()).c_str(),
