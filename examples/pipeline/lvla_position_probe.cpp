@@ -29,15 +29,6 @@ using namespace lvla_pipeline;
 
 namespace {
 
-std::vector<std::string> split_list(const std::string& s) {
-  std::vector<std::string> v;
-  std::stringstream ss(s);
-  std::string item;
-  while (std::getline(ss, item, ','))
-    if (!item.empty()) v.push_back(item);
-  return v;
-}
-
 constexpr int kFeatureSets = 5;
 const char* const kFeatureNames[kFeatureSets] = {"pixels", "patch_tokens", "h_pre_tokens", "h_pre_mean",
                                                  "random_h_pre_tokens"};
@@ -84,12 +75,7 @@ int main(int argc, char** argv) {
   try {
     LVLA_CHECK(std::filesystem::exists(backbone), "--backbone '", backbone, "' not found: run lvla_pretrain first");
     const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
-    std::vector<std::string> tasks;
-    if (tasks_arg == "lifelong") tasks = sim::task_names(sim::TaskSuite::Lifelong);
-    else if (tasks_arg == "pretrain") tasks = sim::task_names(sim::TaskSuite::Pretrain);
-    else tasks = split_list(tasks_arg);
-    LVLA_CHECK(!tasks.empty(), "--tasks: no task given");
-    for (const std::string& t : tasks) sim::find_task(t);  // clear errors before any work
+    const std::vector<std::string> tasks = parse_task_list(tasks_arg);
 
     const auto header = VlaPolicy<float>::read_checkpoint_header(backbone);
     const PolicyConfig& pc = header.first;

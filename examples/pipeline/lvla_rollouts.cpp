@@ -47,15 +47,6 @@ struct Trace {
 // 0.084, closed on a cube 0.040.
 constexpr double kClosing = 0.06;
 
-std::vector<std::string> split_list(const std::string& s) {
-  std::vector<std::string> v;
-  std::stringstream ss(s);
-  std::string item;
-  while (std::getline(ss, item, ','))
-    if (!item.empty()) v.push_back(item);
-  return v;
-}
-
 nlohmann::json vec3_json(const Eigen::Vector3d& p) { return {p.x(), p.y(), p.z()}; }
 
 }  // namespace
@@ -89,18 +80,12 @@ int main(int argc, char** argv) {
   try {
     LVLA_CHECK(std::filesystem::exists(policy_path), "--policy '", policy_path, "' not found");
     const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
-    std::vector<std::string> tasks;
-    if (tasks_arg == "lifelong") tasks = sim::task_names(sim::TaskSuite::Lifelong);
-    else if (tasks_arg == "pretrain") tasks = sim::task_names(sim::TaskSuite::Pretrain);
-    else tasks = split_list(tasks_arg);
-    LVLA_CHECK(!tasks.empty(), "--tasks: no task given");
+    const std::vector<std::string> tasks = parse_task_list(tasks_arg);
     const std::vector<std::string> life = sim::task_names(sim::TaskSuite::Lifelong);
     const bool stream_seeds = first_seed_opt->count() == 0;
-    for (const std::string& t : tasks) {  // clear errors before any work
-      sim::find_task(t);
+    for (const std::string& t : tasks)  // clear errors before any work
       LVLA_CHECK(!stream_seeds || std::find(life.begin(), life.end(), t) != life.end(), "--tasks: '", t,
                  "' is not a lifelong task, so it has no stream episode seeds; pass --first-seed");
-    }
     const auto header = VlaPolicy<float>::read_checkpoint_header(policy_path);
     const PolicyConfig& pc = header.first;
     LVLA_CHECK(replan <= pc.horizon, "--replan ", replan, ": the policy predicts chunks of ", pc.horizon, " actions");

@@ -12,6 +12,7 @@
 #include <filesystem>
 #include <fstream>
 #include <functional>
+#include <sstream>
 #include <string>
 #include <vector>
 
@@ -90,6 +91,20 @@ inline std::vector<std::uint8_t> observation_images(const sim::Observation& obs)
 }
 
 /// Vocabulary from every task's instruction and paraphrases (pretraining and lifelong tasks).
+/// \brief The tasks of a --tasks argument: "lifelong" or "pretrain" (a suite, in its order) or a
+/// comma-separated list of task names; throws lvla::Error for an empty list or an unknown name.
+inline std::vector<std::string> parse_task_list(const std::string& arg) {
+  std::vector<std::string> tasks;
+  if (arg == "lifelong") return sim::task_names(sim::TaskSuite::Lifelong);
+  if (arg == "pretrain") return sim::task_names(sim::TaskSuite::Pretrain);
+  std::stringstream ss(arg);
+  for (std::string item; std::getline(ss, item, ',');)
+    if (!item.empty()) tasks.push_back(item);
+  LVLA_CHECK(!tasks.empty(), "--tasks: no task given");
+  for (const std::string& t : tasks) sim::find_task(t);  // clear errors before any work
+  return tasks;
+}
+
 inline WordTokenizer task_vocabulary() {
   std::vector<std::string> texts;
   for (const sim::Task& t : sim::all_tasks()) {

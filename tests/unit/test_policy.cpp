@@ -73,6 +73,28 @@ void randomize(VlaPolicy<S>& p, Rng& rng, double stddev = 0.3) {
   for (auto& g : p.params().groups()) rng.fill_normal(g.value, stddev);
 }
 
+// A weighted sum of the predicted velocities of two raw samples (tiny_config's shapes), the
+// loss of the whole-model gradient checks.
+struct RawBatchLoss {
+  VlaPolicy<double>& p;
+  Images imgs;
+  std::vector<PolicySample<double>> batch;
+  std::vector<double> times{0.3, 0.8};
+  Mat<double> eps = Mat<double>(4, 2), w = Mat<double>(4, 2), v, target;
+  PolicyWorkspace<double> ws;
+  RawBatchLoss(VlaPolicy<double>& policy, Rng& rng) : p(policy), imgs(2, 8 * 8 * 3, rng) {
+    batch = {raw_sample(p, imgs.data[0].data(), "pick the red cube", rng),
+             raw_sample(p, imgs.data[1].data(), "push blue", rng)};
+    rng.fill_normal(eps);
+    rng.fill_normal(w);
+  }
+  double loss() {
+    p.forward(batch, times, eps, v, target, ws);
+    return (v.array() * w.array()).sum();
+  }
+  void backward() { p.backward(w, ws); }
+};
+
 // The slow reference of act(): the same Euler loop from `scale` * eps (eps drawn from `rng` as
 // act() draws it), recomputing the prefix and its keys/values at every step.
 Mat<double> reference_chunk(const VlaPolicy<double>& p, const PolicySample<double>& s, Rng& rng, double scale = 1.0) {
@@ -96,21 +118,11 @@ TEST_CASE("policy: whole-model gradient check of the backbone (double)", "[polic
   Rng rng(4);
   randomize(p, rng);
   p.set_backbone_trainable(true);
-  Images imgs(2, 8 * 8 * 3, rng);
-  std::vector<PolicySample<double>> batch{raw_sample(p, imgs.data[0].data(), "pick the red cube", rng),
-                                          raw_sample(p, imgs.data[1].data(), "push blue", rng)};
-  std::vector<double> times{0.3, 0.8};
-  Mat<double> eps(4, 2), w(4, 2), v, target;
-  rng.fill_normal(eps);
-  rng.fill_normal(w);
-  PolicyWorkspace<double> ws;
-  auto loss = [&] {
-    p.forward(batch, times, eps, v, target, ws);
-    return (v.array() * w.array()).sum();
-  };
+  RawBatchLoss f(p, rng);
+  auto loss = [&] { return f.loss(); };
   loss();
   p.params().zero_grad();
-  p.backward(w, ws);
+  f.backward();
   auto& g = p.params().group("backbone");
   const Vec<double> analytic = g.grad;
   REQUIRE(analytic.norm() > 0);
@@ -133,21 +145,11 @@ TEST_CASE("policy: decoder-only fine-tuning: exact gradients of the action exper
   REQUIRE(prefix_size > 0);
   REQUIRE(expert_size > 0);
   CHECK(p.trainable_parameters() == expert_size);
-  Images imgs(2, 8 * 8 * 3, rng);
-  std::vector<PolicySample<double>> batch{raw_sample(p, imgs.data[0].data(), "pick the red cube", rng),
-                                          raw_sample(p, imgs.data[1].data(), "push blue", rng)};
-  std::vector<double> times{0.3, 0.8};
-  Mat<double> eps(4, 2), w(4, 2), v, target;
-  rng.fill_normal(eps);
-  rng.fill_normal(w);
-  PolicyWorkspace<double> ws;
-  auto loss = [&] {
-    p.forward(batch, times, eps, v, target, ws);
-    return (v.array() * w.array()).sum();
-  };
+  RawBatchLoss f(p, rng);
+  auto loss = [&] { return f.loss(); };
   loss();
   p.params().zero_grad();
-  p.backward(w, ws);
+  f.backward();
   auto& g = p.params().group("backbone");
   CHECK_FALSE(g.options.frozen);
   const Vec<double> analytic = g.grad;
@@ -168,7 +170,7 @@ TEST_CASE("policy: decoder-only fine-tuning: exact gradients of the action exper
   AdamW<double> opt(p.params());
   loss();
   p.params().zero_grad();
-  p.backward(w, ws);
+  f.backward();
   opt.step(p.params());
   bool prefix_same = true, expert_moved = false;
   for (const ParamTensorInfo& t : p.params().tensors()) {
