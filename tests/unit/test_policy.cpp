@@ -4,6 +4,7 @@
 // invalid input.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
@@ -153,18 +154,19 @@ TEST_CASE("policy: decoder-only fine-tuning: exact gradients of the action exper
   auto& g = p.params().group("backbone");
   CHECK_FALSE(g.options.frozen);
   const Vec<double> analytic = g.grad;
-  for (const ParamTensorInfo& t : p.params().tensors()) {
-    if (t.group != p.params().group_id("backbone")) continue;
-    INFO(t.name);
-    if (t.name.rfind("prefix.", 0) == 0) {
-      CHECK(analytic.segment(t.offset, t.size()).cwiseAbs().maxCoeff() == 0.0);
-      continue;
-    }
-    auto r = grad_check(g.value.data() + t.offset, analytic.data() + t.offset, t.size(), loss);
-    INFO(r.describe(t.name));
-    CHECK(r.max_rel_error < 1e-6);
-  }
-  REQUIRE(analytic.norm() > 0);
+  // the prefix is registered first, so the action expert is the group's tail
+  Index expert_begin = g.size();
+  for (const ParamTensorInfo& t : p.params().tensors())
+    if (t.group == p.params().group_id("backbone") && t.name.rfind("prefix.", 0) != 0)
+      expert_begin = std::min(expert_begin, t.offset);
+  REQUIRE(expert_begin == prefix_size);
+  CHECK(analytic.head(expert_begin).cwiseAbs().maxCoeff() == 0.0);
+  REQUIRE(analytic.tail(g.size() - expert_begin).norm() > 0);
+  // (one check over the whole tail: the finite differences' round-off is judged on the scale of
+  // the largest gradient, as in the whole-backbone check above)
+  auto r = grad_check(g.value.data() + expert_begin, analytic.data() + expert_begin, g.size() - expert_begin, loss);
+  INFO(r.describe("policy action expert"));
+  CHECK(r.max_rel_error < 1e-6);
   // one AdamW step moves the action expert and leaves the prefix bit-identical
   const Vec<double> before = g.value;
   AdamW<double> opt(p.params());
