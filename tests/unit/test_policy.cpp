@@ -93,7 +93,12 @@ struct RawBatchLoss {
     p.forward(batch, times, eps, v, target, ws);
     return (v.array() * w.array()).sum();
   }
-  void backward() { p.backward(w, ws); }
+  // the loss's gradients into a zeroed store
+  void gradients() {
+    loss();
+    p.params().zero_grad();
+    p.backward(w, ws);
+  }
 };
 
 // The slow reference of act(): the same Euler loop from `scale` * eps (eps drawn from `rng` as
@@ -121,9 +126,7 @@ TEST_CASE("policy: whole-model gradient check of the backbone (double)", "[polic
   p.set_backbone_trainable(true);
   RawBatchLoss f(p, rng);
   auto loss = [&] { return f.loss(); };
-  loss();
-  p.params().zero_grad();
-  f.backward();
+  f.gradients();
   auto& g = p.params().group("backbone");
   const Vec<double> analytic = g.grad;
   REQUIRE(analytic.norm() > 0);
@@ -148,9 +151,7 @@ TEST_CASE("policy: decoder-only fine-tuning: exact gradients of the action exper
   CHECK(p.trainable_parameters() == expert_size);
   RawBatchLoss f(p, rng);
   auto loss = [&] { return f.loss(); };
-  loss();
-  p.params().zero_grad();
-  f.backward();
+  f.gradients();
   auto& g = p.params().group("backbone");
   CHECK_FALSE(g.options.frozen);
   const Vec<double> analytic = g.grad;
@@ -170,9 +171,7 @@ TEST_CASE("policy: decoder-only fine-tuning: exact gradients of the action exper
   // one AdamW step moves the action expert and leaves the prefix bit-identical
   const Vec<double> before = g.value;
   AdamW<double> opt(p.params());
-  loss();
-  p.params().zero_grad();
-  f.backward();
+  f.gradients();
   opt.step(p.params());
   bool prefix_same = true, expert_moved = false;
   for (const ParamTensorInfo& t : p.params().tensors()) {
