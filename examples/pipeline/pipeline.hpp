@@ -94,9 +94,9 @@ inline std::vector<std::uint8_t> observation_images(const sim::Observation& obs)
 /// \brief The tasks of a --tasks argument: "lifelong" or "pretrain" (a suite, in its order) or a
 /// comma-separated list of task names; throws lvla::Error for an empty list or an unknown name.
 inline std::vector<std::string> parse_task_list(const std::string& arg) {
-  std::vector<std::string> tasks;
   if (arg == "lifelong") return sim::task_names(sim::TaskSuite::Lifelong);
   if (arg == "pretrain") return sim::task_names(sim::TaskSuite::Pretrain);
+  std::vector<std::string> tasks;
   std::stringstream ss(arg);
   for (std::string item; std::getline(ss, item, ',');)
     if (!item.empty()) tasks.push_back(item);

@@ -185,6 +185,12 @@ TEST_CASE("policy: decoder-only fine-tuning: exact gradients of the action exper
   p.set_decoder_trainable(false);
   CHECK(p.trainable_parameters() == 0);
   CHECK(p.params().group("backbone").options.frozen);
+  // with adapters on the prefix too, those adapters still count as trained
+  VlaPolicy<double> q(tiny_config(AdapterKind::Lora, true), tiny_vocab(), 3);
+  const Index adapters = q.trainable_parameters();
+  REQUIRE(adapters > 0);
+  q.set_decoder_trainable(true);
+  CHECK(q.trainable_parameters() == adapters + expert_size);
 }
 
 TEST_CASE("policy: gradient check of dual gated adapters on a frozen backbone, mixed batch", "[policy][grad]") {

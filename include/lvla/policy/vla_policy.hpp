@@ -509,9 +509,11 @@ class VlaPolicy {
   /// the action expert of the backbone trains (set_decoder_trainable).
   Index trainable_parameters() const {
     Index n = store_.count_trainable();
-    if (decoder_trainable_ && !backbone_trainable_)
+    if (decoder_trainable_ && !backbone_trainable_) {
+      const std::size_t backbone = store_.group_id(kBackbone);  // (prefix adapters train: kept)
       for (const ParamTensorInfo& t : store_.tensors())
-        if (t.name.rfind("prefix.", 0) == 0) n -= t.size();
+        if (t.group == backbone && t.name.rfind("prefix.", 0) == 0) n -= t.size();
+    }
     return n;
   }
 
