@@ -8,7 +8,14 @@ above 8 cm and those that never do, and prints the median |dx| and |dy| (cm) bet
 the first closing of the fingers and that cube (x: away from the robot, the direction of the
 approach; y: across the fingers). Used by docs/results.md ("Why the four tasks fail").
 
+With --tracking it prints, per task instead, how far the TCP at the first closing follows the
+cube: the least-squares slope of the TCP's x (and y) on the cube's x (and y) over the episodes
+(1: the grasp point moves with the cube, 0: it ignores it), the standard deviations of both,
+and the correlation of the TCP's x with the step of the closing. The pretraining tasks that
+pick a cube first are included, so a backbone's own rollouts can be compared.
+
     python3 scripts/grasp_misses.py results/rollouts/*.json
+    python3 scripts/grasp_misses.py --tracking results/rollouts/*.json
 """
 import gzip
 import json
@@ -20,6 +27,12 @@ TARGET = {
     "stack_green_on_red": "green_cube",
     "put_blue_cube_on_plate": "blue_cube",
     "put_red_cube_in_drawer_and_close": "red_cube",
+    # pretraining tasks (for a backbone's rollouts, lvla_rollouts --tasks pretrain)
+    "pick_up_red_cube": "red_cube",
+    "pick_up_blue_cube": "blue_cube",
+    "stack_red_on_blue": "red_cube",
+    "put_blue_cube_in_basket": "blue_cube",
+    "put_green_cube_on_plate": "green_cube",
 }
 LIFTED_Z = 0.08  # m, as lvla_rollouts' "lifted"
 
@@ -28,29 +41,72 @@ def median_cm(values):
     return 100 * statistics.median(values) if values else float("nan")
 
 
-def main(paths):
+def load(path):
+    try:
+        with (gzip.open(path, "rt") if path.endswith(".gz") else open(path)) as f:
+            return json.load(f)["tasks"]
+    except (OSError, ValueError, KeyError) as e:
+        sys.exit(f"{path}: not an lvla_rollouts report ({e})")
+
+
+def closings(task, cube):
+    """(tcp, tcp - cube, step) at the first closing of each episode whose fingers closed."""
+    for ep in task["episodes"]:
+        close = ep.get("first_close")
+        if not close or close.get("step", -1) < 0:
+            continue  # the fingers never closed
+        if close["nearest_cube"] == cube:
+            d = close["tcp_minus_cube"]
+        else:  # the cube the task needs has not moved: compare with where it ended
+            d = [close["tcp"][i] - ep["end"][cube][i] for i in range(3)]
+        yield ep, close["tcp"], d, close["step"]
+
+
+def slope(x, y):
+    mx, my = statistics.fmean(x), statistics.fmean(y)
+    sxx = sum((a - mx) ** 2 for a in x)
+    return sum((a - mx) * (b - my) for a, b in zip(x, y)) / sxx if sxx > 0 else float("nan")
+
+
+def correlation(x, y):
+    sx, sy = statistics.pstdev(x), statistics.pstdev(y)
+    return slope(x, y) * sx / sy if sx > 0 and sy > 0 else float("nan")
+
+
+def tracking(path):
+    print(path)
+    for task in load(path):
+        cube = TARGET.get(task["task"])
+        rows = [(tcp, [tcp[i] - d[i] for i in range(2)], step)
+                for _, tcp, d, step in closings(task, cube)] if cube else []
+        if len(rows) < 3:
+            continue
+        line = f"  {task['task']:<34} closings {len(rows):3d}"
+        for axis, name in ((0, "x"), (1, "y")):
+            t = [r[0][axis] for r in rows]
+            c = [r[1][axis] for r in rows]
+            line += (f" | {name}: slope {slope(c, t):5.2f}, sd cube {100 * statistics.pstdev(c):.1f}"
+                     f" / TCP {100 * statistics.pstdev(t):.1f} cm")
+        line += f" | corr(TCP x, step) {correlation([r[2] for r in rows], [r[0][0] for r in rows]):5.2f}"
+        print(line)
+
+
+def main(args):
+    paths = [a for a in args if a != "--tracking"]
     if not paths:
         sys.exit(__doc__)
+    if "--tracking" in args:
+        for path in paths:
+            tracking(path)
+        return
     for path in paths:
-        try:
-            with (gzip.open(path, "rt") if path.endswith(".gz") else open(path)) as f:
-                report = json.load(f)
-            tasks = report["tasks"]
-        except (OSError, ValueError, KeyError) as e:
-            sys.exit(f"{path}: not an lvla_rollouts report ({e})")
+        tasks = load(path)
         missed, lifted, x_larger = [], [], 0
         for task in tasks:
             cube = TARGET.get(task["task"])
             if cube is None:
                 continue
-            for ep in task["episodes"]:
-                close = ep.get("first_close")
-                if not close or close.get("step", -1) < 0:
-                    continue  # the fingers never closed
-                if close["nearest_cube"] == cube:
-                    d = close["tcp_minus_cube"]
-                else:  # the cube the task needs has not moved: compare with where it ended
-                    d = [close["tcp"][i] - ep["end"][cube][i] for i in range(3)]
+            for ep, _, d, _ in closings(task, cube):
                 d = (abs(d[0]), abs(d[1]))
                 if ep["cubes"][cube]["max_z"] > LIFTED_Z:
                     lifted.append(d)
