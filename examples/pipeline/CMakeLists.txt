@@ -9,7 +9,10 @@ endforeach()
 
 # End-to-end smoke test of the two programs (tiny sizes: a few seconds of training and one
 # evaluation episode per task), including an interrupted-and-resumed stream and a check that
-# --jobs 2 gives byte-identical final policies and results; a wrist-camera backbone and a stream
+# --jobs 2 gives byte-identical final policies and results; the folder's tables covering the runs of
+# earlier calls with the same settings (another seed) and leaving out those with other settings,
+# and --resume refusing another --demos;
+# a wrist-camera backbone and a stream
 # with the weight average, its warm-up and the cosine rate decay (--resume refuses another --ema);
 # --final-eval of finished runs (deterministic, reproducing a temperature-0 stream's last row) and
 # its refusals; joint_offline (one training stage, the final row only, resumed without collecting
@@ -29,6 +32,12 @@ cmp '${_smoke}/run/results.csv' '${_smoke}/run_jobs2/results.csv' && \
 cmp '${_smoke}/run/runs/lifelong_vla_seed0/final_policy.safetensors' '${_smoke}/run_jobs2/runs/lifelong_vla_seed0/final_policy.safetensors' && \
 cmp '${_smoke}/run/runs/er_seed0/final_policy.safetensors' '${_smoke}/run_jobs2/runs/er_seed0/final_policy.safetensors' && \
 cmp '${_smoke}/run/runs/sft_seed0/final_policy.safetensors' '${_smoke}/run_jobs2/runs/sft_seed0/final_policy.safetensors' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods sft --seeds 1 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' > '${_smoke}/seed1.log' && \
+grep -q 'also cover 3 earlier run(s) .* lifelong_vla_seed0, sft_seed0' '${_smoke}/seed1.log' && grep -c '^sft,' '${_smoke}/run/results.csv' | grep -qx 2 && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods sft --seeds 2 --eval-episodes 2 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' > '${_smoke}/seed2.log' && \
+grep -q 'left out of the tables: .*sft_seed1 (--eval-episodes 1 (this call: 2))' '${_smoke}/seed2.log' && grep -c '^sft,' '${_smoke}/run/results.csv' | grep -qx 1 && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --demos 3 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/demos.log' 2>&1; } && \
+grep -q 'was trained on 2 demonstrations per task' '${_smoke}/demos.log' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume --paraphrases | grep -q 'resuming after task 2' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --layout wide --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/layout.log' 2>&1; } && \
 grep -q 'was run with --layout narrow' '${_smoke}/layout.log' && \

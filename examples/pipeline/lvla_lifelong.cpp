@@ -10,6 +10,7 @@
 #include <atomic>
 #include <deque>
 #include <mutex>
+#include <set>
 #include <sstream>
 #include <thread>
 
@@ -47,6 +48,8 @@ struct RunResult {
   int replan = 4;             // actions executed from each predicted chunk at evaluation
   int eval_episodes = 0;      // closed-loop episodes per task and evaluation (0: not recorded)
   int steps_per_stage = 0;    // training steps of each stage (joint_offline: its one stage; 0: not recorded)
+  int demos = 0;              // demonstrations per task (0: not recorded, older runs)
+  int batch = 0;              // current (and replay) samples per step (0: not recorded)
   // Dual LoRA only (empty otherwise): after task t, the gate's mean alpha on each seen task's
   // cached contexts (row t has t + 1 entries), and the mean alpha of the current and of the
   // replay rows over task t's training steps.
@@ -83,6 +86,8 @@ nlohmann::json run_json(const RunResult& r) {
   j["replan"] = r.replan;
   j["eval_episodes"] = r.eval_episodes;
   j["steps_per_stage"] = r.steps_per_stage;
+  j["demos"] = r.demos;
+  j["batch"] = r.batch;
   nlohmann::json a = nlohmann::json::array();
   for (Index t = 0; t < r.acc.num_tasks(); ++t) {
     nlohmann::json row = nlohmann::json::array();
@@ -140,6 +145,8 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.replan = j.value("replan", 4);                  // older runs: every preset's 4
   r.eval_episodes = j.value("eval_episodes", 0);
   r.steps_per_stage = j.value("steps_per_stage", 0);
+  r.demos = j.value("demos", 0);
+  r.batch = j.value("batch", 0);
   r.acc = AccuracyMatrix(tasks);
   const auto& a = j.at("accuracy");
   for (Index t = 0; t < tasks; ++t)
@@ -406,52 +413,49 @@ std::string final_eval_label(double temperature, int replan, int episodes) {
   return b;
 }
 
-// Runs (or resumes) one method's whole stream for one seed, writing its run.json after every
-// task; the final learner is handed back in `learner` (for the rollout video: `want_final` makes
-// a finished stream that is resumed load its final policy even when nothing is left to evaluate).
-RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& o, bool want_final,
-                     std::unique_ptr<PolicyLearner<float>>& learner, FinalEval* final_eval = nullptr) {
-  const Preset& P = o.preset;
-  const PolicyConfig& pc = o.pc;
-  const std::uint64_t seed = sd.seed;
-  const std::vector<std::string>& order = sd.order;
-  const Index T = static_cast<Index>(order.size());
-  const std::string tag = "[" + method + " seed " + std::to_string(seed) + "]";
-  const std::string run_dir = o.out + "/runs/" + method + "_seed" + std::to_string(seed);
-  const std::string run_file = run_dir + "/run.json";
+// What a run of `method` with these options trains with, and the settings its run.json records
+// (the record's seed, order and results left empty).
+struct StreamSetup {
   LearnerConfig lc;
+  MethodSpec spec;
+  PolicyConfig mpc;
+  int steps_task = 0;  // training steps of each stage (joint_offline: of its one stage)
+  RunResult record;
+};
+StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T) {
+  const Preset& P = o.preset;
+  StreamSetup st;
+  LearnerConfig& lc = st.lc;
   lc.batch_current = P.batch;
   lc.batch_replay = P.batch;
-  lc.seed = seed;
   if (o.lr_short > 0) lc.lr_short = o.lr_short;
   if (o.lr_long > 0) lc.lr_long = o.lr_long;
   if (o.lr_gate > 0) lc.lr_gate = o.lr_gate;
   lc.gate_context_norm = o.gate_context_norm;
   lc.ema_decay = o.ema_decay;
   lc.ema_warmup = o.ema_warmup;
-  MethodSpec spec = method_spec(method);
+  MethodSpec& spec = st.spec;
+  spec = method_spec(method);
   if (o.train_decoder) {
     spec.adapter = AdapterKind::None;
     spec.train_decoder = true;
   }
   // joint_offline trains one stage on every task's data and is evaluated once, after it
-  const Index stages = spec.offline ? 1 : T;
   const int steps_task = spec.offline ? (P.joint_offline_steps > 0 ? P.joint_offline_steps
                                                                    : P.steps_per_task * P.joint_offline_factor * static_cast<int>(T))
                          : spec.joint ? P.steps_per_task * P.joint_steps_factor : P.steps_per_task;
+  st.steps_task = steps_task;
   lc.lr_floor = o.lr_floor;
   LVLA_CHECK(!o.lr_decay || steps_task > lc.warmup_steps, "--lr-decay cosine: ", method, " trains ", steps_task,
              " steps per task, no more than the ", lc.warmup_steps, " warm-up steps, so there is nothing to decay; "
              "pass more --steps or leave --lr-decay out");
   if (o.lr_decay) lc.lr_decay_steps = steps_task;
-  PolicyConfig mpc = pc;  // atomic_vla opens one LoRA expert per task: one for every task of the stream
+  PolicyConfig& mpc = st.mpc;
+  mpc = o.pc;  // atomic_vla opens one LoRA expert per task: one for every task of the stream
   if (spec.adapter == AdapterKind::Experts) mpc.adapter.max_experts = std::max(mpc.adapter.max_experts, T);
   mpc.gate_pool = o.gate_pool;
-  learner = std::make_unique<PolicyLearner<float>>(spec, mpc, o.vocab, lc, o.backbone);
-  RunResult r;
+  RunResult& r = st.record;
   r.method = method;
-  r.seed = seed;
-  r.order = order;
   r.layout = sim::layout_spread_name(P.layout);
   r.lr_short = lc.lr_short;
   r.lr_long = lc.lr_long;
@@ -470,6 +474,137 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   r.replan = P.replan;
   r.eval_episodes = P.eval_episodes;
   r.steps_per_stage = steps_task;
+  r.demos = P.demos_per_task;
+  r.batch = P.batch;
+  r.acc = AccuracyMatrix(T);
+  return st;
+}
+
+// The first setting in which a finished run differs from what this call would run for its method
+// (empty: none; a setting an older run did not record counts as the same).
+std::string settings_difference(const RunResult& r, const RunResult& want) {
+  std::ostringstream d;
+  d << std::boolalpha;
+  auto differs = [&](bool same, const char* name, const auto& have, const auto& would) {
+    if (same || d.tellp() > 0) return;
+    d << name << " " << have << " (this call: " << would << ")";
+  };
+  differs(r.layout == want.layout, "--layout", r.layout, want.layout);
+  differs(r.demos == 0 || r.demos == want.demos, "--demos", r.demos, want.demos);
+  differs(r.batch == 0 || r.batch == want.batch, "batch", r.batch, want.batch);
+  differs(r.steps_per_stage == 0 || r.steps_per_stage == want.steps_per_stage, "steps per stage", r.steps_per_stage,
+          want.steps_per_stage);
+  differs(r.lora_rank == 0 || r.lora_rank == want.lora_rank, "--lora-rank", r.lora_rank, want.lora_rank);
+  differs(r.adapt_prefix == want.adapt_prefix, "--adapt-prefix", r.adapt_prefix, want.adapt_prefix);
+  differs(r.train_decoder == want.train_decoder, "--train-decoder", r.train_decoder, want.train_decoder);
+  differs(r.ema_decay == want.ema_decay, "--ema", r.ema_decay, want.ema_decay);
+  differs(r.ema_warmup == want.ema_warmup, "--ema-warmup", r.ema_warmup, want.ema_warmup);
+  auto decay = [](const RunResult& x) { return x.lr_decay ? detail::cat("cosine --lr-floor ", x.lr_floor) : std::string("none"); };
+  differs(r.lr_decay == want.lr_decay && (!r.lr_decay || r.lr_floor == want.lr_floor), "--lr-decay", decay(r), decay(want));
+  differs(r.temperature == want.temperature, "--temperature", r.temperature, want.temperature);
+  differs(r.replan == want.replan, "--replan", r.replan, want.replan);
+  differs(r.eval_episodes == 0 || r.eval_episodes == want.eval_episodes, "--eval-episodes", r.eval_episodes,
+          want.eval_episodes);
+  if (method_spec(r.method).adapter == AdapterKind::DualLora) {  // settings only dual-LoRA runs use
+    differs(r.lr_short == want.lr_short && r.lr_long == want.lr_long && r.lr_gate == want.lr_gate,
+            "--lr-short / --lr-long / --lr-gate", r.lr_short, want.lr_short);
+    differs(r.gate_pool == want.gate_pool, "--gate-pool", r.gate_pool, want.gate_pool);
+    differs(r.gate_context_norm == want.gate_context_norm, "--raw-gate-context", !r.gate_context_norm,
+            !want.gate_context_norm);
+  }
+  return d.str();
+}
+
+// Adds to `finished` (this call's runs, per method) every other finished run in <out>/runs that
+// has the settings this call would run its method with, so that the folder's tables, CSV and
+// summary cover every seed run into it (e.g. one process per seed), and says which runs it left
+// out and why. A run.json that cannot be read is left out with its error, not fatal.
+void add_folder_runs(const std::string& out, std::map<std::string, std::vector<RunResult>>& finished,
+                     const RunOptions& o, Index T) {
+  namespace fs = std::filesystem;
+  const fs::path dir = fs::path(out) / "runs";
+  std::error_code ec;
+  if (!fs::is_directory(dir, ec)) return;
+  std::set<std::string> have;
+  for (const auto& kv : finished)
+    for (const RunResult& r : kv.second) have.insert(r.method + "_seed" + std::to_string(r.seed));
+  std::vector<fs::path> dirs;
+  for (const auto& e : fs::directory_iterator(dir, ec))
+    if (e.is_directory()) dirs.push_back(e.path());
+  std::sort(dirs.begin(), dirs.end());
+  std::vector<std::string> added, left_out;
+  for (const fs::path& p : dirs) {
+    const std::string name = p.filename().string();
+    if (have.count(name)) continue;
+    const fs::path file = p / "run.json";
+    if (!fs::exists(file)) {
+      left_out.push_back(name + " (no run.json)");
+      continue;
+    }
+    try {
+      std::ifstream f(file);
+      nlohmann::json j;
+      f >> j;
+      const std::size_t tasks = j.at("order").size();
+      if (tasks != static_cast<std::size_t>(T)) {
+        left_out.push_back(name + " (" + std::to_string(tasks) + " tasks, this call " + std::to_string(T) + ")");
+        continue;
+      }
+      RunResult r = run_from_json(j, T);
+      if (r.completed != T) {
+        left_out.push_back(name + " (unfinished: " + std::to_string(r.completed) + " of " + std::to_string(T) +
+                           " tasks; --resume finishes it)");
+        continue;
+      }
+      const std::string diff = settings_difference(r, stream_setup(r.method, o, T).record);
+      if (!diff.empty()) {
+        left_out.push_back(name + " (" + diff + ")");
+        continue;
+      }
+      added.push_back(name);
+      finished[r.method].push_back(std::move(r));
+    } catch (const std::exception& e) {
+      left_out.push_back(name + " (unreadable " + file.string() + ": " + e.what() + ")");
+    }
+  }
+  for (auto& kv : finished)
+    std::sort(kv.second.begin(), kv.second.end(), [](const RunResult& a, const RunResult& b) { return a.seed < b.seed; });
+  auto list = [](const std::vector<std::string>& v) {
+    std::string s;
+    for (const std::string& x : v) s += (s.empty() ? "" : ", ") + x;
+    return s;
+  };
+  if (!added.empty())
+    std::printf("lvla_lifelong: the tables also cover %zu earlier run(s) in %s with these settings: %s\n", added.size(),
+                dir.string().c_str(), list(added).c_str());
+  if (!left_out.empty())
+    std::printf("lvla_lifelong: left out of the tables: %s\n", list(left_out).c_str());
+}
+
+// Runs (or resumes) one method's whole stream for one seed, writing its run.json after every
+// task; the final learner is handed back in `learner` (for the rollout video: `want_final` makes
+// a finished stream that is resumed load its final policy even when nothing is left to evaluate).
+RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& o, bool want_final,
+                     std::unique_ptr<PolicyLearner<float>>& learner, FinalEval* final_eval = nullptr) {
+  const Preset& P = o.preset;
+  const PolicyConfig& pc = o.pc;
+  const std::uint64_t seed = sd.seed;
+  const std::vector<std::string>& order = sd.order;
+  const Index T = static_cast<Index>(order.size());
+  const std::string tag = "[" + method + " seed " + std::to_string(seed) + "]";
+  const std::string run_dir = o.out + "/runs/" + method + "_seed" + std::to_string(seed);
+  const std::string run_file = run_dir + "/run.json";
+  const StreamSetup setup = stream_setup(method, o, T);
+  LearnerConfig lc = setup.lc;
+  lc.seed = seed;
+  const MethodSpec& spec = setup.spec;
+  const PolicyConfig& mpc = setup.mpc;
+  const Index stages = spec.offline ? 1 : T;
+  const int steps_task = setup.steps_task;
+  learner = std::make_unique<PolicyLearner<float>>(spec, mpc, o.vocab, lc, o.backbone);
+  RunResult r = setup.record;
+  r.seed = seed;
+  r.order = order;
   r.acc = AccuracyMatrix(T);
   LVLA_CHECK(!o.final_eval || std::filesystem::exists(run_file), "--final-eval: ", run_file,
              " not found: run the stream first (the same command without --final-eval), or pass its --out");
@@ -512,6 +647,9 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     LVLA_CHECK(r.steps_per_stage == 0 || r.steps_per_stage == steps_task, "--resume: ", run_file, " trained ",
                r.steps_per_stage, " steps per ", spec.offline ? "run" : "task", ", this run would train ", steps_task,
                "; pass the same ", spec.offline ? "--steps / --offline-steps" : "--steps", " or another --out");
+    LVLA_CHECK((r.demos == 0 || r.demos == P.demos_per_task) && (r.batch == 0 || r.batch == P.batch), "--resume: ",
+               run_file, " was trained on ", r.demos, " demonstrations per task in batches of ", r.batch,
+               ", this run would use ", P.demos_per_task, " and ", P.batch, "; pass the same --preset and --demos or another --out");
     // The state is saved after every task, the last included, so it also restores the evaluation
     // sampler: what a finished stream evaluates now equals what the uninterrupted run would have.
     // A finished stream loads it only when something is left to evaluate.
@@ -895,6 +1033,7 @@ int main(int argc, char** argv) {
     std::map<std::string, std::vector<RunResult>> finished;
     for (RunResult& r : results) finished[r.method].push_back(std::move(r));
     std::string tables;
+    if (!final_eval) add_folder_runs(out, finished, ro, static_cast<Index>(work.front().sd->order.size()));
     if (final_eval) {
       const std::string label = final_eval_label(temperature, P.replan, P.eval_episodes);
       tables = render_final_eval(final_evals, label);
