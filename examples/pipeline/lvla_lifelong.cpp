@@ -413,6 +413,9 @@ std::string final_eval_label(double temperature, int replan, int episodes) {
   return b;
 }
 
+// The folder of a run under <out>/runs.
+std::string run_name(const std::string& method, std::uint64_t seed) { return method + "_seed" + std::to_string(seed); }
+
 // What a run of `method` with these options trains with, and the settings its run.json records
 // (the record's seed, order and results left empty).
 struct StreamSetup {
@@ -527,7 +530,7 @@ void add_folder_runs(const std::string& out, std::map<std::string, std::vector<R
   if (!fs::is_directory(dir, ec)) return;
   std::set<std::string> have;
   for (const auto& kv : finished)
-    for (const RunResult& r : kv.second) have.insert(r.method + "_seed" + std::to_string(r.seed));
+    for (const RunResult& r : kv.second) have.insert(run_name(r.method, r.seed));
   std::vector<fs::path> dirs;
   for (const auto& e : fs::directory_iterator(dir, ec))
     if (e.is_directory()) dirs.push_back(e.path());
@@ -592,7 +595,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   const std::vector<std::string>& order = sd.order;
   const Index T = static_cast<Index>(order.size());
   const std::string tag = "[" + method + " seed " + std::to_string(seed) + "]";
-  const std::string run_dir = o.out + "/runs/" + method + "_seed" + std::to_string(seed);
+  const std::string run_dir = o.out + "/runs/" + run_name(method, seed);
   const std::string run_file = run_dir + "/run.json";
   const StreamSetup setup = stream_setup(method, o, T);
   LearnerConfig lc = setup.lc;
@@ -605,7 +608,6 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   RunResult r = setup.record;
   r.seed = seed;
   r.order = order;
-  r.acc = AccuracyMatrix(T);
   LVLA_CHECK(!o.final_eval || std::filesystem::exists(run_file), "--final-eval: ", run_file,
              " not found: run the stream first (the same command without --final-eval), or pass its --out");
   if (o.resume && std::filesystem::exists(run_file)) {
@@ -1033,13 +1035,12 @@ int main(int argc, char** argv) {
     std::map<std::string, std::vector<RunResult>> finished;
     for (RunResult& r : results) finished[r.method].push_back(std::move(r));
     std::string tables;
-    if (!final_eval) add_folder_runs(out, finished, ro, static_cast<Index>(work.front().sd->order.size()));
     if (final_eval) {
       const std::string label = final_eval_label(temperature, P.replan, P.eval_episodes);
       tables = render_final_eval(final_evals, label);
       write_text_atomic(out + "/final_eval_" + label + ".md", tables);
     } else {
-
+    add_folder_runs(out, finished, ro, static_cast<Index>(work.front().sd->order.size()));
     // results of every method and seed
     nlohmann::json all_runs = nlohmann::json::array();
     std::string csv = "method,seed,sr,for,acc,fwt,nbt,auc,trainable_parameters,replay_mib_per_task\n";
