@@ -32,6 +32,7 @@ struct RunResult {
   std::vector<double> paraphrase_success;  // final, per task (language robustness)
   int completed = 0;
   std::string layout = "narrow";  // initial-state spread of the run's episodes
+  std::string expert_approach = "fast";  // how the demonstrations' expert travels (older runs: fast)
   double lr_short = LearnerConfig{}.lr_short, lr_long = LearnerConfig{}.lr_long;  // dual LoRA rates
   double lr_gate = LearnerConfig{}.lr_gate;
   std::string gate_pool = "all";  // tokens of the gate context
@@ -69,6 +70,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["order"] = r.order;
   j["completed_tasks"] = r.completed;
   j["layout"] = r.layout;
+  j["expert_approach"] = r.expert_approach;
   j["lr_short"] = r.lr_short;
   j["lr_long"] = r.lr_long;
   j["lr_gate"] = r.lr_gate;
@@ -128,6 +130,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.order = j.at("order").get<std::vector<std::string>>();
   r.completed = j.at("completed_tasks").get<int>();
   r.layout = j.value("layout", std::string("wide"));  // runs before the narrow spread existed were wide
+  r.expert_approach = j.value("expert_approach", std::string("fast"));  // the only style before the option
   r.lr_short = j.value("lr_short", r.lr_short);
   r.lr_long = j.value("lr_long", r.lr_long);
   r.lr_gate = j.value("lr_gate", r.lr_gate);
@@ -371,7 +374,7 @@ class SeedData {
     std::call_once(once_[k], [&] {
       data_[k] = std::make_unique<TaskData<float>>(collect_task_data(order[k], preset_.demos_per_task,
                                                                      seed * 1000003 + 10007 * static_cast<std::uint64_t>(t),
-                                                                     pc_.horizon, env_options(pc_, preset_.layout), t));
+                                                                     pc_.horizon, env_options(pc_, preset_.layout, preset_.expert_approach), t));
     });
     return *data_[k];
   }
@@ -460,6 +463,7 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   RunResult& r = st.record;
   r.method = method;
   r.layout = sim::layout_spread_name(P.layout);
+  r.expert_approach = sim::expert_approach_name(P.expert_approach);
   r.lr_short = lc.lr_short;
   r.lr_long = lc.lr_long;
   r.lr_gate = lc.lr_gate;
@@ -493,6 +497,7 @@ std::string settings_difference(const RunResult& r, const RunResult& want) {
     d << name << " " << have << " (this call: " << would << ")";
   };
   differs(r.layout == want.layout, "--layout", r.layout, want.layout);
+  differs(r.expert_approach == want.expert_approach, "--expert-approach", r.expert_approach, want.expert_approach);
   differs(r.demos == 0 || r.demos == want.demos, "--demos", r.demos, want.demos);
   differs(r.batch == 0 || r.batch == want.batch, "batch", r.batch, want.batch);
   differs(r.steps_per_stage == 0 || r.steps_per_stage == want.steps_per_stage, "steps per stage", r.steps_per_stage,
@@ -618,6 +623,9 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     LVLA_CHECK(r.order == order, "--resume: ", run_file, " was run with another task order");
     LVLA_CHECK(r.layout == sim::layout_spread_name(P.layout), "--resume: ", run_file, " was run with --layout ",
                r.layout, "; pass the same --layout or another --out");
+    LVLA_CHECK(r.expert_approach == sim::expert_approach_name(P.expert_approach), "--resume: ", run_file,
+               " was trained on demonstrations with --expert-approach ", r.expert_approach,
+               "; pass the same --expert-approach or another --out");
     LVLA_CHECK(r.lr_short == lc.lr_short && r.lr_long == lc.lr_long && r.lr_gate == lc.lr_gate, "--resume: ", run_file,
                " was run with --lr-short ", r.lr_short, " --lr-long ", r.lr_long, " --lr-gate ", r.lr_gate,
                "; pass the same rates or another --out");
@@ -849,7 +857,7 @@ int main(int argc, char** argv) {
   std::string out = "results/small";
   std::vector<std::uint64_t> seeds{0};
   std::string order_arg = "canonical";
-  std::string layout_arg = "narrow";
+  std::string layout_arg = "narrow", approach_arg = "fast";
   double lr_short = 0, lr_long = 0, lr_gate = 0;
   std::string gate_pool_arg = "all";
   int demos = 0, steps = 0, offline_steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1, replan = 0;
@@ -873,6 +881,10 @@ int main(int argc, char** argv) {
   app.add_option("--order", order_arg, "task order: canonical, reverse, or shuffle (per seed)");
   app.add_option("--layout", layout_arg, "initial-state spread: narrow (LIBERO-like, each object within 2.5 cm of the "
                  "task's nominal layout) or wide (anywhere in the task's regions)")->multi_option_policy(last);
+  app.add_option("--expert-approach", approach_arg, "how the scripted expert of the demonstrations travels to above a "
+                 "cube or a destination: fast (default; 2 cm per step up to 1.2 cm from it) or smooth (slowing down "
+                 "over its last 7 cm, done within 5 mm; sim::ExpertApproach)")
+      ->check(CLI::IsMember({"fast", "smooth"}))->multi_option_policy(last);
   app.add_option("--lr-short", lr_short, "dual LoRA: short-term pathway rate eta_sh (default 1e-3)")->check(CLI::PositiveNumber);
   app.add_option("--lr-long", lr_long, "dual LoRA: long-term pathway rate eta_lg, < eta_sh (default 3e-4)")->check(CLI::PositiveNumber);
   app.add_option("--lr-gate", lr_gate, "dual LoRA: rate of the shared gate (default 1e-2)")->check(CLI::PositiveNumber);
@@ -927,6 +939,7 @@ int main(int argc, char** argv) {
     if (eval_episodes) P.eval_episodes = eval_episodes;
     if (replan) P.replan = replan;
     P.layout = sim::layout_spread_from_name(layout_arg);
+    P.expert_approach = sim::expert_approach_from_name(approach_arg);
     std::vector<std::string> methods;
     if (methods_arg == "all") methods = method_names();
     else {
@@ -963,8 +976,10 @@ int main(int argc, char** argv) {
     LVLA_CHECK(!final_eval || std::filesystem::is_directory(out), "--final-eval: results directory '", out,
                "' not found: run the stream first, or pass its --out");
     std::filesystem::create_directories(out);
-    std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task, %s layouts), methods %s, %zu seed(s)\n",
+    std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task, %s layouts, %s expert "
+                "approach), methods %s, %zu seed(s)\n",
                 P.name.c_str(), P.demos_per_task, P.steps_per_task, P.eval_episodes, sim::layout_spread_name(P.layout),
+                sim::expert_approach_name(P.expert_approach),
                 methods_arg.c_str(), seeds.size());
 
     // Every (seed, method) run is independent (own learner, own seeded RNGs, seeded episodes), so

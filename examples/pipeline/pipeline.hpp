@@ -38,6 +38,8 @@ struct Preset {
   int replan = 4;               ///< actions executed from each predicted chunk
   /// initial-state spread of the tasks' episodes (demonstrations and evaluation alike)
   sim::LayoutSpread layout = sim::LayoutSpread::Narrow;
+  /// how the scripted expert of the demonstrations travels (sim::ExpertApproach)
+  sim::ExpertApproach expert_approach = sim::ExpertApproach::Fast;
 };
 
 inline Preset preset(const std::string& name) {
@@ -70,9 +72,12 @@ inline PolicyConfig default_policy_config() {
 }
 
 /// The environment options of the pipeline for a policy: square camera images of the policy's
-/// image_size, the wrist camera when it reads two cameras, and the initial-state spread `layout`.
-inline sim::EnvOptions env_options(const PolicyConfig& pc, sim::LayoutSpread layout) {
+/// image_size, the wrist camera when it reads two cameras, the initial-state spread `layout` and
+/// the scripted expert's travel style `approach` (it matters only where demonstrations are collected).
+inline sim::EnvOptions env_options(const PolicyConfig& pc, sim::LayoutSpread layout,
+                                   sim::ExpertApproach approach = sim::ExpertApproach::Fast) {
   sim::EnvOptions opt;
+  opt.expert_approach = approach;
   opt.image_height = static_cast<int>(pc.image_size);
   opt.image_width = static_cast<int>(pc.image_size);
   opt.wrist_camera = pc.cameras == 2;

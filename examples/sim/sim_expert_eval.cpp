@@ -12,13 +12,15 @@
 int main(int argc, char** argv) {
   using namespace lvla::sim;
   try {
-    const auto args = sim_cli::parse(argc, argv, {"episodes", "task", "suite", "layout"});
+    const auto args = sim_cli::parse(argc, argv, {"episodes", "task", "suite", "layout", "approach"});
     if (args.help) {
       std::cout << "usage: sim_expert_eval [--episodes N] [--task NAME] [--suite lifelong|pretrain|all] [--layout narrow|wide]\n"
+                   "                       [--approach fast|smooth]\n"
                    "Runs the scripted expert of each task for N seeded episodes (seeds 0..N-1, default 100)\n"
                    "and prints success rate, mean / max episode length, the step limit and 1.5x the longest\n"
                    "successful episode (rounded up to a multiple of 10) as Markdown. --layout picks the initial-state\n"
-                   "spread (default narrow: LIBERO-like jitter around each task's nominal layout).\n";
+                   "spread (default narrow: LIBERO-like jitter around each task's nominal layout); --approach how the\n"
+                   "expert travels to above a cube or a destination (default fast; see sim::ExpertApproach).\n";
       return 0;
     }
     const int episodes = static_cast<int>(sim_cli::get_int(args, "episodes", 100, 1, 100000));
@@ -28,6 +30,7 @@ int main(int argc, char** argv) {
       throw std::runtime_error("--suite must be lifelong, pretrain or all, got '" + suite + "'");
     if (!only.empty()) (void)find_task(only);  // validates the name
     const LayoutSpread spread = layout_spread_from_name(sim_cli::get_str(args, "layout", "narrow"));
+    const ExpertApproach approach = expert_approach_from_name(sim_cli::get_str(args, "approach", "fast"));
     std::printf("| suite | task | expert success | mean steps | max steps | step limit | 1.5 x max steps |\n");
     std::printf("|---|---|---|---|---|---|---|\n");
     for (const Task& t : all_tasks()) {
@@ -37,6 +40,7 @@ int main(int argc, char** argv) {
       EnvOptions o;
       o.render = false;
       o.layout = spread;
+      o.expert_approach = approach;
       Env env(t, o);
       int ok = 0;
       long steps = 0;

@@ -367,17 +367,80 @@ TEST_CASE("success predicates are true and false where they must be", "[sim]") {
 
 TEST_CASE("every scripted expert succeeds on fixed seeds", "[sim]") {
   for (const Task& t : all_tasks())
-  for (LayoutSpread spread : {LayoutSpread::Narrow, LayoutSpread::Wide}) {
+  for (LayoutSpread spread : {LayoutSpread::Narrow, LayoutSpread::Wide})
+  for (ExpertApproach approach : {ExpertApproach::Fast, ExpertApproach::Smooth}) {
     EnvOptions o = state_only();
     o.layout = spread;
+    o.expert_approach = approach;
     Env env(t, o);
     for (std::uint64_t seed : {1000u, 1001u}) {
       const auto res = run_expert(env, seed);
-      INFO("task " << t.name << " " << layout_spread_name(spread) << " seed " << seed << " steps " << res.second);
+      INFO("task " << t.name << " " << layout_spread_name(spread) << " " << expert_approach_name(approach)
+                   << " approach, seed " << seed << " steps " << res.second);
       CHECK(res.first);
       CHECK(res.second <= t.max_steps);
     }
   }
+}
+
+TEST_CASE("the smooth expert approach slows down over its last steps and ends within 5 mm", "[sim]") {
+  // Per approach style, over the travel phases of a pick-and-place: how many steps move the TCP
+  // by less than 1.5 cm (the saturated step is 2 cm), and the largest distance to the target
+  // where a travel phase hands over to the next (the cube's top centre at the carry height).
+  struct Travel {
+    int slow_steps = 0;
+    double end_miss = 0;
+  };
+  auto measure = [](ExpertApproach approach, std::uint64_t seed) {
+    EnvOptions o = state_only();
+    o.expert_approach = approach;
+    Env env("put_red_cube_in_basket", o);
+    env.reset(seed);
+    ScriptedExpert expert;
+    Travel tr;
+    std::string prev;
+    StepResult r;
+    do {
+      const Vec3 cube = env.scene().object_pos(env.data(), Object::RedCube);
+      const Vec3 tcp = env.scene().tcp_pos(env.data());
+      const Eigen::Matrix<double, 7, 1> a = expert.act(env);
+      const std::string phase = expert.phase_name();
+      if (phase == "approach" && a.head<3>().norm() * kActionPosScale < 0.015) ++tr.slow_steps;
+      if (prev == "approach" && phase == "descend")
+        tr.end_miss = std::max(tr.end_miss, (tcp - Vec3(cube.x(), cube.y(), kCarryHeight)).norm());
+      prev = phase;
+      r = env.step(a);
+    } while (!r.done);
+    CHECK(r.success);
+    return tr;
+  };
+  for (std::uint64_t seed : {3u, 4u, 5u}) {
+    const Travel fast = measure(ExpertApproach::Fast, seed), smooth = measure(ExpertApproach::Smooth, seed);
+    INFO("seed " << seed << ": slow approach steps fast " << fast.slow_steps << " smooth " << smooth.slow_steps
+                 << ", miss at the hand-over fast " << fast.end_miss << " smooth " << smooth.end_miss);
+    CHECK(fast.slow_steps <= 2);
+    CHECK(smooth.slow_steps >= 5);
+    CHECK(fast.end_miss > 0.005);
+    CHECK(fast.end_miss < 0.012);
+    CHECK(smooth.end_miss > 0);
+    CHECK(smooth.end_miss < 0.005);
+  }
+  // Fast leaves a plan as it was built; Smooth changes only the travel phases
+  const Plan built = find_task("stack_green_on_red").expert_plan();
+  const Plan fast = with_approach(built, ExpertApproach::Fast), smooth = with_approach(built, ExpertApproach::Smooth);
+  REQUIRE(fast.size() == built.size());
+  REQUIRE(smooth.size() == built.size());
+  int travel = 0;
+  for (std::size_t i = 0; i < built.size(); ++i) {
+    CHECK(fast[i].gain == built[i].gain);
+    CHECK(fast[i].tolerance == built[i].tolerance);
+    travel += built[i].travel;
+    CHECK((smooth[i].gain < built[i].gain) == built[i].travel);
+    CHECK((smooth[i].max_steps > built[i].max_steps) == built[i].travel);
+  }
+  CHECK(travel == 2);  // the pick's approach and the place's carry
+  CHECK(std::string(expert_approach_name(expert_approach_from_name("smooth"))) == "smooth");
+  CHECK_THROWS_AS(expert_approach_from_name("slow"), lvla::Error);
 }
 
 TEST_CASE("narrow layouts jitter each object around the task's fixed nominal layout", "[sim]") {

@@ -48,6 +48,9 @@ struct EnvOptions {
   /// `layout_jitter` from the task's nominal layout; Wide draws it anywhere in the task's regions.
   LayoutSpread layout = LayoutSpread::Narrow;
   double layout_jitter = 0.025; ///< Narrow spread: largest move per axis from the nominal position (m)
+  /// How the scripted expert (ScriptedExpert) travels to above a cube or a destination; only
+  /// the demonstrations change, not the task, its success test or its step limit.
+  ExpertApproach expert_approach = ExpertApproach::Fast;
 };
 
 /// \brief One observation. Images are row-major HWC uint8, row 0 at the top.
@@ -363,7 +366,7 @@ class ScriptedExpert {
   Eigen::Matrix<double, 7, 1> act(const Env& env) {
     LVLA_CHECK(env.episode() > 0, "ScriptedExpert::act: the env has not been reset");
     if (env.episode() != episode_ || &env != env_) {
-      runner_ = PlanRunner(env.task().expert_plan());
+      runner_ = PlanRunner(with_approach(env.task().expert_plan(), env.options().expert_approach));
       episode_ = env.episode();
       env_ = &env;
     }

@@ -18,6 +18,7 @@
 
 #include <Eigen/Core>
 
+#include "lvla/core/error.hpp"
 #include "lvla/sim/controller.hpp"
 #include "lvla/sim/scene.hpp"
 
@@ -57,6 +58,8 @@ struct Phase {
   int min_steps = 0;        ///< steps to spend at least (e.g. waiting for the fingers)
   int max_steps = 60;       ///< steps after which the phase gives up and the next begins
   double max_speed = 0.4;   ///< largest position action norm (0.4 = 2 cm per step)
+  double gain = 0.8;        ///< position action per unit of remaining error (in action units)
+  bool travel = false;      ///< a travel phase at the carry height (pick approach, place carry)
 };
 
 /// A plan: phases run in order; after the last one the expert holds still.
@@ -120,6 +123,7 @@ inline Plan plan_pick(Object o) {
     const Vec3 p = v.scene.object_pos(v.d, o);
     return make_target(Vec3(p.x(), p.y(), kCarryHeight), detail::cube_grasp_yaw(v.scene, v.d, o), -1.0);
   }, 0.012, 60));
+  plan.back().travel = true;
   plan.push_back(detail::phase("descend", [o](const ExpertView& v) {
     const Vec3 p = v.scene.object_pos(v.d, o);
     return make_target(Vec3(p.x(), p.y(), p.z() + 0.002), detail::cube_grasp_yaw(v.scene, v.d, o), -1.0);
@@ -143,6 +147,7 @@ inline Plan plan_place(std::function<Eigen::Vector2d(const ExpertView&)> dest,
     const Eigen::Vector2d xy = dest(v);
     return make_target(Vec3(xy.x(), xy.y(), kCarryHeight), v.yaw, 1.0, true);
   }, 0.012, 80));
+  plan.back().travel = true;
   plan.push_back(detail::phase("lower", [dest, release_z](const ExpertView& v) {
     const Eigen::Vector2d xy = dest(v);
     return make_target(Vec3(xy.x(), xy.y(), release_z(v)), v.yaw, 1.0, true);
@@ -325,6 +330,41 @@ inline Plan plan_door(bool open) {
   return plan;
 }
 
+/// \brief How the scripted experts travel at the carry height: the pick's approach to above
+/// the cube and the place's carry to above the destination (the phases marked `travel`).
+///
+/// - Fast (the default, and every shipped result before this option): a proportional step of
+///   gain 0.8 saturated at 2 cm per step, done within 1.2 cm. The arm arrives at full speed and
+///   turns to the descent within one or two steps of the end, so in a demonstration only those
+///   steps tell where the cube is, and a policy that turns a step early or late is off by 2 cm.
+/// - Smooth: gain 0.3, done within 5 mm. The arm still moves at 2 cm per step far away, but
+///   within about 7 cm of the target each step covers 30 % of the remaining distance, so it
+///   slows down over the last six to eight steps, whose actions all depend on where the target
+///   lies, and a turn to the descent a step early misses by millimetres. Each travel phase takes
+///   about six steps longer; its step limit grows by 20.
+enum class ExpertApproach { Fast, Smooth };
+
+inline const char* expert_approach_name(ExpertApproach a) { return a == ExpertApproach::Fast ? "fast" : "smooth"; }
+
+/// \throws lvla::Error for anything but "fast" and "smooth".
+inline ExpertApproach expert_approach_from_name(const std::string& name) {
+  if (name == "fast") return ExpertApproach::Fast;
+  if (name == "smooth") return ExpertApproach::Smooth;
+  throw Error("unknown expert approach '" + name + "' (fast, smooth)");
+}
+
+/// \brief `plan` with its travel phases set to the `approach` style (Fast leaves it as built).
+inline Plan with_approach(Plan plan, ExpertApproach approach) {
+  if (approach == ExpertApproach::Fast) return plan;
+  for (Phase& p : plan) {
+    if (!p.travel) continue;
+    p.gain = 0.3;
+    p.tolerance = 0.005;
+    p.max_steps += 20;
+  }
+  return plan;
+}
+
 /// \brief Runs a plan: one action per control step from the live state.
 class PlanRunner {
  public:
@@ -357,7 +397,7 @@ class PlanRunner {
         continue;
       }
       ++steps_in_phase_;
-      return action_toward(view, t, ph.max_speed);
+      return action_toward(view, t, ph.max_speed, ph.gain);
     }
     // plan done: hold the pose with the last gripper command
     a[6] = last_grip_;
@@ -366,14 +406,13 @@ class PlanRunner {
 
  private:
   static Eigen::Matrix<double, 7, 1> action_toward(const ExpertView& view, const ExpertTarget& t,
-                                                   double max_speed) {
+                                                   double max_speed, double gain) {
     Eigen::Matrix<double, 7, 1> a;
-    const double gain = 0.8;
     Vec3 dp = gain * (t.pos - view.tcp) / kActionPosScale;
     const double n = dp.norm();
     if (n > max_speed) dp *= max_speed / n;
     const double yaw = t.keep_yaw ? view.yaw : t.yaw;
-    Vec3 dr = gain * matrix_to_axis_angle(tool_down_rotation(yaw) * view.rot.transpose()) / kActionRotScale;
+    Vec3 dr = 0.8 * matrix_to_axis_angle(tool_down_rotation(yaw) * view.rot.transpose()) / kActionRotScale;
     const double nr = dr.norm();
     if (nr > 1.0) dr /= nr;
     a.head<3>() = dp;
