@@ -18,7 +18,7 @@ int main(int argc, char** argv) {
   int demos = 20, steps = 3000, batch = 32, eval_episodes = 10, replan = 4;
   double lr = 3e-4;
   std::uint64_t seed = 1;
-  std::string layout_arg = "narrow";
+  std::string layout_arg = "narrow", approach_arg = "fast";
   bool canonical_only = false, wrist_camera = false;
   int image_size = 0, patch = 0;
   CLI::App app{"Pretrain the policy backbone on the 10 pretraining tasks of the bundled xArm simulator"};
@@ -32,6 +32,9 @@ int main(int argc, char** argv) {
   app.add_option("--eval-episodes", eval_episodes, "closed-loop episodes per task (0: skip)")->check(CLI::NonNegativeNumber);
   app.add_option("--replan", replan, "actions executed from each predicted chunk")->check(CLI::PositiveNumber);
   app.add_option("--layout", layout_arg, "initial-state spread of the episodes: narrow (LIBERO-like) or wide");
+  app.add_option("--expert-approach", approach_arg, "how the scripted expert of the demonstrations travels to above a cube or a destination: fast "
+                 "(default) or smooth (slowing down over its last 7 cm; sim::ExpertApproach)")
+      ->check(CLI::IsMember({"fast", "smooth"}));
   app.add_flag("--canonical-only", canonical_only, "train on the canonical instructions only (default: each sample's "
                "instruction drawn from the task's canonical one and its paraphrases)");
   app.add_flag("--wrist-camera", wrist_camera, "give the policy the wrist (eye-in-hand) camera besides the agentview "
@@ -46,6 +49,7 @@ int main(int argc, char** argv) {
   if (report.empty()) report = out + ".json";
   try {
     const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
+    const sim::ExpertApproach approach = sim::expert_approach_from_name(approach_arg);
     PolicyConfig pc = default_policy_config();
     if (wrist_camera) pc.cameras = 2;
     if (image_size > 0) pc.image_size = image_size;
@@ -67,7 +71,7 @@ int main(int argc, char** argv) {
     std::vector<TaskData<float>> data;
     for (std::size_t k = 0; k < pre.size(); ++k)
       data.push_back(collect_task_data(pre[k], demos, seed * 100000 + 1000 * k, pc.horizon,
-                                       env_options(pc, layout), static_cast<std::int64_t>(k)));
+                                       env_options(pc, layout, approach), static_cast<std::int64_t>(k)));
     // normalisation statistics of the pretraining data, stored with the backbone
     Index n = 0;
     for (const auto& d : data) n += static_cast<Index>(d.samples.size());
@@ -133,6 +137,7 @@ int main(int argc, char** argv) {
     meta["lvla.pretrain.demos_per_task"] = std::to_string(demos);
     meta["lvla.pretrain.steps"] = std::to_string(steps);
     meta["lvla.pretrain.layout"] = layout_arg;
+    meta["lvla.pretrain.expert_approach"] = approach_arg;
     meta["lvla.pretrain.paraphrases"] = canonical_only ? "no" : "yes";
     meta["lvla.pretrain.cameras"] = pc.cameras == 2 ? "agentview+wrist" : "agentview";
     if (!init.empty()) meta["lvla.pretrain.init"] = init;
@@ -145,6 +150,7 @@ int main(int argc, char** argv) {
     rep["command"] = cmd;
     rep["seed"] = seed;
     rep["layout"] = layout_arg;
+    rep["expert_approach"] = approach_arg;
     rep["final_loss"] = avg;
     rep["cameras"] = pc.cameras;
     rep["image_size"] = pc.image_size;
