@@ -41,6 +41,9 @@ grep -q 'was trained on 2 demonstrations per task' '${_smoke}/demos.log' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume --paraphrases | grep -q 'resuming after task 2' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --layout wide --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/layout.log' 2>&1; } && \
 grep -q 'was run with --layout narrow' '${_smoke}/layout.log' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --expert-approach smooth --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/approach.log' 2>&1; } && \
+grep -q 'was trained on demonstrations with --expert-approach fast' '${_smoke}/approach.log' && \
+grep -q '\"expert_approach\": \"fast\"' '${_smoke}/run/runs/er_seed0/run.json' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla --raw-gate-context --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/gate.log' 2>&1; } && \
 grep -q 'was run without --raw-gate-context' '${_smoke}/gate.log' && \
 grep -q gate_alpha '${_smoke}/run/runs/lifelong_vla_seed0/run.json' && \
@@ -88,8 +91,8 @@ grep -q '\"train_decoder\": true' '${_smoke}/offline_dec/runs/joint_offline_seed
 grep -q 'was run with --train-decoder' '${_smoke}/offline_dec_resume.log' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --methods er --train-decoder --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/er_dec' > '${_smoke}/er_dec.log' 2>&1; } && \
 grep -q 'er has no such variant' '${_smoke}/er_dec.log' && \
-$<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out '${_smoke}/patch16.safetensors' && \
-grep -q '\"patch\": 16' '${_smoke}/patch16.safetensors.json' && \
+$<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --expert-approach smooth --out '${_smoke}/patch16.safetensors' && \
+grep -q '\"patch\": 16' '${_smoke}/patch16.safetensors.json' && grep -q '\"expert_approach\": \"smooth\"' '${_smoke}/patch16.safetensors.json' && \
 $<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/patch16.safetensors' --tasks pick_up_red_cube,open_drawer --states 10 --expert-steps 2 --out '${_smoke}/position_probe.json' && \
 grep -q '\"mean_cubes_rmse_xy_cm\"' '${_smoke}/position_probe.json' && grep -q '\"random_h_pre_tokens\"' '${_smoke}/position_probe.json' && \
 $<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/wrist.safetensors' --tasks pick_up_red_cube --states 10 --out '${_smoke}/position_probe_wrist.json' && \
