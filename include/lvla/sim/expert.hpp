@@ -341,7 +341,9 @@ inline Plan plan_door(bool open) {
 ///   within about 7 cm of the target each step covers 30 % of the remaining distance, so it
 ///   slows down over the last six to eight steps, whose actions all depend on where the target
 ///   lies, and a turn to the descent a step early misses by millimetres. Each travel phase takes
-///   about six steps longer; its step limit grows by 20.
+///   about six steps longer; its step limit grows by 20. On the paper-preset offline Joint it
+///   did not make the grasp follow the cube and lowered success (docs/results.md, "An expert
+///   that slows down before the grasp"), so Fast stays the default.
 enum class ExpertApproach { Fast, Smooth };
 
 inline const char* expert_approach_name(ExpertApproach a) { return a == ExpertApproach::Fast ? "fast" : "smooth"; }
