@@ -881,9 +881,7 @@ int main(int argc, char** argv) {
   app.add_option("--order", order_arg, "task order: canonical, reverse, or shuffle (per seed)");
   app.add_option("--layout", layout_arg, "initial-state spread: narrow (LIBERO-like, each object within 2.5 cm of the "
                  "task's nominal layout) or wide (anywhere in the task's regions)")->multi_option_policy(last);
-  app.add_option("--expert-approach", approach_arg, "how the scripted expert of the demonstrations travels to above a "
-                 "cube or a destination: fast (default; 2 cm per step up to 1.2 cm from it) or smooth (slowing down "
-                 "over its last 7 cm, done within 5 mm; sim::ExpertApproach)")
+  app.add_option("--expert-approach", approach_arg, expert_approach_help())
       ->check(CLI::IsMember({"fast", "smooth"}))->multi_option_policy(last);
   app.add_option("--lr-short", lr_short, "dual LoRA: short-term pathway rate eta_sh (default 1e-3)")->check(CLI::PositiveNumber);
   app.add_option("--lr-long", lr_long, "dual LoRA: long-term pathway rate eta_lg, < eta_sh (default 3e-4)")->check(CLI::PositiveNumber);

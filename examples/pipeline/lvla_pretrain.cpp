@@ -32,9 +32,7 @@ int main(int argc, char** argv) {
   app.add_option("--eval-episodes", eval_episodes, "closed-loop episodes per task (0: skip)")->check(CLI::NonNegativeNumber);
   app.add_option("--replan", replan, "actions executed from each predicted chunk")->check(CLI::PositiveNumber);
   app.add_option("--layout", layout_arg, "initial-state spread of the episodes: narrow (LIBERO-like) or wide");
-  app.add_option("--expert-approach", approach_arg, "how the scripted expert of the demonstrations travels to above a cube or a destination: fast "
-                 "(default) or smooth (slowing down over its last 7 cm; sim::ExpertApproach)")
-      ->check(CLI::IsMember({"fast", "smooth"}));
+  app.add_option("--expert-approach", approach_arg, expert_approach_help())->check(CLI::IsMember({"fast", "smooth"}));
   app.add_flag("--canonical-only", canonical_only, "train on the canonical instructions only (default: each sample's "
                "instruction drawn from the task's canonical one and its paraphrases)");
   app.add_flag("--wrist-camera", wrist_camera, "give the policy the wrist (eye-in-hand) camera besides the agentview "

@@ -88,9 +88,7 @@ int main(int argc, char** argv) {
   app.add_option("--checkpoints", checkpoints, "evaluation points, evenly spaced over training")->check(CLI::PositiveNumber);
   app.add_option("--replan", replan_arg, "comma-separated replanning intervals to evaluate (actions per chunk)");
   app.add_option("--layout", layout_arg, "initial-state spread: narrow or wide");
-  app.add_option("--expert-approach", approach_arg, "how the scripted expert of the demonstrations travels to above a cube or a destination: fast "
-                 "(default) or smooth (slowing down over its last 7 cm; sim::ExpertApproach)")
-      ->check(CLI::IsMember({"fast", "smooth"}));
+  app.add_option("--expert-approach", approach_arg, expert_approach_help())->check(CLI::IsMember({"fast", "smooth"}));
   app.add_option("--frames", frames_dir, "write the agentview frames of the first failed fresh episode per checkpoint here");
   app.add_option("--seed", seed, "seed of data, training and evaluation");
   CLI11_PARSE(app, argc, argv);

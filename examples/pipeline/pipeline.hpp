@@ -71,6 +71,13 @@ inline PolicyConfig default_policy_config() {
   return c;
 }
 
+/// Help text of the programs' --expert-approach option (the values of sim::ExpertApproach).
+inline const char* expert_approach_help() {
+  return "how the scripted expert of the demonstrations travels to above a cube or a destination: fast (default; "
+         "2 cm per step up to 1.2 cm from it) or smooth (slowing down over its last 7 cm, done within 5 mm; "
+         "sim::ExpertApproach)";
+}
+
 /// The environment options of the pipeline for a policy: square camera images of the policy's
 /// image_size, the wrist camera when it reads two cameras, the initial-state spread `layout` and
 /// the scripted expert's travel style `approach` (it matters only where demonstrations are collected).
