@@ -33,6 +33,7 @@ struct RunResult {
   int completed = 0;
   std::string layout = "narrow";  // initial-state spread of the run's episodes
   std::string expert_approach = "fast";  // how the demonstrations' expert travels (older runs: fast)
+  std::string action_frame = "delta";    // the backbone's PolicyConfig::action_frame (older runs: delta)
   double lr_short = LearnerConfig{}.lr_short, lr_long = LearnerConfig{}.lr_long;  // dual LoRA rates
   double lr_gate = LearnerConfig{}.lr_gate;
   std::string gate_pool = "all";  // tokens of the gate context
@@ -71,6 +72,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["completed_tasks"] = r.completed;
   j["layout"] = r.layout;
   j["expert_approach"] = r.expert_approach;
+  j["action_frame"] = r.action_frame;
   j["lr_short"] = r.lr_short;
   j["lr_long"] = r.lr_long;
   j["lr_gate"] = r.lr_gate;
@@ -131,6 +133,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.completed = j.at("completed_tasks").get<int>();
   r.layout = j.value("layout", std::string("wide"));  // runs before the narrow spread existed were wide
   r.expert_approach = j.value("expert_approach", std::string("fast"));  // the only style before the option
+  r.action_frame = j.value("action_frame", std::string("delta"));       // the only frame before the option
   r.lr_short = j.value("lr_short", r.lr_short);
   r.lr_long = j.value("lr_long", r.lr_long);
   r.lr_gate = j.value("lr_gate", r.lr_gate);
@@ -374,7 +377,8 @@ class SeedData {
     std::call_once(once_[k], [&] {
       data_[k] = std::make_unique<TaskData<float>>(collect_task_data(order[k], preset_.demos_per_task,
                                                                      seed * 1000003 + 10007 * static_cast<std::uint64_t>(t),
-                                                                     pc_.horizon, env_options(pc_, preset_.layout, preset_.expert_approach), t));
+                                                                     pc_.horizon, env_options(pc_, preset_.layout, preset_.expert_approach), t,
+                                                                     true, nullptr, 0.0, pc_.action_frame));
     });
     return *data_[k];
   }
@@ -464,6 +468,7 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   r.method = method;
   r.layout = sim::layout_spread_name(P.layout);
   r.expert_approach = sim::expert_approach_name(P.expert_approach);
+  r.action_frame = action_frame_name(mpc.action_frame);
   r.lr_short = lc.lr_short;
   r.lr_long = lc.lr_long;
   r.lr_gate = lc.lr_gate;
@@ -498,6 +503,7 @@ std::string settings_difference(const RunResult& r, const RunResult& want) {
   };
   differs(r.layout == want.layout, "--layout", r.layout, want.layout);
   differs(r.expert_approach == want.expert_approach, "--expert-approach", r.expert_approach, want.expert_approach);
+  differs(r.action_frame == want.action_frame, "the backbone's action frame", r.action_frame, want.action_frame);
   differs(r.demos == 0 || r.demos == want.demos, "--demos", r.demos, want.demos);
   differs(r.batch == 0 || r.batch == want.batch, "batch", r.batch, want.batch);
   differs(r.steps_per_stage == 0 || r.steps_per_stage == want.steps_per_stage, "steps per stage", r.steps_per_stage,
@@ -626,6 +632,9 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     LVLA_CHECK(r.expert_approach == sim::expert_approach_name(P.expert_approach), "--resume: ", run_file,
                " was trained on demonstrations with --expert-approach ", r.expert_approach,
                "; pass the same --expert-approach or another --out");
+    LVLA_CHECK(r.action_frame == action_frame_name(o.pc.action_frame), "--resume: ", run_file, " was run on a backbone with ",
+               r.action_frame, " actions, this --backbone has ", action_frame_name(o.pc.action_frame),
+               " ones; pass the same --backbone or another --out");
     LVLA_CHECK(r.lr_short == lc.lr_short && r.lr_long == lc.lr_long && r.lr_gate == lc.lr_gate, "--resume: ", run_file,
                " was run with --lr-short ", r.lr_short, " --lr-long ", r.lr_long, " --lr-gate ", r.lr_gate,
                "; pass the same rates or another --out");
@@ -691,7 +700,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   // success on task i of the order: the same seeded episodes at every evaluation of the stream
   auto evaluate_seen = [&](Index i) {
     return evaluate_task(act, order[static_cast<std::size_t>(i)], P.eval_episodes,
-                         500000 + 1000 * static_cast<std::uint64_t>(i), P.replan, env_options(pc, P.layout));
+                         500000 + 1000 * static_cast<std::uint64_t>(i), P.replan, pc.action_frame,
+                         env_options(pc, P.layout));
   };
   if (o.final_eval) {
     // The same episodes (seeds) as the stream's evaluations, so the two rows are paired. The
@@ -836,7 +846,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
         sim::EnvOptions eo = env_options(pc, P.layout);
         eo.instruction_variant = v;
         sr += evaluate_task(act, task.name, P.eval_episodes, 700000 + 1000 * static_cast<std::uint64_t>(i), P.replan,
-                            eo) / variants;
+                            pc.action_frame, eo) / variants;
       }
       r.paraphrase_success.push_back(sr);
     }
@@ -975,9 +985,9 @@ int main(int argc, char** argv) {
                "' not found: run the stream first, or pass its --out");
     std::filesystem::create_directories(out);
     std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task, %s layouts, %s expert "
-                "approach), methods %s, %zu seed(s)\n",
+                "approach, %s actions), methods %s, %zu seed(s)\n",
                 P.name.c_str(), P.demos_per_task, P.steps_per_task, P.eval_episodes, sim::layout_spread_name(P.layout),
-                sim::expert_approach_name(P.expert_approach),
+                sim::expert_approach_name(P.expert_approach), action_frame_name(pc.action_frame),
                 methods_arg.c_str(), seeds.size());
 
     // Every (seed, method) run is independent (own learner, own seeded RNGs, seeded episodes), so
@@ -1106,7 +1116,7 @@ int main(int argc, char** argv) {
         std::snprintf(name, sizeof name, "/frame_%05d.png", frame++);
         sim::write_png(vdir + name, f.rgb.data(), 256, 256);
       };
-      const double sr = evaluate_task(act, video_task, 1, 123, P.replan, env_options(pc, P.layout), hook);
+      const double sr = evaluate_task(act, video_task, 1, 123, P.replan, pc.action_frame, env_options(pc, P.layout), hook);
       const bool mp4 = sim::encode_video(vdir, vdir + ".mp4");
       std::printf("video: %d frames in %s%s (episode %s)\n", frame, vdir.c_str(), mp4 ? (" and " + vdir + ".mp4").c_str() : "",
                   sr > 0 ? "succeeded" : "failed");

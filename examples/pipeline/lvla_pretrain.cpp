@@ -18,7 +18,7 @@ int main(int argc, char** argv) {
   int demos = 20, steps = 3000, batch = 32, eval_episodes = 10, replan = 4;
   double lr = 3e-4;
   std::uint64_t seed = 1;
-  std::string layout_arg = "narrow", approach_arg = "fast";
+  std::string layout_arg = "narrow", approach_arg = "fast", frame_arg = "delta";
   bool canonical_only = false, wrist_camera = false;
   int image_size = 0, patch = 0;
   CLI::App app{"Pretrain the policy backbone on the 10 pretraining tasks of the bundled xArm simulator"};
@@ -33,6 +33,11 @@ int main(int argc, char** argv) {
   app.add_option("--replan", replan, "actions executed from each predicted chunk")->check(CLI::PositiveNumber);
   app.add_option("--layout", layout_arg, "initial-state spread of the episodes: narrow (LIBERO-like) or wide");
   app.add_option("--expert-approach", approach_arg, expert_approach_help())->check(CLI::IsMember({"fast", "smooth"}));
+  app.add_option("--action-frame", frame_arg,
+                 "what the policy's position actions are: delta (default; the step's displacement, the simulator's "
+                 "own action) or absolute (the TCP's goal position, turned into the delta toward it as each action "
+                 "runs); stored in the checkpoint, so the lifelong stream on this backbone uses it too")
+      ->check(CLI::IsMember({"delta", "absolute"}));
   app.add_flag("--canonical-only", canonical_only, "train on the canonical instructions only (default: each sample's "
                "instruction drawn from the task's canonical one and its paraphrases)");
   app.add_flag("--wrist-camera", wrist_camera, "give the policy the wrist (eye-in-hand) camera besides the agentview "
@@ -52,6 +57,7 @@ int main(int argc, char** argv) {
     if (wrist_camera) pc.cameras = 2;
     if (image_size > 0) pc.image_size = image_size;
     if (patch > 0) pc.patch = patch;
+    pc.action_frame = action_frame_from_name(frame_arg);
     pc.validate();
     const WordTokenizer vocab = task_vocabulary();
     VlaPolicy<float> policy(pc, vocab, seed);
@@ -69,7 +75,8 @@ int main(int argc, char** argv) {
     std::vector<TaskData<float>> data;
     for (std::size_t k = 0; k < pre.size(); ++k)
       data.push_back(collect_task_data(pre[k], demos, seed * 100000 + 1000 * k, pc.horizon,
-                                       env_options(pc, layout, approach), static_cast<std::int64_t>(k)));
+                                       env_options(pc, layout, approach), static_cast<std::int64_t>(k), true, nullptr,
+                                       0.0, pc.action_frame));
     // normalisation statistics of the pretraining data, stored with the backbone
     Index n = 0;
     for (const auto& d : data) n += static_cast<Index>(d.samples.size());
@@ -136,6 +143,7 @@ int main(int argc, char** argv) {
     meta["lvla.pretrain.steps"] = std::to_string(steps);
     meta["lvla.pretrain.layout"] = layout_arg;
     meta["lvla.pretrain.expert_approach"] = approach_arg;
+    meta["lvla.pretrain.action_frame"] = frame_arg;
     meta["lvla.pretrain.paraphrases"] = canonical_only ? "no" : "yes";
     meta["lvla.pretrain.cameras"] = pc.cameras == 2 ? "agentview+wrist" : "agentview";
     if (!init.empty()) meta["lvla.pretrain.init"] = init;
@@ -149,6 +157,7 @@ int main(int argc, char** argv) {
     rep["seed"] = seed;
     rep["layout"] = layout_arg;
     rep["expert_approach"] = approach_arg;
+    rep["action_frame"] = frame_arg;
     rep["final_loss"] = avg;
     rep["cameras"] = pc.cameras;
     rep["image_size"] = pc.image_size;
@@ -162,7 +171,7 @@ int main(int argc, char** argv) {
       for (auto suite : {std::make_pair("pretrain", pre), std::make_pair("lifelong", life)}) {
         double mean = 0;
         for (const std::string& t : suite.second) {
-          const double sr = evaluate_task(act, t, eval_episodes, 900000, replan, env_options(pc, layout));
+          const double sr = evaluate_task(act, t, eval_episodes, 900000, replan, pc.action_frame, env_options(pc, layout));
           rep["success"][suite.first][t] = sr;
           mean += sr / static_cast<double>(suite.second.size());
           std::printf("  %-9s %-45s success %5.1f%%\n", suite.first, t.c_str(), 100 * sr);

@@ -105,9 +105,11 @@ int main(int argc, char** argv) {
                 task.c_str(), demos, heldout, steps, batch, episodes);
     std::vector<DemoEpisode> train_eps, held_eps;
     TaskData<float> train =
-        collect_task_data(task, demos, seed * 1000003 + 17, pc.horizon, eopt, 0, true, &train_eps, action_noise);
+        collect_task_data(task, demos, seed * 1000003 + 17, pc.horizon, eopt, 0, true, &train_eps, action_noise,
+                          pc.action_frame);
     TaskData<float> held =
-        collect_task_data(task, heldout, seed * 1000003 + 400017, pc.horizon, eopt, 0, true, &held_eps);
+        collect_task_data(task, heldout, seed * 1000003 + 400017, pc.horizon, eopt, 0, true, &held_eps, 0.0,
+                          pc.action_frame);
 
     // --blank-images: the control without vision (black images in training and evaluation)
     const std::vector<std::uint8_t> black(static_cast<std::size_t>(pc.cameras * pc.image_size * pc.image_size * 3), 0);
@@ -238,7 +240,7 @@ int main(int argc, char** argv) {
           t += static_cast<std::size_t>(rp);
           return c;
         };
-        ok += evaluate_episodes(demo_chunks, task, {ep.seed}, rp, eopt)[0] ? 1 : 0;
+        ok += evaluate_episodes(demo_chunks, task, {ep.seed}, rp, pc.action_frame, eopt)[0] ? 1 : 0;
       }
       report["demo_chunk_replay_success"] = static_cast<double>(ok) / static_cast<double>(train_eps.size());
       std::printf("  harness check: the demonstrations' own chunks (replan %d) succeed in %d of %zu episodes\n", rp, ok,
@@ -288,12 +290,12 @@ int main(int argc, char** argv) {
             sim::write_png(fdir + "/tmp/" + sim::frame_file_name(frame++), f.rgb.data(), 128, 128);
           };
         }
-        const std::vector<bool> tr = evaluate_episodes(act, task, train_seeds, static_cast<int>(rp), eopt);
+        const std::vector<bool> tr = evaluate_episodes(act, task, train_seeds, static_cast<int>(rp), pc.action_frame, eopt);
         std::vector<bool> fr;
         for (std::uint64_t fs : fresh_seeds) {  // episode by episode: keep the frames of the first failure
           frame = 0;
           if (!fdir.empty()) std::filesystem::remove_all(fdir + "/tmp");
-          const bool ok = evaluate_episodes(act, task, {fs}, static_cast<int>(rp), eopt, frames_written ? FrameHook{} : hook)[0];
+          const bool ok = evaluate_episodes(act, task, {fs}, static_cast<int>(rp), pc.action_frame, eopt, frames_written ? FrameHook{} : hook)[0];
           fr.push_back(ok);
           if (!ok && !fdir.empty() && !frames_written) {
             std::filesystem::rename(fdir + "/tmp", fdir + "/seed" + std::to_string(fs));

@@ -154,7 +154,7 @@ int main(int argc, char** argv) {
       std::vector<std::uint64_t> seeds;
       for (int e = 0; e < episodes; ++e) seeds.push_back(base + static_cast<std::uint64_t>(e));
       const auto t0 = std::chrono::steady_clock::now();
-      const std::vector<bool> success = evaluate_episodes(act, task, seeds, replan, eopt, hook, ensemble);
+      const std::vector<bool> success = evaluate_episodes(act, task, seeds, replan, pc.action_frame, eopt, hook, ensemble);
       LVLA_CHECK(traces.size() == seeds.size(), "lvla_rollouts: ", traces.size(), " traces for ", seeds.size(), " episodes");
       nlohmann::json jt;
       jt["task"] = task;

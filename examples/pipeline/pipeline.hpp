@@ -142,9 +142,13 @@ struct DemoEpisode {
 /// gripper) while the samples keep the expert's own actions as labels: the demonstrations then
 /// show how the expert, which re-plans from the state every step, recovers from small
 /// deviations (DART, Laskey et al. 2017). The noise is drawn from the episode's seed.
+/// `frame` Absolute labels each action's position entries with the goal position the expert's
+/// delta set (sim::position_goal of the TCP position it was taken at) instead of the delta;
+/// evaluate_episodes turns them back (PolicyConfig::action_frame).
 inline TaskData<float> collect_task_data(const std::string& task, int demos, std::uint64_t seed, Index horizon,
                                          const sim::EnvOptions& env_opt, std::int64_t task_id, bool verbose = true,
-                                         std::vector<DemoEpisode>* episodes = nullptr, double action_noise = 0.0) {
+                                         std::vector<DemoEpisode>* episodes = nullptr, double action_noise = 0.0,
+                                         ActionFrame frame = ActionFrame::Delta) {
   LVLA_CHECK(action_noise >= 0.0 && std::isfinite(action_noise), "collect_task_data: action_noise must be >= 0, got ",
              action_noise);
   sim::Env env(task, env_opt);
@@ -180,6 +184,11 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
     if (!r.success) continue;
     ++kept;
     const Index n = static_cast<Index>(actions.size());
+    if (frame == ActionFrame::Absolute)
+      for (Index t = 0; t < n; ++t) {
+        Eigen::Matrix<double, 7, 1>& a = actions[static_cast<std::size_t>(t)];
+        a.head<3>() = sim::position_goal(observations[static_cast<std::size_t>(t)].ee_pos, a.head<3>());
+      }
     if (episodes) episodes->push_back({episode_seed, data.samples.size(), static_cast<std::size_t>(n)});
     for (Index t = 0; t < n; ++t) {
       LifelongSample<float> s;
@@ -215,8 +224,11 @@ using FrameHook = std::function<void(const sim::Env&, int step)>;
 /// cameras, the layout spread and the instruction variant. A finite `ensemble` m instead queries
 /// the policy at every step and executes the temporal ensemble of the chunks that cover it
 /// (lvla::TemporalEnsemble with decay m; `replan` is then unused); NaN (the default) is off.
+/// `frame` is what the chunks' position entries are (the policy's PolicyConfig::action_frame):
+/// Absolute goal positions become, at each step, the delta toward them from where the TCP is
+/// then (sim::delta_toward).
 inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std::string& task,
-                                           const std::vector<std::uint64_t>& seeds, int replan,
+                                           const std::vector<std::uint64_t>& seeds, int replan, ActionFrame frame,
                                            const sim::EnvOptions& env_opt, const FrameHook& hook = {},
                                            double ensemble = std::nan("")) {
   LVLA_CHECK(replan > 0, "evaluate_episodes: replan must be > 0, got ", replan);
@@ -240,6 +252,7 @@ inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std:
       }
       for (Index k = 0; k < std::min<Index>(replan, chunk.rows()) && !done; ++k) {
         Eigen::Matrix<double, 7, 1> a = chunk.row(k).transpose().cast<double>();
+        if (frame == ActionFrame::Absolute) a.head<3>() = sim::delta_toward(obs.ee_pos, a.head<3>());
         for (int i = 0; i < 7; ++i) a[i] = std::clamp(a[i], -1.0, 1.0);
         sim::StepResult r = env.step(a);
         if (hook) hook(env, step);
@@ -257,12 +270,12 @@ inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std:
 /// Closed-loop success rate over `episodes` seeded episodes (seeds from `seed` upwards); see
 /// evaluate_episodes.
 inline double evaluate_task(const ChunkPolicy& policy, const std::string& task, int episodes, std::uint64_t seed,
-                            int replan, const sim::EnvOptions& env_opt, const FrameHook& hook = {},
+                            int replan, ActionFrame frame, const sim::EnvOptions& env_opt, const FrameHook& hook = {},
                             double ensemble = std::nan("")) {
   LVLA_CHECK(episodes > 0, "evaluate_task: episodes must be > 0, got ", episodes);
   std::vector<std::uint64_t> seeds;
   for (int e = 0; e < episodes; ++e) seeds.push_back(seed + static_cast<std::uint64_t>(e));
-  const std::vector<bool> ok = evaluate_episodes(policy, task, seeds, replan, env_opt, hook, ensemble);
+  const std::vector<bool> ok = evaluate_episodes(policy, task, seeds, replan, frame, env_opt, hook, ensemble);
   return static_cast<double>(std::count(ok.begin(), ok.end(), true)) / episodes;
 }
 

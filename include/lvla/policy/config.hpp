@@ -30,6 +30,24 @@ inline GatePool gate_pool_from_name(const std::string& name) {
   throw Error("unknown gate pool '" + name + "' (all, text)");
 }
 
+/// \brief What the position entries of an action (its first three) mean. `Delta`: the step's
+/// displacement, as the environment's actions are (the bundled simulator: `0.05 a` metres from
+/// the current TCP position). `Absolute`: the goal position itself, in the world frame, which
+/// the executor turns back into the delta toward it from the position the arm is at when the
+/// action runs (lvla::sim::delta_toward), so an action chunk names where to go rather than how
+/// far. The other entries (rotation, gripper) are the same in both. The policy itself does not
+/// read it; it travels with the checkpoint so that data collection and execution agree.
+enum class ActionFrame { Delta, Absolute };
+
+inline const char* action_frame_name(ActionFrame f) { return f == ActionFrame::Delta ? "delta" : "absolute"; }
+
+/// \throws lvla::Error for anything but "delta" and "absolute".
+inline ActionFrame action_frame_from_name(const std::string& name) {
+  if (name == "delta") return ActionFrame::Delta;
+  if (name == "absolute") return ActionFrame::Absolute;
+  throw Error("unknown action frame '" + name + "' (delta, absolute)");
+}
+
 struct PolicyConfig {
   // observation
   Index image_size = 64;      ///< square camera images, RGB uint8, HWC
@@ -39,8 +57,9 @@ struct PolicyConfig {
   Index vocab_size = 2;       ///< from the tokenizer (set by VlaPolicy)
   Index state_dim = 8;        ///< robot state features
   // action
-  Index action_dim = 7;       ///< delta position, delta rotation, gripper
+  Index action_dim = 7;       ///< position (see action_frame), delta rotation, gripper
   Index horizon = 8;          ///< H, actions per chunk
+  ActionFrame action_frame = ActionFrame::Delta;  ///< what the position entries mean
   // transformer
   Index width = 128;
   Index heads = 4;
@@ -104,6 +123,7 @@ struct PolicyConfig {
     j["state_dim"] = state_dim;
     j["action_dim"] = action_dim;
     j["horizon"] = horizon;
+    j["action_frame"] = action_frame_name(action_frame);
     j["width"] = width;
     j["heads"] = heads;
     j["prefix_layers"] = prefix_layers;
@@ -146,6 +166,8 @@ struct PolicyConfig {
       c.state_dim = j.at("state_dim").get<Index>();
       c.action_dim = j.at("action_dim").get<Index>();
       c.horizon = j.at("horizon").get<Index>();
+      // older files: delta, the only frame before this field
+      c.action_frame = action_frame_from_name(j.value("action_frame", std::string("delta")));
       c.width = j.at("width").get<Index>();
       c.heads = j.at("heads").get<Index>();
       c.prefix_layers = j.at("prefix_layers").get<Index>();

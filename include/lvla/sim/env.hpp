@@ -8,6 +8,7 @@
 // and the robot state. The environment owns its model, so several Envs can run in parallel.
 #pragma once
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <memory>
@@ -83,6 +84,27 @@ struct StepResult {
   bool done = false;     ///< success, or the step limit was reached
   int step = 0;          ///< control steps taken this episode (after this one)
 };
+
+/// \brief The TCP goal position that a delta action `a` (its position entries, clipped to
+/// [-1, 1]) sets from TCP position `p`: `p + 0.05 a`, kept inside the workspace (x in
+/// [0.10, 0.75], y in [-0.55, 0.55], z in [0.012, 0.50] m), as Env::step computes it.
+inline Vec3 position_goal(const Vec3& p, const Vec3& a) {
+  Vec3 g = p + kActionPosScale * a.cwiseMax(-1.0).cwiseMin(1.0);
+  g.x() = std::max(0.10, std::min(0.75, g.x()));
+  g.y() = std::max(-0.55, std::min(0.55, g.y()));
+  g.z() = std::max(0.012, std::min(0.50, g.z()));
+  return g;
+}
+
+/// \brief The position entries of the delta action that moves the TCP from `p` toward the goal
+/// position `goal`: `(goal - p) / 0.05`, clipped to [-1, 1] (at most 5 cm per step). It inverts
+/// position_goal: for a goal within 5 cm of `p` and inside the workspace,
+/// `position_goal(p, delta_toward(p, goal)) == goal`.
+/// \throws lvla::Error when an entry of `p` or `goal` is not finite.
+inline Vec3 delta_toward(const Vec3& p, const Vec3& goal) {
+  LVLA_CHECK(p.allFinite() && goal.allFinite(), "delta_toward: the TCP position or the goal is not finite");
+  return ((goal - p) / kActionPosScale).cwiseMax(-1.0).cwiseMin(1.0);
+}
 
 /// \brief The environment of one task.
 class Env {
@@ -163,12 +185,9 @@ class Env {
     mjData* d = data_.get();
     const Vec3 p = scene_->tcp_pos(d);
     const Mat3 R = scene_->tcp_rot(d);
-    Vec3 goal_p = p + kActionPosScale * a.head<3>();
+    // the goal stays inside the workspace (the fingertips stop just above the table)
+    const Vec3 goal_p = position_goal(p, a.head<3>());
     const Mat3 goal_R = axis_angle_to_matrix(kActionRotScale * Vec3(a.segment<3>(3))) * R;
-    // keep the goal inside the workspace (the fingertips stop just above the table)
-    goal_p.x() = std::max(0.10, std::min(0.75, goal_p.x()));
-    goal_p.y() = std::max(-0.55, std::min(0.55, goal_p.y()));
-    goal_p.z() = std::max(0.012, std::min(0.50, goal_p.z()));
     const Vec7 q_target = ik_->solve(goal_p, goal_R, scene_->arm_qpos(d));
     for (int i = 0; i < kArmDof; ++i) d->ctrl[scene_->arm_actuator(i)] = q_target[i];
     const double opening = kFingerStroke * 0.5 * (1.0 - a[6]);
