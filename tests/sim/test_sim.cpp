@@ -266,6 +266,62 @@ TEST_CASE("the wrist camera renders an image of the requested size", "[sim]") {
   CHECK(obs.ee_quat.norm() == Approx(1.0));
 }
 
+TEST_CASE("goal positions and the deltas toward them invert each other", "[sim]") {
+  const Vec3 p(0.40, -0.05, 0.20);
+  // inside the workspace and within 5 cm: the round trip returns the delta and the goal
+  const Vec3 a(0.4, -0.3, 0.9);
+  const Vec3 g = position_goal(p, a);
+  CHECK((g - (p + 0.05 * a)).norm() < 1e-15);
+  CHECK((delta_toward(p, g) - a).norm() < 1e-12);
+  CHECK((position_goal(p, delta_toward(p, g)) - g).norm() < 1e-15);
+  // a delta outside [-1, 1] is clipped to 5 cm, as Env::step clips it
+  CHECK((position_goal(p, Vec3(3.0, -2.0, 0.0)) - (p + Vec3(0.05, -0.05, 0.0))).norm() < 1e-15);
+  // a goal farther than 5 cm is approached at 5 cm per step, entry by entry
+  CHECK((delta_toward(p, p + Vec3(0.20, -0.01, -0.30)) - Vec3(1.0, -0.2, -1.0)).norm() < 1e-12);
+  // the workspace bounds hold the goal above the table and inside the reach
+  CHECK(position_goal(Vec3(0.40, 0.0, 0.03), Vec3(0, 0, -1)).z() == 0.012);
+  CHECK(position_goal(Vec3(0.74, 0.0, 0.20), Vec3(1, 0, 0)).x() == 0.75);
+  CHECK_THROWS_AS(delta_toward(p, Vec3(std::nan(""), 0, 0)), lvla::Error);
+}
+
+TEST_CASE("an episode driven by the expert's goal positions is the expert's episode", "[sim]") {
+  // The absolute action frame of the pipeline (PolicyConfig::action_frame): each expert delta is
+  // stored as the goal it sets, and executed as the delta toward that goal from where the TCP
+  // is. With the goals of the expert's own episode the replay is that episode.
+  for (const char* task : {"stack_green_on_red", "put_red_cube_in_drawer_and_close"}) {
+    INFO(task);
+    Env env(task, state_only());
+    env.reset(5);
+    ScriptedExpert expert;
+    std::vector<Eigen::Matrix<double, 7, 1>> goals;
+    std::vector<Vec3> tcp;
+    StepResult r;
+    Observation obs = env.observe();
+    do {
+      const Eigen::Matrix<double, 7, 1> a = expert.act(env);
+      Eigen::Matrix<double, 7, 1> goal = a;
+      goal.head<3>() = position_goal(obs.ee_pos, a.head<3>());
+      goals.push_back(goal);
+      r = env.step(a);
+      obs = r.obs;
+      tcp.push_back(obs.ee_pos);
+    } while (!r.done);
+    REQUIRE(r.success);
+    env.reset(5);
+    obs = env.observe();
+    StepResult q;
+    for (std::size_t t = 0; t < goals.size(); ++t) {
+      Eigen::Matrix<double, 7, 1> a = goals[t];
+      a.head<3>() = delta_toward(obs.ee_pos, a.head<3>());
+      q = env.step(a);
+      obs = q.obs;
+      REQUIRE((obs.ee_pos - tcp[t]).norm() < 1e-6);
+    }
+    CHECK(q.success);
+    CHECK(q.done);
+  }
+}
+
 TEST_CASE("the same seed gives an identical episode", "[sim]") {
   EnvOptions o;
   o.image_height = 16;

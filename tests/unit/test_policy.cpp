@@ -417,6 +417,32 @@ TEST_CASE("policy: checkpoints round-trip and reject other configs", "[policy][i
   std::filesystem::remove_all(dir);
 }
 
+TEST_CASE("policy: the action frame travels with the checkpoint and is part of the backbone's shape",
+          "[policy][io]") {
+  PolicyConfig c = tiny_config(AdapterKind::Lora);
+  CHECK(c.action_frame == ActionFrame::Delta);
+  c.action_frame = ActionFrame::Absolute;
+  CHECK(PolicyConfig::from_json(c.to_json()).action_frame == ActionFrame::Absolute);
+  nlohmann::json old = c.to_json();
+  old.erase("action_frame");  // files from before the field: delta
+  CHECK(PolicyConfig::from_json(old).action_frame == ActionFrame::Delta);
+  old["action_frame"] = "relative";
+  CHECK_THROWS_WITH(PolicyConfig::from_json(old), Catch::Contains("action frame"));
+  CHECK(action_frame_from_name(action_frame_name(ActionFrame::Absolute)) == ActionFrame::Absolute);
+  // a checkpoint with absolute actions does not load into a delta model: its outputs mean
+  // something else
+  const std::string dir = (std::filesystem::temp_directory_path() / "lvla_policy_frame_test").string();
+  std::filesystem::create_directories(dir);
+  VlaPolicy<float> abs_policy(c, tiny_vocab(), 1);
+  abs_policy.save(dir + "/abs.safetensors");
+  const auto header = VlaPolicy<float>::read_checkpoint_header(dir + "/abs.safetensors");
+  CHECK(header.first.action_frame == ActionFrame::Absolute);
+  VlaPolicy<float> delta_policy(tiny_config(AdapterKind::Lora), tiny_vocab(), 1);
+  CHECK_THROWS_WITH(delta_policy.load(dir + "/abs.safetensors"), Catch::Contains("action_frame"));
+  CHECK_THROWS_WITH(delta_policy.load(dir + "/abs.safetensors", true), Catch::Contains("another shape"));
+  std::filesystem::remove_all(dir);
+}
+
 TEST_CASE("policy: the gate's context standardisation is saved, loaded and copied", "[policy][io]") {
   const std::string dir = (std::filesystem::temp_directory_path() / "lvla_policy_gate_ctx_test").string();
   std::filesystem::create_directories(dir);
