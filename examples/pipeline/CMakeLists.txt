@@ -19,7 +19,8 @@ endforeach()
 # its data again, its steps checked), with --train-decoder (recorded, checked on resume, refused
 # for methods without that variant);
 # lvla_rollouts with temporal ensembling and its traces, a backbone with another patch size, and
-# lvla_position_probe's linear probes (one and two cameras, a missing backbone refused).
+# lvla_position_probe's linear probes (one and two cameras, a missing backbone refused); a
+# backbone with absolute position actions, a stream on it, and a --resume across frames refused.
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   add_test(NAME pipeline.smoke
@@ -91,8 +92,15 @@ grep -q '\"train_decoder\": true' '${_smoke}/offline_dec/runs/joint_offline_seed
 grep -q 'was run with --train-decoder' '${_smoke}/offline_dec_resume.log' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --methods er --train-decoder --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/er_dec' > '${_smoke}/er_dec.log' 2>&1; } && \
 grep -q 'er has no such variant' '${_smoke}/er_dec.log' && \
-$<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --expert-approach smooth --out '${_smoke}/patch16.safetensors' && \
+$<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 1 --expert-approach smooth --action-frame absolute --out '${_smoke}/patch16.safetensors' && \
 grep -q '\"patch\": 16' '${_smoke}/patch16.safetensors.json' && grep -q '\"expert_approach\": \"smooth\"' '${_smoke}/patch16.safetensors.json' && \
+grep -q '\"action_frame\": \"absolute\"' '${_smoke}/patch16.safetensors.json' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_smoke}/patch16.safetensors' --out '${_smoke}/absolute' > '${_smoke}/absolute.log' && \
+grep -q 'absolute actions' '${_smoke}/absolute.log' && \
+grep -q '\"action_frame\": \"absolute\"' '${_smoke}/absolute/runs/er_seed0/run.json' && \
+grep -q '\"action_frame\": \"delta\"' '${_smoke}/run/runs/er_seed0/run.json' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --backbone '${_smoke}/patch16.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/frame.log' 2>&1; } && \
+grep -q 'was run on a backbone with delta actions' '${_smoke}/frame.log' && \
 $<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/patch16.safetensors' --tasks pick_up_red_cube,open_drawer --states 10 --expert-steps 2 --out '${_smoke}/position_probe.json' && \
 grep -q '\"mean_cubes_rmse_xy_cm\"' '${_smoke}/position_probe.json' && grep -q '\"random_h_pre_tokens\"' '${_smoke}/position_probe.json' && \
 $<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/wrist.safetensors' --tasks pick_up_red_cube --states 10 --out '${_smoke}/position_probe_wrist.json' && \
