@@ -20,7 +20,8 @@ endforeach()
 # for methods without that variant);
 # lvla_rollouts with temporal ensembling and its traces, a backbone with another patch size, and
 # lvla_position_probe's linear probes (one and two cameras, a missing backbone refused); a
-# backbone with absolute position actions, a stream on it, and a --resume across frames refused.
+# backbone with absolute position actions, a stream on it, and a --resume across frames refused;
+# a relative-action backbone whose demonstrations' own chunks, replayed, succeed.
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   add_test(NAME pipeline.smoke
@@ -101,6 +102,9 @@ grep -q '\"action_frame\": \"absolute\"' '${_smoke}/absolute/runs/er_seed0/run.j
 grep -q '\"action_frame\": \"delta\"' '${_smoke}/run/runs/er_seed0/run.json' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --backbone '${_smoke}/patch16.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/frame.log' 2>&1; } && \
 grep -q 'was run on a backbone with delta actions' '${_smoke}/frame.log' && \
+$<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --action-frame relative --out '${_smoke}/relative.safetensors' && \
+$<TARGET_FILE:lvla_probe> --backbone '${_smoke}/relative.safetensors' --task stack_green_on_red --demos 2 --heldout 2 --steps 2 --batch 2 --episodes 1 --checkpoints 1 --out '${_smoke}/probe_relative.json' && \
+grep -q '\"demo_chunk_replay_success\": 1.0' '${_smoke}/probe_relative.json' && \
 $<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/patch16.safetensors' --tasks pick_up_red_cube,open_drawer --states 10 --expert-steps 2 --out '${_smoke}/position_probe.json' && \
 grep -q '\"mean_cubes_rmse_xy_cm\"' '${_smoke}/position_probe.json' && grep -q '\"random_h_pre_tokens\"' '${_smoke}/position_probe.json' && \
 $<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/wrist.safetensors' --tasks pick_up_red_cube --states 10 --out '${_smoke}/position_probe_wrist.json' && \

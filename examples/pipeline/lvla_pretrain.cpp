@@ -35,9 +35,10 @@ int main(int argc, char** argv) {
   app.add_option("--expert-approach", approach_arg, expert_approach_help())->check(CLI::IsMember({"fast", "smooth"}));
   app.add_option("--action-frame", frame_arg,
                  "what the policy's position actions are: delta (default; the step's displacement, the simulator's "
-                 "own action) or absolute (the TCP's goal position, turned into the delta toward it as each action "
-                 "runs); stored in the checkpoint, so the lifelong stream on this backbone uses it too")
-      ->check(CLI::IsMember({"delta", "absolute"}));
+                 "own action), absolute (the TCP's goal position) or relative (that goal less the TCP position the "
+                 "chunk is predicted at); goals are turned into the delta toward them as each action runs. Stored "
+                 "in the checkpoint, so the lifelong stream on this backbone uses it too (PolicyConfig::action_frame)")
+      ->check(CLI::IsMember({"delta", "absolute", "relative"}));
   app.add_flag("--canonical-only", canonical_only, "train on the canonical instructions only (default: each sample's "
                "instruction drawn from the task's canonical one and its paraphrases)");
   app.add_flag("--wrist-camera", wrist_camera, "give the policy the wrist (eye-in-hand) camera besides the agentview "

@@ -143,8 +143,9 @@ struct DemoEpisode {
 /// show how the expert, which re-plans from the state every step, recovers from small
 /// deviations (DART, Laskey et al. 2017). The noise is drawn from the episode's seed.
 /// `frame` Absolute labels each action's position entries with the goal position the expert's
-/// delta set (sim::position_goal of the TCP position it was taken at) instead of the delta;
-/// evaluate_episodes turns them back (PolicyConfig::action_frame).
+/// delta set (sim::position_goal of the TCP position it was taken at) instead of the delta, and
+/// Relative with that goal less the TCP position of the sample's own state (the chunk's first
+/// step); evaluate_episodes turns them back (PolicyConfig::action_frame).
 inline TaskData<float> collect_task_data(const std::string& task, int demos, std::uint64_t seed, Index horizon,
                                          const sim::EnvOptions& env_opt, std::int64_t task_id, bool verbose = true,
                                          std::vector<DemoEpisode>* episodes = nullptr, double action_noise = 0.0,
@@ -184,7 +185,7 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
     if (!r.success) continue;
     ++kept;
     const Index n = static_cast<Index>(actions.size());
-    if (frame == ActionFrame::Absolute)
+    if (frame != ActionFrame::Delta)
       for (Index t = 0; t < n; ++t) {
         Eigen::Matrix<double, 7, 1>& a = actions[static_cast<std::size_t>(t)];
         a.head<3>() = sim::position_goal(observations[static_cast<std::size_t>(t)].ee_pos, a.head<3>());
@@ -200,8 +201,11 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
       s.instruction = env.instruction();
       s.state = o.state_vector();
       s.actions.resize(horizon, 7);
-      for (Index k = 0; k < horizon; ++k)
-        s.actions.row(k) = actions[static_cast<std::size_t>(std::min(t + k, n - 1))].cast<float>().transpose();
+      for (Index k = 0; k < horizon; ++k) {
+        Eigen::Matrix<double, 7, 1> a = actions[static_cast<std::size_t>(std::min(t + k, n - 1))];
+        if (frame == ActionFrame::Relative) a.head<3>() -= o.ee_pos;
+        s.actions.row(k) = a.cast<float>().transpose();
+      }
       data.samples.push_back(std::move(s));
     }
   }
@@ -225,7 +229,8 @@ using FrameHook = std::function<void(const sim::Env&, int step)>;
 /// the policy at every step and executes the temporal ensemble of the chunks that cover it
 /// (lvla::TemporalEnsemble with decay m; `replan` is then unused); NaN (the default) is off.
 /// `frame` is what the chunks' position entries are (the policy's PolicyConfig::action_frame):
-/// Absolute goal positions become, at each step, the delta toward them from where the TCP is
+/// goal positions (Absolute, or Relative ones plus the TCP position the chunk was predicted at,
+/// before any ensembling) become, at each step, the delta toward them from where the TCP is
 /// then (sim::delta_toward).
 inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std::string& task,
                                            const std::vector<std::uint64_t>& seeds, int replan, ActionFrame frame,
@@ -246,13 +251,16 @@ inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std:
       const Vec<float> state = obs.state_vector();
       Mat<float> chunk = obs.wrist_rgb.empty() ? policy(obs.agentview_rgb.data(), env.instruction(), state)
                                                : policy(observation_images(obs).data(), env.instruction(), state);
+      if (frame == ActionFrame::Relative)
+        for (Index k = 0; k < chunk.rows(); ++k)
+          for (int i = 0; i < 3; ++i) chunk(k, i) += static_cast<float>(obs.ee_pos[i]);
       if (ensembled) {
         te.add(chunk);
         chunk = te.next();  // one action, then query again
       }
       for (Index k = 0; k < std::min<Index>(replan, chunk.rows()) && !done; ++k) {
         Eigen::Matrix<double, 7, 1> a = chunk.row(k).transpose().cast<double>();
-        if (frame == ActionFrame::Absolute) a.head<3>() = sim::delta_toward(obs.ee_pos, a.head<3>());
+        if (frame != ActionFrame::Delta) a.head<3>() = sim::delta_toward(obs.ee_pos, a.head<3>());
         for (int i = 0; i < 7; ++i) a[i] = std::clamp(a[i], -1.0, 1.0);
         sim::StepResult r = env.step(a);
         if (hook) hook(env, step);

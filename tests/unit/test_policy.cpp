@@ -426,9 +426,13 @@ TEST_CASE("policy: the action frame travels with the checkpoint and is part of t
   nlohmann::json old = c.to_json();
   old.erase("action_frame");  // files from before the field: delta
   CHECK(PolicyConfig::from_json(old).action_frame == ActionFrame::Delta);
-  old["action_frame"] = "relative";
+  old["action_frame"] = "velocity";
   CHECK_THROWS_WITH(PolicyConfig::from_json(old), Catch::Contains("action frame"));
-  CHECK(action_frame_from_name(action_frame_name(ActionFrame::Absolute)) == ActionFrame::Absolute);
+  for (ActionFrame f : {ActionFrame::Delta, ActionFrame::Absolute, ActionFrame::Relative})
+    CHECK(action_frame_from_name(action_frame_name(f)) == f);
+  c.action_frame = ActionFrame::Relative;
+  CHECK(PolicyConfig::from_json(c.to_json()).action_frame == ActionFrame::Relative);
+  c.action_frame = ActionFrame::Absolute;
   // a checkpoint with absolute actions does not load into a delta model: its outputs mean
   // something else
   const std::string dir = (std::filesystem::temp_directory_path() / "lvla_policy_frame_test").string();

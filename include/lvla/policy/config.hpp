@@ -32,20 +32,25 @@ inline GatePool gate_pool_from_name(const std::string& name) {
 
 /// \brief What the position entries of an action (its first three) mean. `Delta`: the step's
 /// displacement, as the environment's actions are (the bundled simulator: `0.05 a` metres from
-/// the current TCP position). `Absolute`: the goal position itself, in the world frame, which
-/// the executor turns back into the delta toward it from the position the arm is at when the
-/// action runs (lvla::sim::delta_toward), so an action chunk names where to go rather than how
-/// far. The other entries (rotation, gripper) are the same in both. The policy itself does not
-/// read it; it travels with the checkpoint so that data collection and execution agree.
-enum class ActionFrame { Delta, Absolute };
+/// the current TCP position). `Absolute`: the goal position itself, in the world frame.
+/// `Relative`: the goal position less the TCP position at the state the chunk is predicted from
+/// (the same origin for every action of a chunk). The executor turns a goal back into the delta
+/// toward it from the position the arm is at when the action runs (lvla::sim::delta_toward), so
+/// an absolute or relative chunk names where to go rather than how far. The other entries
+/// (rotation, gripper) are the same in all three. The policy itself does not read it; it travels
+/// with the checkpoint so that data collection and execution agree.
+enum class ActionFrame { Delta, Absolute, Relative };
 
-inline const char* action_frame_name(ActionFrame f) { return f == ActionFrame::Delta ? "delta" : "absolute"; }
+inline const char* action_frame_name(ActionFrame f) {
+  return f == ActionFrame::Delta ? "delta" : f == ActionFrame::Absolute ? "absolute" : "relative";
+}
 
-/// \throws lvla::Error for anything but "delta" and "absolute".
+/// \throws lvla::Error for anything but "delta", "absolute" and "relative".
 inline ActionFrame action_frame_from_name(const std::string& name) {
   if (name == "delta") return ActionFrame::Delta;
   if (name == "absolute") return ActionFrame::Absolute;
-  throw Error("unknown action frame '" + name + "' (delta, absolute)");
+  if (name == "relative") return ActionFrame::Relative;
+  throw Error("unknown action frame '" + name + "' (delta, absolute, relative)");
 }
 
 struct PolicyConfig {
