@@ -21,7 +21,8 @@ endforeach()
 # lvla_rollouts with temporal ensembling and its traces, a backbone with another patch size, and
 # lvla_position_probe's linear probes (one and two cameras, a missing backbone refused); a
 # backbone with absolute position actions, a stream on it, and a --resume across frames refused;
-# a relative-action backbone whose demonstrations' own chunks, replayed, succeed.
+# a relative-action backbone whose demonstrations' own chunks, replayed, succeed; --state-noise
+# recorded by lvla_pretrain and lvla_lifelong, and a --resume with another refused.
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   add_test(NAME pipeline.smoke
@@ -96,13 +97,17 @@ grep -q 'er has no such variant' '${_smoke}/er_dec.log' && \
 $<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 1 --expert-approach smooth --action-frame absolute --out '${_smoke}/patch16.safetensors' && \
 grep -q '\"patch\": 16' '${_smoke}/patch16.safetensors.json' && grep -q '\"expert_approach\": \"smooth\"' '${_smoke}/patch16.safetensors.json' && \
 grep -q '\"action_frame\": \"absolute\"' '${_smoke}/patch16.safetensors.json' && \
-$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_smoke}/patch16.safetensors' --out '${_smoke}/absolute' > '${_smoke}/absolute.log' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --state-noise 0.25 --backbone '${_smoke}/patch16.safetensors' --out '${_smoke}/absolute' > '${_smoke}/absolute.log' && \
 grep -q 'absolute actions' '${_smoke}/absolute.log' && \
 grep -q '\"action_frame\": \"absolute\"' '${_smoke}/absolute/runs/er_seed0/run.json' && \
+grep -q '\"state_noise\": 0.25' '${_smoke}/absolute/runs/er_seed0/run.json' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_smoke}/patch16.safetensors' --out '${_smoke}/absolute' --resume > '${_smoke}/state_noise.log' 2>&1; } && \
+grep -q 'was trained with --state-noise 0.25' '${_smoke}/state_noise.log' && \
 grep -q '\"action_frame\": \"delta\"' '${_smoke}/run/runs/er_seed0/run.json' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --backbone '${_smoke}/patch16.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/frame.log' 2>&1; } && \
 grep -q 'was run on a backbone with delta actions' '${_smoke}/frame.log' && \
-$<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --action-frame relative --out '${_smoke}/relative.safetensors' && \
+$<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --action-frame relative --state-noise 0.1 --out '${_smoke}/relative.safetensors' && \
+grep -q '\"state_noise\": 0.1' '${_smoke}/relative.safetensors.json' && \
 $<TARGET_FILE:lvla_probe> --backbone '${_smoke}/relative.safetensors' --task stack_green_on_red --demos 2 --heldout 2 --steps 2 --batch 2 --episodes 1 --checkpoints 1 --out '${_smoke}/probe_relative.json' && \
 grep -q '\"demo_chunk_replay_success\": 1.0' '${_smoke}/probe_relative.json' && \
 $<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/patch16.safetensors' --tasks pick_up_red_cube,open_drawer --states 10 --expert-steps 2 --out '${_smoke}/position_probe.json' && \

@@ -43,6 +43,7 @@ struct RunResult {
   bool train_decoder = false; // joint / joint_offline: the whole decoder fine-tuned instead of adapters
   double temperature = 1.0;   // the action sampler's initial-noise scale at evaluation
   double ema_decay = 0;       // weight average within each task (LearnerConfig::ema_decay)
+  double state_noise = 0;     // training states' noise (LearnerConfig::state_noise; older runs: none)
   bool ema_warmup = false;    // LearnerConfig::ema_warmup
   bool lr_decay = false;      // cosine decay of the rate over each task's steps
   double lr_floor = LearnerConfig{}.lr_floor;  // its final factor
@@ -83,6 +84,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["train_decoder"] = r.train_decoder;
   j["temperature"] = r.temperature;
   j["ema_decay"] = r.ema_decay;
+  j["state_noise"] = r.state_noise;
   j["ema_warmup"] = r.ema_warmup;
   j["lr_decay"] = r.lr_decay ? "cosine" : "none";
   j["lr_floor"] = r.lr_floor;
@@ -144,6 +146,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.train_decoder = j.value("train_decoder", false);
   r.temperature = j.value("temperature", 1.0);  // older runs: the default
   r.ema_decay = j.value("ema_decay", 0.0);       // older runs: no average
+  r.state_noise = j.value("state_noise", 0.0);   // older runs: none
   r.ema_warmup = j.value("ema_warmup", false);
   r.lr_decay = j.value("lr_decay", std::string("none")) == "cosine";  // older runs: constant rate
   r.lr_floor = j.value("lr_floor", r.lr_floor);
@@ -411,6 +414,7 @@ struct RunOptions {
   // instead of training; written to <run>/final_eval/<final_eval_label>.json
   bool final_eval = false;
   bool train_decoder = false;  // joint / joint_offline: fine-tune the decoder instead of adapters
+  double state_noise = 0;      // LearnerConfig::state_noise
 };
 
 // The name of a final evaluation's settings, e.g. "temperature1_replan8_episodes50".
@@ -444,6 +448,7 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   lc.gate_context_norm = o.gate_context_norm;
   lc.ema_decay = o.ema_decay;
   lc.ema_warmup = o.ema_warmup;
+  lc.state_noise = o.state_noise;
   MethodSpec& spec = st.spec;
   spec = method_spec(method);
   if (o.train_decoder) {
@@ -479,6 +484,7 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   r.train_decoder = spec.train_decoder;
   r.temperature = o.temperature;
   r.ema_decay = lc.ema_decay;
+  r.state_noise = lc.state_noise;
   r.ema_warmup = lc.ema_warmup;
   r.lr_decay = o.lr_decay;
   r.lr_floor = lc.lr_floor;
@@ -512,6 +518,7 @@ std::string settings_difference(const RunResult& r, const RunResult& want) {
   differs(r.adapt_prefix == want.adapt_prefix, "--adapt-prefix", r.adapt_prefix, want.adapt_prefix);
   differs(r.train_decoder == want.train_decoder, "--train-decoder", r.train_decoder, want.train_decoder);
   differs(r.ema_decay == want.ema_decay, "--ema", r.ema_decay, want.ema_decay);
+  differs(r.state_noise == want.state_noise, "--state-noise", r.state_noise, want.state_noise);
   differs(r.ema_warmup == want.ema_warmup, "--ema-warmup", r.ema_warmup, want.ema_warmup);
   auto decay = [](const RunResult& x) { return x.lr_decay ? detail::cat("cosine --lr-floor ", x.lr_floor) : std::string("none"); };
   differs(r.lr_decay == want.lr_decay && (!r.lr_decay || r.lr_floor == want.lr_floor), "--lr-decay", decay(r), decay(want));
@@ -658,6 +665,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     LVLA_CHECK(r.ema_decay == lc.ema_decay && r.ema_warmup == lc.ema_warmup, "--resume: ", run_file,
                " was trained with --ema ", r.ema_decay, r.ema_warmup ? " --ema-warmup" : "",
                "; pass the same or another --out");
+    LVLA_CHECK(r.state_noise == lc.state_noise, "--resume: ", run_file, " was trained with --state-noise ",
+               r.state_noise, "; pass the same or another --out");
     LVLA_CHECK(r.lr_decay == o.lr_decay && (!o.lr_decay || r.lr_floor == lc.lr_floor), "--resume: ", run_file,
                " was trained with --lr-decay ", r.lr_decay ? detail::cat("cosine --lr-floor ", r.lr_floor) : std::string("none"),
                "; pass the same or another --out");
@@ -874,7 +883,7 @@ int main(int argc, char** argv) {
   bool final_eval = false;
   bool resume = false, paraphrases = false, raw_gate_context = false, adapt_prefix = false, ema_warmup = false;
   bool train_decoder = false;
-  double temperature = 1.0, ema_decay = 0, lr_floor = LearnerConfig{}.lr_floor;
+  double temperature = 1.0, ema_decay = 0, lr_floor = LearnerConfig{}.lr_floor, state_noise = 0;
   std::string lr_decay_arg = "none";
   int lora_rank = 0;
   std::string video_task, video_method;
@@ -905,6 +914,7 @@ int main(int argc, char** argv) {
   app.add_option("--temperature", temperature, "scale of the action sampler's initial noise at evaluation (1, the "
                  "default: the learned distribution; 0: every chunk from the prior's mean, deterministic)")
       ->check(CLI::Range(0.0, 10.0));
+  app.add_option("--state-noise", state_noise, state_noise_help())->check(CLI::Range(0.0, 10.0));
   app.add_option("--ema", ema_decay, "average the trained weights within each task with this decay (0, the "
                  "default: off; 0.99 averages over about 100 steps); the average is what is evaluated, "
                  "distilled from and trained on from the next task")
@@ -1019,7 +1029,7 @@ int main(int argc, char** argv) {
     if (workers > 1) std::printf("lvla_lifelong: %zu runs on %d worker threads\n", work.size(), workers);
     RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long, lr_gate,
                   gate_pool_from_name(gate_pool_arg), !raw_gate_context, temperature, ema_decay,
-                  ema_warmup, lr_decay_arg == "cosine", lr_floor, final_eval, train_decoder};
+                  ema_warmup, lr_decay_arg == "cosine", lr_floor, final_eval, train_decoder, state_noise};
     std::vector<RunResult> results(work.size());
     std::vector<FinalEval> final_evals(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;

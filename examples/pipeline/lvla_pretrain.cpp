@@ -16,7 +16,7 @@ int main(int argc, char** argv) {
   std::string report = "";
   std::string init = "";
   int demos = 20, steps = 3000, batch = 32, eval_episodes = 10, replan = 4;
-  double lr = 3e-4;
+  double lr = 3e-4, state_noise = 0;
   std::uint64_t seed = 1;
   std::string layout_arg = "narrow", approach_arg = "fast", frame_arg = "delta";
   bool canonical_only = false, wrist_camera = false;
@@ -48,6 +48,7 @@ int main(int argc, char** argv) {
   app.add_option("--patch", patch, "side of the image patches in pixels, one prefix token each (default 8; e.g. "
                  "--image-size 128 --patch 16 keeps the 64 tokens of 64 / 8 with four times the pixels)")
       ->check(CLI::PositiveNumber);
+  app.add_option("--state-noise", state_noise, state_noise_help())->check(CLI::Range(0.0, 10.0));
   app.add_option("--seed", seed, "seed of initialisation, data and training");
   CLI11_PARSE(app, argc, argv);
   if (report.empty()) report = out + ".json";
@@ -122,6 +123,7 @@ int main(int argc, char** argv) {
         p.actions = s.actions;
         b.push_back(std::move(p));
       }
+      if (state_noise > 0) add_state_noise(b, policy.state_normalizer(), state_noise, rng);
       policy.params().zero_grad();
       const float loss = policy.train_step(b, w, rng, ws);
       clip_grad_norm(policy.params(), 1.0);
@@ -145,6 +147,7 @@ int main(int argc, char** argv) {
     meta["lvla.pretrain.layout"] = layout_arg;
     meta["lvla.pretrain.expert_approach"] = approach_arg;
     meta["lvla.pretrain.action_frame"] = frame_arg;
+    meta["lvla.pretrain.state_noise"] = std::to_string(state_noise);
     meta["lvla.pretrain.paraphrases"] = canonical_only ? "no" : "yes";
     meta["lvla.pretrain.cameras"] = pc.cameras == 2 ? "agentview+wrist" : "agentview";
     if (!init.empty()) meta["lvla.pretrain.init"] = init;
@@ -159,6 +162,7 @@ int main(int argc, char** argv) {
     rep["layout"] = layout_arg;
     rep["expert_approach"] = approach_arg;
     rep["action_frame"] = frame_arg;
+    rep["state_noise"] = state_noise;
     rep["final_loss"] = avg;
     rep["cameras"] = pc.cameras;
     rep["image_size"] = pc.image_size;

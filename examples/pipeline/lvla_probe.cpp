@@ -54,9 +54,10 @@ int main(int argc, char** argv) {
   double lr = 0;
   std::uint64_t seed = 0;
   bool adapt_prefix = false, blank_images = false;
-  double action_noise = 0, temperature = 1.0, ema_decay = 0;
+  double action_noise = 0, temperature = 1.0, ema_decay = 0, state_noise = 0;
   bool ema_warmup = false;
   std::string lr_decay_arg = "none";
+  app.add_option("--state-noise", state_noise, state_noise_help())->check(CLI::Range(0.0, 10.0));
   app.add_option("--ema", ema_decay, "evaluate an exponential moving average of the trained weights with this "
                  "decay per step (e.g. 0.99; 0: the weights themselves)")
       ->check(CLI::Range(0.0, 0.9999));
@@ -128,6 +129,7 @@ int main(int argc, char** argv) {
       else lc.lr_lora = lr;
     }
     lc.ema_decay = ema_decay;
+    lc.state_noise = state_noise;
     lc.ema_warmup = ema_warmup;
     if (lr_decay_arg == "cosine") lc.lr_decay_steps = steps;
     pc.adapt_prefix = adapt_prefix;
@@ -219,6 +221,7 @@ int main(int argc, char** argv) {
     report["action_noise"] = action_noise;
     report["temperature"] = temperature;
     report["ema"] = ema_decay;
+    report["state_noise"] = state_noise;
     report["ema_warmup"] = ema_warmup;
     report["lr_decay"] = lr_decay_arg;
     report["cameras"] = pc.cameras;

@@ -78,6 +78,13 @@ inline const char* expert_approach_help() {
          "sim::ExpertApproach)";
 }
 
+/// Help text of the programs' --state-noise option (LearnerConfig::state_noise, add_state_noise).
+inline const char* state_noise_help() {
+  return "train on states with Gaussian noise of this standard deviation added to every feature, in units of the "
+         "state normaliser's scale (0, the default: off; e.g. 0.3), so the policy cannot read the demonstration's "
+         "path from its own proprioception and has to find where to go in the image";
+}
+
 /// The environment options of the pipeline for a policy: square camera images of the policy's
 /// image_size, the wrist camera when it reads two cameras, the initial-state spread `layout` and
 /// the scripted expert's travel style `approach` (it matters only where demonstrations are collected).

@@ -423,6 +423,29 @@ TEST_CASE("lifelong: the weight average (ema_decay) against a slow reference; en
   }
 }
 
+TEST_CASE("lifelong: state noise changes the training steps, reproducibly, and is validated", "[lifelong]") {
+  Rng rng(23);
+  const std::vector<TaskData<float>> tasks = make_stream(rng, 4);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  const LearnerConfig cfg = small_batches(3);
+  LearnerConfig noisy = cfg;
+  noisy.state_noise = 0.5;
+  PolicyLearner<float> a(method_spec("er"), stream_policy(), tok, noisy);
+  PolicyLearner<float> b(method_spec("er"), stream_policy(), tok, noisy);
+  PolicyLearner<float> c(method_spec("er"), stream_policy(), tok, cfg);
+  for (PolicyLearner<float>* l : {&a, &b, &c}) l->begin_task(tasks[0]);
+  for (int s = 0; s < 3; ++s) {
+    const double la = a.train_step().total, lb = b.train_step().total, lc = c.train_step().total;
+    CHECK(la == lb);  // the same seed: the same noise
+    CHECK(la != lc);  // the noise reaches the loss
+  }
+  for (double bad : {-0.1, std::nan("")}) {
+    LearnerConfig x = cfg;
+    x.state_noise = bad;
+    REQUIRE_THROWS_WITH(make_learner<float>("er", stream_policy(), tok, x), Catch::Contains("state_noise"));
+  }
+}
+
 TEST_CASE("lifelong: the weight average's decay warm-up (ema_warmup) against a slow reference", "[lifelong]") {
   Rng rng(22);
   const std::vector<TaskData<float>> tasks = make_stream(rng, 6);

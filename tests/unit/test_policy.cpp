@@ -656,6 +656,42 @@ TEST_CASE("policy: z-score and quantile normalisers fit, invert and serialise", 
   REQUIRE_THROWS_AS(z.normalize(wrong), Error);
 }
 
+TEST_CASE("policy: state noise adds sigma times each feature's normaliser scale, seeded", "[policy]") {
+  Rng rng(4);
+  Mat<double> data(500, 3);
+  rng.fill_normal(data);
+  data.col(0) *= 0.01;  // features of different spreads
+  data.col(1) *= 2.0;
+  data.col(2).setConstant(0.5);  // constant: scale 1
+  const Normalizer z = Normalizer::fit<double>(NormalizationKind::ZScore, data);
+  CHECK(z.scale(2) == 1.0);
+  CHECK_THROWS_AS(z.scale(3), Error);
+  const Vec<float> base = Vec<float>::Constant(3, 1.0f);
+  std::vector<PolicySample<float>> batch(4000);
+  for (PolicySample<float>& p : batch) p.state = base;
+  std::vector<PolicySample<float>> same = batch;
+  Rng a(9), b(9);
+  add_state_noise(batch, z, 0.3, a);
+  add_state_noise(same, z, 0.3, b);
+  for (Index j = 0; j < 3; ++j) {
+    double m = 0, v = 0;
+    for (const PolicySample<float>& p : batch) m += (p.state[j] - 1.0) / batch.size();
+    for (const PolicySample<float>& p : batch) v += (p.state[j] - 1.0 - m) * (p.state[j] - 1.0 - m) / batch.size();
+    INFO("feature " << j);
+    CHECK(std::abs(m) < 0.1 * 0.3 * z.scale(j));
+    CHECK(std::sqrt(v) == Approx(0.3 * z.scale(j)).epsilon(0.05));
+  }
+  for (std::size_t i = 0; i < batch.size(); ++i) REQUIRE(batch[i].state == same[i].state);  // same seed, same noise
+  std::vector<PolicySample<float>> quiet(3);
+  for (PolicySample<float>& p : quiet) p.state = base;
+  add_state_noise(quiet, z, 0.0, a);
+  for (const PolicySample<float>& p : quiet) CHECK(p.state == base);
+  CHECK_THROWS_AS(add_state_noise(quiet, z, -0.1, a), Error);
+  CHECK_THROWS_AS(add_state_noise(quiet, z, std::nan(""), a), Error);
+  quiet[1].state = Vec<float>::Zero(2);
+  CHECK_THROWS_WITH(add_state_noise(quiet, z, 0.1, a), Catch::Contains("features"));
+}
+
 TEST_CASE("policy: the scheduler is swapped by config (DDIM and DDPM heads)", "[policy]") {
   for (SchedulerKind kind : {SchedulerKind::DDIM, SchedulerKind::DDPM}) {
     PolicyConfig c = tiny_config();

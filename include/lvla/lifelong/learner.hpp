@@ -130,6 +130,11 @@ struct LearnerConfig {
   /// task the same alpha (measured: docs/lifelong.md).
   bool gate_context_norm = true;
   double grad_clip = 1.0;
+  /// Standard deviation of Gaussian noise added to every training sample's state (current and
+  /// replay rows alike, never at inference), per feature in units of the state normaliser's
+  /// scale; 0 is off. It keeps the policy from reading the demonstration's path from its own
+  /// proprioception, so that where to go must come from the image.
+  double state_noise = 0.0;
   int warmup_steps = 20;
   /// Per-task learning-rate decay (0: off, the rate stays constant after the warm-up). With
   /// lr_decay_steps = T > warmup_steps every task's rate follows LrSchedule::cosine(warmup_steps, T,
@@ -169,6 +174,8 @@ struct LearnerConfig {
     LVLA_CHECK(ewc_gamma >= 0 && ewc_gamma <= 1, "LearnerConfig: ewc_gamma must be in [0, 1], got ", ewc_gamma);
     LVLA_CHECK(info_nce_temperature > 0, "LearnerConfig: info_nce_temperature must be > 0");
     LVLA_CHECK(grad_clip > 0, "LearnerConfig: grad_clip must be > 0");
+    LVLA_CHECK(state_noise >= 0 && std::isfinite(state_noise), "LearnerConfig: state_noise must be >= 0, got ",
+               state_noise);
     LVLA_CHECK(warmup_steps >= 0 && ewc_batches > 0, "LearnerConfig: warmup_steps >= 0 and ewc_batches > 0");
     LVLA_CHECK(lr_decay_steps >= 0, "LearnerConfig: lr_decay_steps must be >= 0, got ", lr_decay_steps);
     LVLA_CHECK(lr_decay_steps == 0 || lr_decay_steps > warmup_steps, "LearnerConfig: lr_decay_steps (",
@@ -355,6 +362,7 @@ class PolicyLearner final : public Learner<S> {
       for (std::size_t k = 0; k < slots.size(); ++k) batch_.push_back(replay_policy_sample(slots[k], k));
     }
     rng_.shuffle(batch_);  // current and replay samples shuffled in one mini-batch
+    if (cfg_.state_noise > 0) add_state_noise(batch_, policy_->state_normalizer(), cfg_.state_noise, rng_);
     const Index b = static_cast<Index>(batch_.size());
     Index n_new = 0, n_rep = 0;
     for (const PolicySample<S>& s : batch_) (s.replay ? n_rep : n_new) += 1;

@@ -68,6 +68,12 @@ class Normalizer {
   }
 
   Index dim() const { return static_cast<Index>(offset_.size()); }
+  /// Scale of feature `j` (its standard deviation for z-score, half the q01-q99 range for
+  /// quantile, 1 for none or a constant feature).
+  double scale(Index j) const {
+    LVLA_CHECK(j >= 0 && j < dim(), "Normalizer::scale: feature ", j, " out of range [0, ", dim(), ")");
+    return scale_[static_cast<std::size_t>(j)];
+  }
   NormalizationKind kind() const { return kind_; }
 
   /// \brief In place: x = (x - offset) / scale, row by row.  x (N, D)
