@@ -99,7 +99,7 @@ inline Vec3 position_goal(const Vec3& p, const Vec3& a) {
 /// \brief The position entries of the delta action that moves the TCP from `p` toward the goal
 /// position `goal`: `(goal - p) / 0.05`, clipped to [-1, 1] (at most 5 cm per step). It inverts
 /// position_goal: for a goal within 5 cm of `p` and inside the workspace,
-/// `position_goal(p, delta_toward(p, goal)) == goal`.
+/// `position_goal(p, delta_toward(p, goal))` is `goal` up to rounding.
 /// \throws lvla::Error when an entry of `p` or `goal` is not finite.
 inline Vec3 delta_toward(const Vec3& p, const Vec3& goal) {
   LVLA_CHECK(p.allFinite() && goal.allFinite(), "delta_toward: the TCP position or the goal is not finite");
