@@ -185,9 +185,14 @@ class Env {
     mjData* d = data_.get();
     const Vec3 p = scene_->tcp_pos(d);
     const Mat3 R = scene_->tcp_rot(d);
-    // the goal stays inside the workspace (the fingertips stop just above the table)
-    const Vec3 goal_p = position_goal(p, a.head<3>());
+    // position_goal(p, a.head<3>()), written out as it was before that function existed: the
+    // same expression keeps the floating-point contraction, and so every recorded result, as it was
+    Vec3 goal_p = p + kActionPosScale * a.head<3>();
     const Mat3 goal_R = axis_angle_to_matrix(kActionRotScale * Vec3(a.segment<3>(3))) * R;
+    // keep the goal inside the workspace (the fingertips stop just above the table)
+    goal_p.x() = std::max(0.10, std::min(0.75, goal_p.x()));
+    goal_p.y() = std::max(-0.55, std::min(0.55, goal_p.y()));
+    goal_p.z() = std::max(0.012, std::min(0.50, goal_p.z()));
     const Vec7 q_target = ik_->solve(goal_p, goal_R, scene_->arm_qpos(d));
     for (int i = 0; i < kArmDof; ++i) d->ctrl[scene_->arm_actuator(i)] = q_target[i];
     const double opening = kFingerStroke * 0.5 * (1.0 - a[6]);
