@@ -36,9 +36,11 @@ int main(int argc, char** argv) {
   app.add_option("--action-frame", frame_arg,
                  "what the policy's position actions are: delta (default; the step's displacement, the simulator's "
                  "own action), absolute (the TCP's goal position) or relative (that goal less the TCP position the "
-                 "chunk is predicted at); goals are turned into the delta toward them as each action runs. Stored "
+                 "chunk is predicted at); goals are turned into the delta toward them as each action runs; or "
+                 "waypoint (where the expert's running phase steers: above the cube, the cube, the handle; "
+                 "executed, in the demonstrations too, as a proportional step of at most 1.5 cm toward it). Stored "
                  "in the checkpoint, so the lifelong stream on this backbone uses it too (PolicyConfig::action_frame)")
-      ->check(CLI::IsMember({"delta", "absolute", "relative"}));
+      ->check(CLI::IsMember({"delta", "absolute", "relative", "waypoint"}));
   app.add_flag("--canonical-only", canonical_only, "train on the canonical instructions only (default: each sample's "
                "instruction drawn from the task's canonical one and its paraphrases)");
   app.add_flag("--wrist-camera", wrist_camera, "give the policy the wrist (eye-in-hand) camera besides the agentview "

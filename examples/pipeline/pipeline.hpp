@@ -152,7 +152,9 @@ struct DemoEpisode {
 /// `frame` Absolute labels each action's position entries with the goal position the expert's
 /// delta set (sim::position_goal of the TCP position it was taken at) instead of the delta, and
 /// Relative with that goal less the TCP position of the sample's own state (the chunk's first
-/// step); evaluate_episodes turns them back (PolicyConfig::action_frame).
+/// step); evaluate_episodes turns them back (PolicyConfig::action_frame). Waypoint labels them
+/// with the expert's waypoint (sim::ScriptedExpert::waypoint) and executes the demonstration as
+/// the policy's chunks will be, the position entries replaced by sim::delta_to_waypoint.
 inline TaskData<float> collect_task_data(const std::string& task, int demos, std::uint64_t seed, Index horizon,
                                          const sim::EnvOptions& env_opt, std::int64_t task_id, bool verbose = true,
                                          std::vector<DemoEpisode>* episodes = nullptr, double action_noise = 0.0,
@@ -177,7 +179,8 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
     std::vector<Eigen::Matrix<double, 7, 1>> actions;
     sim::StepResult r;
     do {
-      const Eigen::Matrix<double, 7, 1> a = expert.act(env);
+      Eigen::Matrix<double, 7, 1> a = expert.act(env);
+      if (frame == ActionFrame::Waypoint) a.head<3>() = sim::delta_to_waypoint(obs.ee_pos, expert.waypoint());
       if (action_noise > 0) {
         Eigen::Matrix<double, 7, 1> executed = a;
         for (int i = 0; i < 3; ++i) executed[i] += action_noise * noise.normal();
@@ -186,13 +189,14 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
         r = env.step(a);
       }
       observations.push_back(std::move(obs));
+      if (frame == ActionFrame::Waypoint) a.head<3>() = expert.waypoint();
       actions.push_back(a);
       obs = std::move(r.obs);
     } while (!r.done);
     if (!r.success) continue;
     ++kept;
     const Index n = static_cast<Index>(actions.size());
-    if (frame != ActionFrame::Delta)
+    if (frame == ActionFrame::Absolute || frame == ActionFrame::Relative)
       for (Index t = 0; t < n; ++t) {
         Eigen::Matrix<double, 7, 1>& a = actions[static_cast<std::size_t>(t)];
         a.head<3>() = sim::position_goal(observations[static_cast<std::size_t>(t)].ee_pos, a.head<3>());
@@ -238,7 +242,7 @@ using FrameHook = std::function<void(const sim::Env&, int step)>;
 /// `frame` is what the chunks' position entries are (the policy's PolicyConfig::action_frame):
 /// goal positions (Absolute, or Relative ones plus the TCP position the chunk was predicted at,
 /// before any ensembling) become, at each step, the delta toward them from where the TCP is
-/// then (sim::delta_toward).
+/// then (sim::delta_toward); waypoints the executor's step toward them (sim::delta_to_waypoint).
 inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std::string& task,
                                            const std::vector<std::uint64_t>& seeds, int replan, ActionFrame frame,
                                            const sim::EnvOptions& env_opt, const FrameHook& hook = {},
@@ -267,7 +271,8 @@ inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std:
       }
       for (Index k = 0; k < std::min<Index>(replan, chunk.rows()) && !done; ++k) {
         Eigen::Matrix<double, 7, 1> a = chunk.row(k).transpose().cast<double>();
-        if (frame != ActionFrame::Delta) a.head<3>() = sim::delta_toward(obs.ee_pos, a.head<3>());
+        if (frame == ActionFrame::Waypoint) a.head<3>() = sim::delta_to_waypoint(obs.ee_pos, a.head<3>());
+        else if (frame != ActionFrame::Delta) a.head<3>() = sim::delta_toward(obs.ee_pos, a.head<3>());
         for (int i = 0; i < 7; ++i) a[i] = std::clamp(a[i], -1.0, 1.0);
         sim::StepResult r = env.step(a);
         if (hook) hook(env, step);

@@ -322,6 +322,48 @@ TEST_CASE("an episode driven by the expert's goal positions is the expert's epis
   }
 }
 
+TEST_CASE("the waypoint executor steps toward the waypoint at a bounded speed", "[sim]") {
+  const Vec3 p(0.40, -0.05, 0.20);
+  // near the waypoint: the proportional step, kWaypointGain of the remaining distance
+  const Vec3 w = p + Vec3(0.004, -0.002, 0.001);
+  CHECK((delta_to_waypoint(p, w) - kWaypointGain * (w - p) / kActionPosScale).norm() < 1e-12);
+  CHECK(delta_to_waypoint(p, p).norm() == 0.0);
+  // far from it: the same direction, scaled to kWaypointSpeed
+  const Vec3 far = p + Vec3(0.20, 0.10, -0.15);
+  const Vec3 a = delta_to_waypoint(p, far);
+  CHECK(a.norm() == Approx(kWaypointSpeed));
+  CHECK(a.normalized().dot((far - p).normalized()) == Approx(1.0));
+  CHECK_THROWS_AS(delta_to_waypoint(p, Vec3(0, std::nan(""), 0)), lvla::Error);
+  CHECK_THROWS_AS(delta_to_waypoint(Vec3(0, 0, std::numeric_limits<double>::infinity()), p), lvla::Error);
+}
+
+TEST_CASE("the expert's waypoints executed by the waypoint executor solve every task", "[sim]") {
+  // The waypoint action frame (PolicyConfig::action_frame): the demonstrations store where the
+  // expert's running phase steers and are executed by delta_to_waypoint at one speed for every
+  // phase. That must leave each task solvable: every task of the registry, two layouts each.
+  for (const Task& t : all_tasks()) {
+    INFO(t.name);
+    Env env(t.name, state_only());
+    for (std::uint64_t seed : {3u, 4u}) {
+      env.reset(seed);
+      ScriptedExpert expert;
+      StepResult r;
+      Observation obs = env.observe();
+      do {
+        Eigen::Matrix<double, 7, 1> a = expert.act(env);
+        REQUIRE(expert.waypoint().allFinite());
+        // once the plan is done the expert holds still: its waypoint is where the TCP is
+        if (expert.finished()) CHECK((expert.waypoint() - obs.ee_pos).norm() < 1e-12);
+        a.head<3>() = delta_to_waypoint(obs.ee_pos, expert.waypoint());
+        r = env.step(a);
+        obs = r.obs;
+      } while (!r.done);
+      CHECK(r.success);
+      CHECK(r.step < env.max_steps());
+    }
+  }
+}
+
 TEST_CASE("the same seed gives an identical episode", "[sim]") {
   EnvOptions o;
   o.image_height = 16;

@@ -428,10 +428,13 @@ TEST_CASE("policy: the action frame travels with the checkpoint and is part of t
   CHECK(PolicyConfig::from_json(old).action_frame == ActionFrame::Delta);
   old["action_frame"] = "velocity";
   CHECK_THROWS_WITH(PolicyConfig::from_json(old), Catch::Contains("action frame"));
-  for (ActionFrame f : {ActionFrame::Delta, ActionFrame::Absolute, ActionFrame::Relative})
+  for (ActionFrame f : {ActionFrame::Delta, ActionFrame::Absolute, ActionFrame::Relative, ActionFrame::Waypoint})
     CHECK(action_frame_from_name(action_frame_name(f)) == f);
   c.action_frame = ActionFrame::Relative;
   CHECK(PolicyConfig::from_json(c.to_json()).action_frame == ActionFrame::Relative);
+  c.action_frame = ActionFrame::Waypoint;
+  CHECK(PolicyConfig::from_json(c.to_json()).action_frame == ActionFrame::Waypoint);
+  CHECK(std::string(action_frame_name(ActionFrame::Waypoint)) == "waypoint");
   c.action_frame = ActionFrame::Absolute;
   // a checkpoint with absolute actions does not load into a delta model: its outputs mean
   // something else

@@ -36,21 +36,32 @@ inline GatePool gate_pool_from_name(const std::string& name) {
 /// `Relative`: the goal position less the TCP position at the state the chunk is predicted from
 /// (the same origin for every action of a chunk). The executor turns a goal back into the delta
 /// toward it from the position the arm is at when the action runs (lvla::sim::delta_toward), so
-/// an absolute or relative chunk names where to go rather than how far. The other entries
-/// (rotation, gripper) are the same in all three. The policy itself does not read it; it travels
-/// with the checkpoint so that data collection and execution agree.
-enum class ActionFrame { Delta, Absolute, Relative };
+/// an absolute or relative chunk names where to go rather than how far. `Waypoint`: the world
+/// position the scripted expert's running phase steers toward (above the cube, the cube, the
+/// handle: lvla::sim::ScriptedExpert::waypoint), not the next step's goal, so every step of an
+/// approach names where it ends; the executor moves toward it with a fixed proportional step
+/// (lvla::sim::delta_to_waypoint), and the demonstrations of such a backbone are executed the
+/// same way. The other entries (rotation, gripper) are the same in all four. The policy itself
+/// does not read it; it travels with the checkpoint so that data collection and execution agree.
+enum class ActionFrame { Delta, Absolute, Relative, Waypoint };
 
 inline const char* action_frame_name(ActionFrame f) {
-  return f == ActionFrame::Delta ? "delta" : f == ActionFrame::Absolute ? "absolute" : "relative";
+  switch (f) {
+    case ActionFrame::Delta: return "delta";
+    case ActionFrame::Absolute: return "absolute";
+    case ActionFrame::Relative: return "relative";
+    case ActionFrame::Waypoint: return "waypoint";
+  }
+  return "?";
 }
 
-/// \throws lvla::Error for anything but "delta", "absolute" and "relative".
+/// \throws lvla::Error for anything but "delta", "absolute", "relative" and "waypoint".
 inline ActionFrame action_frame_from_name(const std::string& name) {
   if (name == "delta") return ActionFrame::Delta;
   if (name == "absolute") return ActionFrame::Absolute;
   if (name == "relative") return ActionFrame::Relative;
-  throw Error("unknown action frame '" + name + "' (delta, absolute, relative)");
+  if (name == "waypoint") return ActionFrame::Waypoint;
+  throw Error("unknown action frame '" + name + "' (delta, absolute, relative, waypoint)");
 }
 
 struct PolicyConfig {

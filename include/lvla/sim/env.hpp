@@ -106,6 +106,25 @@ inline Vec3 delta_toward(const Vec3& p, const Vec3& goal) {
   return ((goal - p) / kActionPosScale).cwiseMax(-1.0).cwiseMin(1.0);
 }
 
+/// Gain of the waypoint executor: the step covers this fraction of the remaining distance.
+constexpr double kWaypointGain = 0.8;
+/// Largest position action norm of the waypoint executor (0.3 = 1.5 cm per step): the slowest
+/// speed at which every expert phase still succeeds (the pushes fail at 2 cm per step).
+constexpr double kWaypointSpeed = 0.3;
+
+/// \brief The position entries of the action that steers the TCP from `p` toward the waypoint
+/// `w` (ActionFrame::Waypoint): `kWaypointGain (w - p) / 0.05`, scaled down to norm
+/// kWaypointSpeed when longer. The expert's own steps are the same proportional step with a
+/// per-phase speed; executing every phase at this one speed succeeds on every task (tests/sim).
+/// \throws lvla::Error when an entry of `p` or `w` is not finite.
+inline Vec3 delta_to_waypoint(const Vec3& p, const Vec3& w) {
+  LVLA_CHECK(p.allFinite() && w.allFinite(), "delta_to_waypoint: the TCP position or the waypoint is not finite");
+  Vec3 dp = kWaypointGain * (w - p) / kActionPosScale;
+  const double n = dp.norm();
+  if (n > kWaypointSpeed) dp *= kWaypointSpeed / n;
+  return dp;
+}
+
 /// \brief The environment of one task.
 class Env {
  public:
@@ -405,6 +424,8 @@ class ScriptedExpert {
   std::string phase_name() const { return runner_.phase_name(); }
   /// True once the plan has run through.
   bool finished() const { return runner_.finished(); }
+  /// World TCP position the last act() steered toward (PlanRunner::last_target).
+  const Vec3& waypoint() const { return runner_.last_target(); }
 
  private:
   PlanRunner runner_;

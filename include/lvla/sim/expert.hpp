@@ -379,6 +379,9 @@ class PlanRunner {
   std::size_t phase_index() const { return phase_; }
   /// Name of the running phase ("hold" when finished).
   std::string phase_name() const { return finished() ? "hold" : plan_[phase_].name; }
+  /// TCP position the last act() steered toward: the running phase's target, or, once the plan
+  /// is done, the TCP position it held (zero before the first act()).
+  const Vec3& last_target() const { return last_target_; }
 
   /// \brief Next 7-D action in [-1, 1] for the state seen through `view`.
   Eigen::Matrix<double, 7, 1> act(ExpertView view) {
@@ -399,9 +402,11 @@ class PlanRunner {
         continue;
       }
       ++steps_in_phase_;
+      last_target_ = t.pos;
       return action_toward(view, t, ph.max_speed, ph.gain);
     }
     // plan done: hold the pose with the last gripper command
+    last_target_ = view.tcp;
     a[6] = last_grip_;
     return a;
   }
@@ -428,6 +433,7 @@ class PlanRunner {
   int steps_in_phase_ = 0;
   double last_grip_ = -1.0;
   Vec3 anchor_ = Vec3::Zero();
+  Vec3 last_target_ = Vec3::Zero();
 };
 
 }  // namespace sim
