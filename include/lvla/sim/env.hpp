@@ -85,14 +85,27 @@ struct StepResult {
   int step = 0;          ///< control steps taken this episode (after this one)
 };
 
+/// \brief The box the TCP goal is kept in (m): within the arm's reach, with the fingertips
+/// just above the table.
+struct Workspace {
+  static constexpr double x_min = 0.10, x_max = 0.75;
+  static constexpr double y_min = -0.55, y_max = 0.55;
+  static constexpr double z_min = 0.012, z_max = 0.50;
+};
+
+/// Clamps `g` into the Workspace box, axis by axis (exact: no rounding).
+inline void keep_in_workspace(Vec3& g) {
+  g.x() = std::max(Workspace::x_min, std::min(Workspace::x_max, g.x()));
+  g.y() = std::max(Workspace::y_min, std::min(Workspace::y_max, g.y()));
+  g.z() = std::max(Workspace::z_min, std::min(Workspace::z_max, g.z()));
+}
+
 /// \brief The TCP goal position that a delta action `a` (its position entries, clipped to
 /// [-1, 1]) sets from TCP position `p`: `p + 0.05 a`, kept inside the workspace (x in
 /// [0.10, 0.75], y in [-0.55, 0.55], z in [0.012, 0.50] m), as Env::step computes it.
 inline Vec3 position_goal(const Vec3& p, const Vec3& a) {
   Vec3 g = p + kActionPosScale * a.cwiseMax(-1.0).cwiseMin(1.0);
-  g.x() = std::max(0.10, std::min(0.75, g.x()));
-  g.y() = std::max(-0.55, std::min(0.55, g.y()));
-  g.z() = std::max(0.012, std::min(0.50, g.z()));
+  keep_in_workspace(g);
   return g;
 }
 
@@ -208,10 +221,7 @@ class Env {
     // same expression keeps the floating-point contraction, and so every recorded result, as it was
     Vec3 goal_p = p + kActionPosScale * a.head<3>();
     const Mat3 goal_R = axis_angle_to_matrix(kActionRotScale * Vec3(a.segment<3>(3))) * R;
-    // keep the goal inside the workspace (the fingertips stop just above the table)
-    goal_p.x() = std::max(0.10, std::min(0.75, goal_p.x()));
-    goal_p.y() = std::max(-0.55, std::min(0.55, goal_p.y()));
-    goal_p.z() = std::max(0.012, std::min(0.50, goal_p.z()));
+    keep_in_workspace(goal_p);  // exact, so sharing it with position_goal changes no bit
     const Vec7 q_target = ik_->solve(goal_p, goal_R, scene_->arm_qpos(d));
     for (int i = 0; i < kArmDof; ++i) d->ctrl[scene_->arm_actuator(i)] = q_target[i];
     const double opening = kFingerStroke * 0.5 * (1.0 - a[6]);
