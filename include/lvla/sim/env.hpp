@@ -121,8 +121,9 @@ inline Vec3 delta_toward(const Vec3& p, const Vec3& goal) {
 
 /// Gain of the waypoint executor: the step covers this fraction of the remaining distance.
 constexpr double kWaypointGain = 0.8;
-/// Largest position action norm of the waypoint executor (0.3 = 1.5 cm per step): the slowest
-/// speed at which every expert phase still succeeds (the pushes fail at 2 cm per step).
+/// Largest position action norm of the waypoint executor (0.3 = 1.5 cm per step): the fastest
+/// of the speeds tried (0.25, 0.3, 0.4) at which every expert phase still succeeds; at 0.4 (2 cm
+/// per step, the expert's travel speed) the plate pushes fail in 3 and 5 of 10 episodes.
 constexpr double kWaypointSpeed = 0.3;
 
 /// \brief The position entries of the action that steers the TCP from `p` toward the waypoint
