@@ -352,8 +352,6 @@ TEST_CASE("the expert's waypoints executed by the waypoint executor solve every 
       do {
         Eigen::Matrix<double, 7, 1> a = expert.act(env);
         REQUIRE(expert.waypoint().allFinite());
-        // once the plan is done the expert holds still: its waypoint is where the TCP is
-        if (expert.finished()) CHECK((expert.waypoint() - obs.ee_pos).norm() < 1e-12);
         a.head<3>() = delta_to_waypoint(obs.ee_pos, expert.waypoint());
         r = env.step(a);
         obs = r.obs;
@@ -362,6 +360,27 @@ TEST_CASE("the expert's waypoints executed by the waypoint executor solve every 
       CHECK(r.step < env.max_steps());
     }
   }
+}
+
+TEST_CASE("the plan runner's waypoint is the phase's target, then the TCP it holds", "[sim]") {
+  // (Every task succeeds before its plan runs out, so the episodes above never reach the hold.)
+  Env env("open_drawer", state_only());
+  env.reset(1);
+  const Vec3 target(0.30, 0.10, 0.20);
+  Plan plan{detail::phase("one step", [target](const ExpertView&) { return detail::make_target(target, 0.0, 1.0); },
+                          0.001, 1)};
+  PlanRunner runner(plan);
+  const Mat3 R = env.scene().tcp_rot(env.data());
+  const Vec3 tcp = env.scene().tcp_pos(env.data());
+  const ExpertView view{env.scene(), env.data(), env.task_state(), tcp, R, tool_yaw(R)};
+  CHECK(runner.last_target().norm() == 0.0);
+  runner.act(view);
+  CHECK((runner.last_target() - target).norm() == 0.0);
+  CHECK(!runner.finished());
+  const Eigen::Matrix<double, 7, 1> hold = runner.act(view);  // the one step is spent: the plan is done
+  CHECK(runner.finished());
+  CHECK((runner.last_target() - tcp).norm() == 0.0);
+  CHECK(hold.head<6>().norm() == 0.0);
 }
 
 TEST_CASE("the same seed gives an identical episode", "[sim]") {
