@@ -116,6 +116,12 @@ $<TARGET_FILE:lvla_probe> --backbone '${_smoke}/waypoint.safetensors' --task put
 grep -q '\"demo_chunk_replay_success\": 1.0' '${_smoke}/probe_waypoint.json' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_smoke}/waypoint.safetensors' --out '${_smoke}/waypoint_run' > '${_smoke}/waypoint.log' && \
 grep -q 'waypoint actions' '${_smoke}/waypoint.log' && grep -q '\"action_frame\": \"waypoint\"' '${_smoke}/waypoint_run/runs/er_seed0/run.json' && \
+$<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --action-frame delta_waypoint --out '${_smoke}/delta_waypoint.safetensors' && \
+grep -q '\"action_frame\": \"delta_waypoint\"' '${_smoke}/delta_waypoint.safetensors.json' && \
+$<TARGET_FILE:lvla_probe> --backbone '${_smoke}/delta_waypoint.safetensors' --task put_red_cube_in_drawer_and_close --demos 2 --heldout 2 --steps 2 --batch 2 --episodes 1 --checkpoints 1 --out '${_smoke}/probe_delta_waypoint.json' && \
+grep -q '\"demo_chunk_replay_success\": 1.0' '${_smoke}/probe_delta_waypoint.json' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_smoke}/delta_waypoint.safetensors' --out '${_smoke}/delta_waypoint_run' > '${_smoke}/delta_waypoint.log' && \
+grep -q 'delta_waypoint actions' '${_smoke}/delta_waypoint.log' && grep -q '\"action_frame\": \"delta_waypoint\"' '${_smoke}/delta_waypoint_run/runs/er_seed0/run.json' && \
 $<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/patch16.safetensors' --tasks pick_up_red_cube,open_drawer --states 10 --expert-steps 2 --out '${_smoke}/position_probe.json' && \
 grep -q '\"mean_cubes_rmse_xy_cm\"' '${_smoke}/position_probe.json' && grep -q '\"random_h_pre_tokens\"' '${_smoke}/position_probe.json' && \
 $<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/wrist.safetensors' --tasks pick_up_red_cube --states 10 --out '${_smoke}/position_probe_wrist.json' && \

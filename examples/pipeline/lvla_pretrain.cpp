@@ -38,9 +38,11 @@ int main(int argc, char** argv) {
                  "own action), absolute (the TCP's goal position) or relative (that goal less the TCP position the "
                  "chunk is predicted at); goals are turned into the delta toward them as each action runs; or "
                  "waypoint (where the expert's running phase steers: above the cube, the cube, the handle; "
-                 "executed, in the demonstrations too, as a proportional step of at most 1.5 cm toward it). Stored "
-                 "in the checkpoint, so the lifelong stream on this backbone uses it too (PolicyConfig::action_frame)")
-      ->check(CLI::IsMember({"delta", "absolute", "relative", "waypoint"}));
+                 "executed, in the demonstrations too, as a proportional step of at most 1.5 cm toward it); or "
+                 "delta_waypoint (the delta, executed, and the waypoint as three more entries that only the loss "
+                 "sees). Stored in the checkpoint, so the lifelong stream on this backbone uses it too "
+                 "(PolicyConfig::action_frame)")
+      ->check(CLI::IsMember({"delta", "absolute", "relative", "waypoint", "delta_waypoint"}));
   app.add_flag("--canonical-only", canonical_only, "train on the canonical instructions only (default: each sample's "
                "instruction drawn from the task's canonical one and its paraphrases)");
   app.add_flag("--wrist-camera", wrist_camera, "give the policy the wrist (eye-in-hand) camera besides the agentview "
@@ -62,6 +64,7 @@ int main(int argc, char** argv) {
     if (image_size > 0) pc.image_size = image_size;
     if (patch > 0) pc.patch = patch;
     pc.action_frame = action_frame_from_name(frame_arg);
+    pc.action_dim = action_frame_dim(pc.action_frame);
     pc.validate();
     const WordTokenizer vocab = task_vocabulary();
     VlaPolicy<float> policy(pc, vocab, seed);

@@ -155,6 +155,8 @@ struct DemoEpisode {
 /// step); evaluate_episodes turns them back (PolicyConfig::action_frame). Waypoint labels them
 /// with the expert's waypoint (sim::ScriptedExpert::waypoint) and executes the demonstration as
 /// the policy's chunks will be, the position entries replaced by sim::delta_to_waypoint.
+/// DeltaWaypoint keeps the delta labels and the expert's own execution, and appends the
+/// waypoint to every action (action_frame_dim columns).
 inline TaskData<float> collect_task_data(const std::string& task, int demos, std::uint64_t seed, Index horizon,
                                          const sim::EnvOptions& env_opt, std::int64_t task_id, bool verbose = true,
                                          std::vector<DemoEpisode>* episodes = nullptr, double action_noise = 0.0,
@@ -177,6 +179,7 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
     ++tried;
     std::vector<sim::Observation> observations;
     std::vector<Eigen::Matrix<double, 7, 1>> actions;
+    std::vector<sim::Vec3> waypoints;  // DeltaWaypoint's extra entries
     sim::StepResult r;
     do {
       Eigen::Matrix<double, 7, 1> a = expert.act(env);
@@ -190,6 +193,7 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
       }
       observations.push_back(std::move(obs));
       if (frame == ActionFrame::Waypoint) a.head<3>() = expert.waypoint();
+      if (frame == ActionFrame::DeltaWaypoint) waypoints.push_back(expert.waypoint());
       actions.push_back(a);
       obs = std::move(r.obs);
     } while (!r.done);
@@ -211,11 +215,13 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
       else s.images = observation_images(o);
       s.instruction = env.instruction();
       s.state = o.state_vector();
-      s.actions.resize(horizon, 7);
+      s.actions.resize(horizon, action_frame_dim(frame));
       for (Index k = 0; k < horizon; ++k) {
-        Eigen::Matrix<double, 7, 1> a = actions[static_cast<std::size_t>(std::min(t + k, n - 1))];
+        const std::size_t src = static_cast<std::size_t>(std::min(t + k, n - 1));
+        Eigen::Matrix<double, 7, 1> a = actions[src];
         if (frame == ActionFrame::Relative) a.head<3>() -= o.ee_pos;
-        s.actions.row(k) = a.cast<float>().transpose();
+        s.actions.row(k).head<7>() = a.cast<float>().transpose();
+        if (frame == ActionFrame::DeltaWaypoint) s.actions.row(k).tail<3>() = waypoints[src].cast<float>().transpose();
       }
       data.samples.push_back(std::move(s));
     }
@@ -228,7 +234,7 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
   return data;
 }
 
-/// Predicts an action chunk (H, 7) from (image, instruction, state).
+/// Predicts an action chunk (H, action_frame_dim) from (image, instruction, state).
 using ChunkPolicy = std::function<Mat<float>(const std::uint8_t*, const std::string&, const Vec<float>&)>;
 
 /// Optional per-frame hook (for videos): called with the env after every control step.
@@ -243,11 +249,13 @@ using FrameHook = std::function<void(const sim::Env&, int step)>;
 /// goal positions (Absolute, or Relative ones plus the TCP position the chunk was predicted at,
 /// before any ensembling) become, at each step, the delta toward them from where the TCP is
 /// then (sim::delta_toward); waypoints the executor's step toward them (sim::delta_to_waypoint).
+/// Entries past the seventh (DeltaWaypoint's waypoint) are not executed.
 inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std::string& task,
                                            const std::vector<std::uint64_t>& seeds, int replan, ActionFrame frame,
                                            const sim::EnvOptions& env_opt, const FrameHook& hook = {},
                                            double ensemble = std::nan("")) {
   LVLA_CHECK(replan > 0, "evaluate_episodes: replan must be > 0, got ", replan);
+  const Index want_cols = action_frame_dim(frame);
   const bool ensembled = !std::isnan(ensemble);
   TemporalEnsemble<float> te(ensembled ? ensemble : 0.0);
   sim::Env env(task, env_opt);
@@ -262,6 +270,9 @@ inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std:
       const Vec<float> state = obs.state_vector();
       Mat<float> chunk = obs.wrist_rgb.empty() ? policy(obs.agentview_rgb.data(), env.instruction(), state)
                                                : policy(observation_images(obs).data(), env.instruction(), state);
+      LVLA_CHECK(chunk.cols() == want_cols && chunk.rows() > 0, "evaluate_episodes: the policy returned a (",
+                 chunk.rows(), ", ", chunk.cols(), ") chunk, the ", action_frame_name(frame), " frame has ", want_cols,
+                 " entries per action");
       if (frame == ActionFrame::Relative)
         for (Index k = 0; k < chunk.rows(); ++k)
           for (int i = 0; i < 3; ++i) chunk(k, i) += static_cast<float>(obs.ee_pos[i]);
@@ -270,9 +281,10 @@ inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std:
         chunk = te.next();  // one action, then query again
       }
       for (Index k = 0; k < std::min<Index>(replan, chunk.rows()) && !done; ++k) {
-        Eigen::Matrix<double, 7, 1> a = chunk.row(k).transpose().cast<double>();
+        Eigen::Matrix<double, 7, 1> a = chunk.row(k).head<7>().transpose().cast<double>();
         if (frame == ActionFrame::Waypoint) a.head<3>() = sim::delta_to_waypoint(obs.ee_pos, a.head<3>());
-        else if (frame != ActionFrame::Delta) a.head<3>() = sim::delta_toward(obs.ee_pos, a.head<3>());
+        else if (frame == ActionFrame::Absolute || frame == ActionFrame::Relative)
+          a.head<3>() = sim::delta_toward(obs.ee_pos, a.head<3>());
         for (int i = 0; i < 7; ++i) a[i] = std::clamp(a[i], -1.0, 1.0);
         sim::StepResult r = env.step(a);
         if (hook) hook(env, step);

@@ -428,8 +428,22 @@ TEST_CASE("policy: the action frame travels with the checkpoint and is part of t
   CHECK(PolicyConfig::from_json(old).action_frame == ActionFrame::Delta);
   old["action_frame"] = "velocity";
   CHECK_THROWS_WITH(PolicyConfig::from_json(old), Catch::Contains("action frame"));
-  for (ActionFrame f : {ActionFrame::Delta, ActionFrame::Absolute, ActionFrame::Relative, ActionFrame::Waypoint})
+  for (ActionFrame f : {ActionFrame::Delta, ActionFrame::Absolute, ActionFrame::Relative, ActionFrame::Waypoint,
+                        ActionFrame::DeltaWaypoint}) {
     CHECK(action_frame_from_name(action_frame_name(f)) == f);
+    CHECK(action_frame_dim(f) == (f == ActionFrame::DeltaWaypoint ? 10 : 7));
+  }
+  CHECK(std::string(action_frame_name(ActionFrame::DeltaWaypoint)) == "delta_waypoint");
+  {  // the auxiliary waypoint needs its three extra entries
+    PolicyConfig dw = c;
+    dw.action_frame = ActionFrame::DeltaWaypoint;
+    CHECK_THROWS_WITH(dw.validate(), Catch::Contains("action_dim = action_frame_dim"));
+    dw.action_dim = action_frame_dim(dw.action_frame);
+    CHECK_NOTHROW(dw.validate());
+    const PolicyConfig back = PolicyConfig::from_json(dw.to_json());
+    CHECK(back.action_frame == ActionFrame::DeltaWaypoint);
+    CHECK(back.action_dim == 10);
+  }
   c.action_frame = ActionFrame::Relative;
   CHECK(PolicyConfig::from_json(c.to_json()).action_frame == ActionFrame::Relative);
   c.action_frame = ActionFrame::Waypoint;

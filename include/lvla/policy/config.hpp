@@ -41,9 +41,12 @@ inline GatePool gate_pool_from_name(const std::string& name) {
 /// handle: lvla::sim::ScriptedExpert::waypoint), not the next step's goal, so every step of an
 /// approach names where it ends; the executor moves toward it with a fixed proportional step
 /// (lvla::sim::delta_to_waypoint), and the demonstrations of such a backbone are executed the
-/// same way. The other entries (rotation, gripper) are the same in all four. The policy itself
-/// does not read it; it travels with the checkpoint so that data collection and execution agree.
-enum class ActionFrame { Delta, Absolute, Relative, Waypoint };
+/// same way. `DeltaWaypoint`: the delta, executed as in `Delta`, and the waypoint as three more
+/// entries after the gripper (action_frame_dim: 10) that only the loss sees, an auxiliary target
+/// that names where each phase ends at every one of its steps; the executor ignores them. The
+/// other entries (rotation, gripper) are the same in all five. The policy itself does not read
+/// the frame; it travels with the checkpoint so that data collection and execution agree.
+enum class ActionFrame { Delta, Absolute, Relative, Waypoint, DeltaWaypoint };
 
 inline const char* action_frame_name(ActionFrame f) {
   switch (f) {
@@ -51,18 +54,25 @@ inline const char* action_frame_name(ActionFrame f) {
     case ActionFrame::Absolute: return "absolute";
     case ActionFrame::Relative: return "relative";
     case ActionFrame::Waypoint: return "waypoint";
+    case ActionFrame::DeltaWaypoint: return "delta_waypoint";
   }
   return "?";
 }
 
-/// \throws lvla::Error for anything but "delta", "absolute", "relative" and "waypoint".
+/// \throws lvla::Error for anything but "delta", "absolute", "relative", "waypoint" and
+/// "delta_waypoint".
 inline ActionFrame action_frame_from_name(const std::string& name) {
   if (name == "delta") return ActionFrame::Delta;
   if (name == "absolute") return ActionFrame::Absolute;
   if (name == "relative") return ActionFrame::Relative;
   if (name == "waypoint") return ActionFrame::Waypoint;
-  throw Error("unknown action frame '" + name + "' (delta, absolute, relative, waypoint)");
+  if (name == "delta_waypoint") return ActionFrame::DeltaWaypoint;
+  throw Error("unknown action frame '" + name + "' (delta, absolute, relative, waypoint, delta_waypoint)");
 }
+
+/// The entries of an action in frame `f`: 7 (position, rotation, gripper: what the executor
+/// runs), 10 for DeltaWaypoint (the waypoint after them, a target of the loss only).
+inline Index action_frame_dim(ActionFrame f) { return f == ActionFrame::DeltaWaypoint ? 10 : 7; }
 
 struct PolicyConfig {
   // observation
@@ -122,6 +132,10 @@ struct PolicyConfig {
     LVLA_CHECK(vocab_size >= 2, "PolicyConfig: vocab_size must be >= 2, got ", vocab_size);
     LVLA_CHECK(state_dim > 0 && action_dim > 0 && horizon > 0, "PolicyConfig: state_dim, action_dim and horizon must be > 0");
     LVLA_CHECK(prefix_layers > 0 && decoder_layers > 0, "PolicyConfig: layer counts must be > 0");
+    LVLA_CHECK(action_frame != ActionFrame::DeltaWaypoint || action_dim == action_frame_dim(action_frame),
+               "PolicyConfig: the delta_waypoint frame has ", action_frame_dim(action_frame),
+               " action entries (the executed 7, then the waypoint), action_dim is ", action_dim,
+               "; set action_dim = action_frame_dim(action_frame)");
     block().validate("PolicyConfig");
     scheduler_config_validate(scheduler);
     AdapterConfig a = adapter;
