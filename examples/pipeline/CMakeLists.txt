@@ -40,15 +40,15 @@ grep -q 'also cover 3 earlier run(s) .* lifelong_vla_seed0, sft_seed0' '${_smoke
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods sft --seeds 2 --eval-episodes 2 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' > '${_smoke}/seed2.log' && \
 grep -q 'left out of the tables: .*sft_seed1 (--eval-episodes 1 (this call: 2))' '${_smoke}/seed2.log' && grep -c '^sft,' '${_smoke}/run/results.csv' | grep -qx 1 && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --demos 3 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/demos.log' 2>&1; } && \
-grep -q 'was trained on 2 demonstrations per task' '${_smoke}/demos.log' && \
+grep -q 'was run with --demos 2 (this call: 3); pass the same or another --out' '${_smoke}/demos.log' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume --paraphrases | grep -q 'resuming after task 2' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --layout wide --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/layout.log' 2>&1; } && \
 grep -q 'was run with --layout narrow' '${_smoke}/layout.log' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --expert-approach smooth --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/approach.log' 2>&1; } && \
-grep -q 'was trained on demonstrations with --expert-approach fast' '${_smoke}/approach.log' && \
+grep -q 'was run with --expert-approach fast (this call: smooth)' '${_smoke}/approach.log' && \
 grep -q '\"expert_approach\": \"fast\"' '${_smoke}/run/runs/er_seed0/run.json' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla --raw-gate-context --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/gate.log' 2>&1; } && \
-grep -q 'was run without --raw-gate-context' '${_smoke}/gate.log' && \
+grep -q 'was run with --raw-gate-context false (this call: true)' '${_smoke}/gate.log' && \
 grep -q gate_alpha '${_smoke}/run/runs/lifelong_vla_seed0/run.json' && \
 $<TARGET_FILE:lvla_probe> --backbone '${_smoke}/backbone.safetensors' --demos 1 --heldout 2 --steps 4 --batch 2 --episodes 1 --checkpoints 2 --replan 4,8 --ema 0.9 --ema-warmup --out '${_smoke}/probe.json' && \
 grep -q sr_fresh_states '${_smoke}/probe.json' && grep -q open_loop_mismatched_image '${_smoke}/probe.json' && grep -q demo_chunk_replay_success '${_smoke}/probe.json' && \
@@ -57,9 +57,9 @@ $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --steps 30 --methods er --e
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --steps 30 --methods er --ema 0.9 --ema-warmup --lr-decay cosine --temperature 0 --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' --final-eval | grep -q 'reproduces its last evaluation' && \
 grep -q '\"lr_decay_steps\": 30' '${_smoke}/wrist_run/runs/er_seed0/run.json' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --steps 30 --methods er --ema 0.9 --ema-warmup --temperature 0 --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' --resume > '${_smoke}/decay.log' 2>&1; } && \
-grep -q 'was trained with --lr-decay cosine' '${_smoke}/decay.log' && \
-{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --temperature 0 --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' --resume > '${_smoke}/ema.log' 2>&1; } && \
-grep -q 'was trained with --ema 0.9 --ema-warmup' '${_smoke}/ema.log' && \
+grep -q 'was run with --lr-decay cosine --lr-floor 0.1 (this call: none)' '${_smoke}/decay.log' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --steps 30 --methods er --lr-decay cosine --temperature 0 --backbone '${_smoke}/wrist.safetensors' --out '${_smoke}/wrist_run' --resume > '${_smoke}/ema.log' 2>&1; } && \
+grep -q 'was run with --ema 0.9 (this call: 0)' '${_smoke}/ema.log' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er,sft --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --final-eval --temperature 0.5 --replan 8 --eval-episodes 2 && \
 test -f '${_smoke}/run/final_eval_temperature0.5_replan8_episodes2.md' && \
 grep -v eval_seconds '${_smoke}/run/runs/er_seed0/final_eval/temperature0.5_replan8_episodes2.json' > '${_smoke}/final_eval_first.json' && \
@@ -87,11 +87,11 @@ grep -q '^| joint_offline | - | - |' '${_smoke}/offline/tables.md' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/offline' --resume > '${_smoke}/offline_resume.log' && \
 grep -q 'resuming after task 2' '${_smoke}/offline_resume.log' && ! grep -q 'collected' '${_smoke}/offline_resume.log' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --offline-steps 7 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/offline' --resume > '${_smoke}/offline_steps.log' 2>&1; } && \
-grep -q 'trained 20 steps per run' '${_smoke}/offline_steps.log' && \
+grep -q 'was run with steps per stage 20 (this call: 7)' '${_smoke}/offline_steps.log' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --train-decoder --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/offline_dec' > '${_smoke}/offline_dec.log' && \
 grep -q '\"train_decoder\": true' '${_smoke}/offline_dec/runs/joint_offline_seed0/run.json' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/offline_dec' --resume > '${_smoke}/offline_dec_resume.log' 2>&1; } && \
-grep -q 'was run with --train-decoder' '${_smoke}/offline_dec_resume.log' && \
+grep -q 'was run with --train-decoder true (this call: false)' '${_smoke}/offline_dec_resume.log' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --methods er --train-decoder --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/er_dec' > '${_smoke}/er_dec.log' 2>&1; } && \
 grep -q 'er has no such variant' '${_smoke}/er_dec.log' && \
 $<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 1 --expert-approach smooth --action-frame absolute --out '${_smoke}/patch16.safetensors' && \
@@ -102,10 +102,10 @@ grep -q 'absolute actions' '${_smoke}/absolute.log' && \
 grep -q '\"action_frame\": \"absolute\"' '${_smoke}/absolute/runs/er_seed0/run.json' && \
 grep -q '\"state_noise\": 0.25' '${_smoke}/absolute/runs/er_seed0/run.json' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_smoke}/patch16.safetensors' --out '${_smoke}/absolute' --resume > '${_smoke}/state_noise.log' 2>&1; } && \
-grep -q 'was trained with --state-noise 0.25' '${_smoke}/state_noise.log' && \
+grep -q 'was run with --state-noise 0.25 (this call: 0)' '${_smoke}/state_noise.log' && \
 grep -q '\"action_frame\": \"delta\"' '${_smoke}/run/runs/er_seed0/run.json' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --backbone '${_smoke}/patch16.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/frame.log' 2>&1; } && \
-grep -q 'was run on a backbone with delta actions' '${_smoke}/frame.log' && \
+grep -q 'action frame delta (this call: absolute)' '${_smoke}/frame.log' && \
 $<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --action-frame relative --state-noise 0.1 --out '${_smoke}/relative.safetensors' && \
 grep -q '\"state_noise\": 0.1' '${_smoke}/relative.safetensors.json' && \
 $<TARGET_FILE:lvla_probe> --backbone '${_smoke}/relative.safetensors' --task stack_green_on_red --demos 2 --heldout 2 --steps 2 --batch 2 --episodes 1 --checkpoints 1 --out '${_smoke}/probe_relative.json' && \

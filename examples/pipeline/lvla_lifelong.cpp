@@ -498,9 +498,11 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   return st;
 }
 
-// The first setting in which a finished run differs from what this call would run for its method
-// (empty: none; a setting an older run did not record counts as the same).
-std::string settings_difference(const RunResult& r, const RunResult& want) {
+// The first setting in which a run differs from what this call would run for its method (empty:
+// none; a setting an older run did not record counts as the same). `sampler` false leaves out
+// the evaluation's settings (--temperature, --replan, --eval-episodes), which --final-eval may
+// change. The one list of settings behind both --resume's refusals and the folder's tables.
+std::string settings_difference(const RunResult& r, const RunResult& want, bool sampler = true) {
   std::ostringstream d;
   d << std::boolalpha;
   auto differs = [&](bool same, const char* name, const auto& have, const auto& would) {
@@ -522,10 +524,14 @@ std::string settings_difference(const RunResult& r, const RunResult& want) {
   differs(r.ema_warmup == want.ema_warmup, "--ema-warmup", r.ema_warmup, want.ema_warmup);
   auto decay = [](const RunResult& x) { return x.lr_decay ? detail::cat("cosine --lr-floor ", x.lr_floor) : std::string("none"); };
   differs(r.lr_decay == want.lr_decay && (!r.lr_decay || r.lr_floor == want.lr_floor), "--lr-decay", decay(r), decay(want));
-  differs(r.temperature == want.temperature, "--temperature", r.temperature, want.temperature);
-  differs(r.replan == want.replan, "--replan", r.replan, want.replan);
-  differs(r.eval_episodes == 0 || r.eval_episodes == want.eval_episodes, "--eval-episodes", r.eval_episodes,
-          want.eval_episodes);
+  differs(!want.lr_decay || r.lr_decay_steps == 0 || r.lr_decay_steps == want.lr_decay_steps,
+          "a rate decay over steps per task", r.lr_decay_steps, want.lr_decay_steps);
+  if (sampler) {
+    differs(r.temperature == want.temperature, "--temperature", r.temperature, want.temperature);
+    differs(r.replan == want.replan, "--replan", r.replan, want.replan);
+    differs(r.eval_episodes == 0 || r.eval_episodes == want.eval_episodes, "--eval-episodes", r.eval_episodes,
+            want.eval_episodes);
+  }
   if (method_spec(r.method).adapter == AdapterKind::DualLora) {  // settings only dual-LoRA runs use
     differs(r.lr_short == want.lr_short && r.lr_long == want.lr_long && r.lr_gate == want.lr_gate,
             "--lr-short / --lr-long / --lr-gate", r.lr_short, want.lr_short);
@@ -634,50 +640,13 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     f >> j;
     r = run_from_json(j, T);
     LVLA_CHECK(r.order == order, "--resume: ", run_file, " was run with another task order");
-    LVLA_CHECK(r.layout == sim::layout_spread_name(P.layout), "--resume: ", run_file, " was run with --layout ",
-               r.layout, "; pass the same --layout or another --out");
-    LVLA_CHECK(r.expert_approach == sim::expert_approach_name(P.expert_approach), "--resume: ", run_file,
-               " was trained on demonstrations with --expert-approach ", r.expert_approach,
-               "; pass the same --expert-approach or another --out");
-    LVLA_CHECK(r.action_frame == action_frame_name(o.pc.action_frame), "--resume: ", run_file, " was run on a backbone with ",
-               r.action_frame, " actions, this --backbone has ", action_frame_name(o.pc.action_frame),
-               " ones; pass the same --backbone or another --out");
-    LVLA_CHECK(r.lr_short == lc.lr_short && r.lr_long == lc.lr_long && r.lr_gate == lc.lr_gate, "--resume: ", run_file,
-               " was run with --lr-short ", r.lr_short, " --lr-long ", r.lr_long, " --lr-gate ", r.lr_gate,
-               "; pass the same rates or another --out");
-    LVLA_CHECK(r.gate_pool == gate_pool_name(o.gate_pool), "--resume: ", run_file, " was run with --gate-pool ",
-               r.gate_pool, "; pass the same or another --out");
-    // (the gate's context only exists for dual-LoRA methods; other runs record the setting only)
-    LVLA_CHECK(spec.adapter != AdapterKind::DualLora || r.gate_context_norm == lc.gate_context_norm, "--resume: ", run_file, " was run ",
-               r.gate_context_norm ? "without" : "with", " --raw-gate-context; pass the same or another --out");
-    LVLA_CHECK(r.train_decoder == spec.train_decoder, "--resume: ", run_file, " was run ",
-               r.train_decoder ? "with" : "without", " --train-decoder; pass the same or another --out");
-    LVLA_CHECK((r.lora_rank == 0 || r.lora_rank == mpc.adapter.lora.rank) && r.adapt_prefix == mpc.adapt_prefix,
-               "--resume: ", run_file, " was run with --lora-rank ", r.lora_rank, r.adapt_prefix ? " --adapt-prefix" : "",
-               "; pass the same or another --out");
-    // (a final evaluation exists to try other sampler settings on the same policy)
-    LVLA_CHECK(o.final_eval || (r.temperature == o.temperature && r.replan == P.replan), "--resume: ", run_file,
-               " was evaluated with --temperature ", r.temperature, " --replan ", r.replan,
-               "; pass the same or another --out (or --final-eval to evaluate its final policy with other settings)");
-    LVLA_CHECK(o.final_eval || r.eval_episodes == 0 || r.eval_episodes == P.eval_episodes, "--resume: ", run_file,
-               " was evaluated on ", r.eval_episodes, " episodes per task, this run would use ", P.eval_episodes,
-               "; pass the same --eval-episodes or another --out");
-    LVLA_CHECK(r.ema_decay == lc.ema_decay && r.ema_warmup == lc.ema_warmup, "--resume: ", run_file,
-               " was trained with --ema ", r.ema_decay, r.ema_warmup ? " --ema-warmup" : "",
-               "; pass the same or another --out");
-    LVLA_CHECK(r.state_noise == lc.state_noise, "--resume: ", run_file, " was trained with --state-noise ",
-               r.state_noise, "; pass the same or another --out");
-    LVLA_CHECK(r.lr_decay == o.lr_decay && (!o.lr_decay || r.lr_floor == lc.lr_floor), "--resume: ", run_file,
-               " was trained with --lr-decay ", r.lr_decay ? detail::cat("cosine --lr-floor ", r.lr_floor) : std::string("none"),
-               "; pass the same or another --out");
-    LVLA_CHECK(!o.lr_decay || r.lr_decay_steps == 0 || r.lr_decay_steps == lc.lr_decay_steps, "--resume: ", run_file, " decayed the rate over ",
-               r.lr_decay_steps, " steps per task, this run would over ", lc.lr_decay_steps, "; pass the same --steps");
-    LVLA_CHECK(r.steps_per_stage == 0 || r.steps_per_stage == steps_task, "--resume: ", run_file, " trained ",
-               r.steps_per_stage, " steps per ", spec.offline ? "run" : "task", ", this run would train ", steps_task,
-               "; pass the same ", spec.offline ? "--steps / --offline-steps" : "--steps", " or another --out");
-    LVLA_CHECK((r.demos == 0 || r.demos == P.demos_per_task) && (r.batch == 0 || r.batch == P.batch), "--resume: ",
-               run_file, " was trained on ", r.demos, " demonstrations per task in batches of ", r.batch,
-               ", this run would use ", P.demos_per_task, " and ", P.batch, "; pass the same --preset and --demos or another --out");
+    // (the evaluation's settings may differ only for --final-eval, which exists to try other
+    // sampler settings on the same policy)
+    const std::string diff = settings_difference(r, setup.record, !o.final_eval);
+    const bool sampler_diff = diff.rfind("--temperature", 0) == 0 || diff.rfind("--replan", 0) == 0 ||
+                              diff.rfind("--eval-episodes", 0) == 0;
+    LVLA_CHECK(diff.empty(), "--resume: ", run_file, " was run with ", diff, "; pass the same or another --out",
+               sampler_diff ? " (or --final-eval to evaluate its final policy with other settings)" : "");
     // The state is saved after every task, the last included, so it also restores the evaluation
     // sampler: what a finished stream evaluates now equals what the uninterrupted run would have.
     // A finished stream loads it only when something is left to evaluate.
