@@ -2,7 +2,7 @@
 # lifelong stream experiment. Needs both lvla::lvla and lvla::sim.
 find_package(CLI11 REQUIRED)
 find_package(Threads REQUIRED)  # lvla_lifelong --jobs runs methods on worker threads
-foreach(name lvla_pretrain lvla_lifelong lvla_probe lvla_rollouts lvla_position_probe)
+foreach(name lvla_pretrain lvla_lifelong lvla_probe lvla_rollouts lvla_position_probe lvla_waypoint_readout)
   add_executable(${name} ${name}.cpp)
   target_link_libraries(${name} PRIVATE lvla::lvla lvla::sim CLI11::CLI11 Threads::Threads lvla_dev_flags)
 endforeach()
@@ -22,7 +22,9 @@ endforeach()
 # lvla_position_probe's linear probes (one and two cameras, a missing backbone refused); a
 # backbone with absolute position actions, a stream on it, and a --resume across frames refused;
 # a relative-action backbone whose demonstrations' own chunks, replayed, succeed; --state-noise
-# recorded by lvla_pretrain and lvla_lifelong, and a --resume with another refused.
+# recorded by lvla_pretrain and lvla_lifelong, and a --resume with another refused; waypoint and
+# delta_waypoint backbones (their chunks replayed, a stream on each) and lvla_waypoint_readout on
+# both, a delta policy refused.
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   add_test(NAME pipeline.smoke
@@ -122,6 +124,12 @@ $<TARGET_FILE:lvla_probe> --backbone '${_smoke}/delta_waypoint.safetensors' --ta
 grep -q '\"demo_chunk_replay_success\": 1.0' '${_smoke}/probe_delta_waypoint.json' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_smoke}/delta_waypoint.safetensors' --out '${_smoke}/delta_waypoint_run' > '${_smoke}/delta_waypoint.log' && \
 grep -q 'delta_waypoint actions' '${_smoke}/delta_waypoint.log' && grep -q '\"action_frame\": \"delta_waypoint\"' '${_smoke}/delta_waypoint_run/runs/er_seed0/run.json' && \
+$<TARGET_FILE:lvla_waypoint_readout> --policy '${_smoke}/delta_waypoint_run/runs/er_seed0/final_policy.safetensors' --demos 2 --steps 0,3 --stream-seed 0 --tasks put_red_cube_in_basket --out '${_smoke}/readout.json' && \
+grep -q '\"slope_x\"' '${_smoke}/readout.json' && grep -q '\"first_seed\": 0' '${_smoke}/readout.json' && \
+$<TARGET_FILE:lvla_waypoint_readout> --policy '${_smoke}/waypoint.safetensors' --demos 2 --steps 1 --pretrain-seed 3 --tasks pick_up_blue_cube --out '${_smoke}/readout_wp.json' && \
+grep -q '\"first_seed\": 301000' '${_smoke}/readout_wp.json' && grep -q '\"label_sd_x_cm\"' '${_smoke}/readout_wp.json' && \
+{ ! $<TARGET_FILE:lvla_waypoint_readout> --policy '${_smoke}/backbone.safetensors' --out '${_smoke}/r.json' > '${_smoke}/readout_delta.log' 2>&1; } && \
+grep -q 'carry no waypoint' '${_smoke}/readout_delta.log' && \
 $<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/patch16.safetensors' --tasks pick_up_red_cube,open_drawer --states 10 --expert-steps 2 --out '${_smoke}/position_probe.json' && \
 grep -q '\"mean_cubes_rmse_xy_cm\"' '${_smoke}/position_probe.json' && grep -q '\"random_h_pre_tokens\"' '${_smoke}/position_probe.json' && \
 $<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/wrist.safetensors' --tasks pick_up_red_cube --states 10 --out '${_smoke}/position_probe_wrist.json' && \
