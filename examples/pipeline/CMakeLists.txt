@@ -112,18 +112,14 @@ $<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --ba
 grep -q '\"state_noise\": 0.1' '${_smoke}/relative.safetensors.json' && \
 $<TARGET_FILE:lvla_probe> --backbone '${_smoke}/relative.safetensors' --task stack_green_on_red --demos 2 --heldout 2 --steps 2 --batch 2 --episodes 1 --checkpoints 1 --out '${_smoke}/probe_relative.json' && \
 grep -q '\"demo_chunk_replay_success\": 1.0' '${_smoke}/probe_relative.json' && \
-$<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --action-frame waypoint --out '${_smoke}/waypoint.safetensors' && \
-grep -q '\"action_frame\": \"waypoint\"' '${_smoke}/waypoint.safetensors.json' && \
-$<TARGET_FILE:lvla_probe> --backbone '${_smoke}/waypoint.safetensors' --task put_red_cube_in_drawer_and_close --demos 2 --heldout 2 --steps 2 --batch 2 --episodes 1 --checkpoints 1 --out '${_smoke}/probe_waypoint.json' && \
-grep -q '\"demo_chunk_replay_success\": 1.0' '${_smoke}/probe_waypoint.json' && \
-$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_smoke}/waypoint.safetensors' --out '${_smoke}/waypoint_run' > '${_smoke}/waypoint.log' && \
-grep -q 'waypoint actions' '${_smoke}/waypoint.log' && grep -q '\"action_frame\": \"waypoint\"' '${_smoke}/waypoint_run/runs/er_seed0/run.json' && \
-$<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --action-frame delta_waypoint --out '${_smoke}/delta_waypoint.safetensors' && \
-grep -q '\"action_frame\": \"delta_waypoint\"' '${_smoke}/delta_waypoint.safetensors.json' && \
-$<TARGET_FILE:lvla_probe> --backbone '${_smoke}/delta_waypoint.safetensors' --task put_red_cube_in_drawer_and_close --demos 2 --heldout 2 --steps 2 --batch 2 --episodes 1 --checkpoints 1 --out '${_smoke}/probe_delta_waypoint.json' && \
-grep -q '\"demo_chunk_replay_success\": 1.0' '${_smoke}/probe_delta_waypoint.json' && \
-$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_smoke}/delta_waypoint.safetensors' --out '${_smoke}/delta_waypoint_run' > '${_smoke}/delta_waypoint.log' && \
-grep -q 'delta_waypoint actions' '${_smoke}/delta_waypoint.log' && grep -q '\"action_frame\": \"delta_waypoint\"' '${_smoke}/delta_waypoint_run/runs/er_seed0/run.json' && \
+for f in waypoint delta_waypoint; do \
+$<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --action-frame $f --out '${_smoke}/'$f.safetensors && \
+grep -q '\"action_frame\": \"'$f'\"' '${_smoke}/'$f.safetensors.json && \
+$<TARGET_FILE:lvla_probe> --backbone '${_smoke}/'$f.safetensors --task put_red_cube_in_drawer_and_close --demos 2 --heldout 2 --steps 2 --batch 2 --episodes 1 --checkpoints 1 --out '${_smoke}/probe_'$f.json && \
+grep -q '\"demo_chunk_replay_success\": 1.0' '${_smoke}/probe_'$f.json && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_smoke}/'$f.safetensors --out '${_smoke}/'$f'_run' > '${_smoke}/'$f.log && \
+grep -q \"^lvla_lifelong: .* $f actions\" '${_smoke}/'$f.log && grep -q '\"action_frame\": \"'$f'\"' '${_smoke}/'$f'_run/runs/er_seed0/run.json' || exit 1; \
+done && \
 $<TARGET_FILE:lvla_waypoint_readout> --policy '${_smoke}/delta_waypoint_run/runs/er_seed0/final_policy.safetensors' --demos 2 --steps 0,3 --stream-seed 0 --tasks put_red_cube_in_basket --out '${_smoke}/readout.json' && \
 grep -q '\"slope_x\"' '${_smoke}/readout.json' && grep -q '\"first_seed\": 0' '${_smoke}/readout.json' && \
 $<TARGET_FILE:lvla_waypoint_readout> --policy '${_smoke}/waypoint.safetensors' --demos 2 --steps 1 --pretrain-seed 3 --tasks pick_up_blue_cube --out '${_smoke}/readout_wp.json' && \
