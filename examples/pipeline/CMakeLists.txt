@@ -126,6 +126,8 @@ $<TARGET_FILE:lvla_waypoint_readout> --policy '${_smoke}/waypoint.safetensors' -
 grep -q '\"first_seed\": 301000' '${_smoke}/readout_wp.json' && grep -q '\"label_sd_x_cm\"' '${_smoke}/readout_wp.json' && \
 { ! $<TARGET_FILE:lvla_waypoint_readout> --policy '${_smoke}/backbone.safetensors' --out '${_smoke}/r.json' > '${_smoke}/readout_delta.log' 2>&1; } && \
 grep -q 'carry no waypoint' '${_smoke}/readout_delta.log' && \
+{ ! $<TARGET_FILE:lvla_waypoint_readout> --policy '${_smoke}/waypoint.safetensors' --steps 1,a --out '${_smoke}/r.json' > '${_smoke}/readout_steps.log' 2>&1; } && \
+grep -q 'steps: expected comma-separated integers >= 0' '${_smoke}/readout_steps.log' && \
 $<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/patch16.safetensors' --tasks pick_up_red_cube,open_drawer --states 10 --expert-steps 2 --out '${_smoke}/position_probe.json' && \
 grep -q '\"mean_cubes_rmse_xy_cm\"' '${_smoke}/position_probe.json' && grep -q '\"random_h_pre_tokens\"' '${_smoke}/position_probe.json' && \
 $<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/wrist.safetensors' --tasks pick_up_red_cube --states 10 --out '${_smoke}/position_probe_wrist.json' && \

@@ -379,7 +379,7 @@ class SeedData {
     const std::size_t k = static_cast<std::size_t>(t);
     std::call_once(once_[k], [&] {
       data_[k] = std::make_unique<TaskData<float>>(collect_task_data(order[k], preset_.demos_per_task,
-                                                                     seed * 1000003 + 10007 * static_cast<std::uint64_t>(t),
+                                                                     stream_demo_seed(seed, static_cast<std::uint64_t>(t)),
                                                                      pc_.horizon, env_options(pc_, preset_.layout, preset_.expert_approach), t,
                                                                      true, nullptr, 0.0, pc_.action_frame));
     });

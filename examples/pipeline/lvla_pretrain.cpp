@@ -81,7 +81,7 @@ int main(int argc, char** argv) {
     const std::vector<std::string> life = sim::task_names(sim::TaskSuite::Lifelong);
     std::vector<TaskData<float>> data;
     for (std::size_t k = 0; k < pre.size(); ++k)
-      data.push_back(collect_task_data(pre[k], demos, seed * 100000 + 1000 * k, pc.horizon,
+      data.push_back(collect_task_data(pre[k], demos, pretrain_demo_seed(seed, k), pc.horizon,
                                        env_options(pc, layout, approach), static_cast<std::int64_t>(k), true, nullptr,
                                        0.0, pc.action_frame));
     // normalisation statistics of the pretraining data, stored with the backbone

@@ -28,20 +28,6 @@ struct OpenLoopError {
   double loss = 0;       // flow-matching loss (fixed draws)
 };
 
-std::vector<std::size_t> parse_list(const std::string& s) {
-  std::vector<std::size_t> v;
-  std::stringstream ss(s);
-  std::string item;
-  while (std::getline(ss, item, ',')) {
-    LVLA_CHECK(!item.empty() && item.find_first_not_of("0123456789") == std::string::npos,
-               "--replan: expected comma-separated positive integers, got '", s, "'");
-    v.push_back(static_cast<std::size_t>(std::stoul(item)));
-    LVLA_CHECK(v.back() > 0, "--replan: values must be > 0");
-  }
-  LVLA_CHECK(!v.empty(), "--replan: at least one value");
-  return v;
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -94,7 +80,7 @@ int main(int argc, char** argv) {
   app.add_option("--seed", seed, "seed of data, training and evaluation");
   CLI11_PARSE(app, argc, argv);
   try {
-    const std::vector<std::size_t> replans = parse_list(replan_arg);
+    const std::vector<std::size_t> replans = parse_count_list(replan_arg, "--replan", 1);
     const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
     sim::find_task(task);  // a clear error for a wrong name before any work
     LVLA_CHECK(std::filesystem::exists(backbone), "backbone checkpoint '", backbone, "' not found: run lvla_pretrain first");

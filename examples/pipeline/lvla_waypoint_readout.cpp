@@ -91,28 +91,11 @@ int main(int argc, char** argv) {
                  from_stream ? "lifelong" : "pretraining", " task, so it has no ",
                  from_stream ? "--stream-seed" : "--pretrain-seed", " demonstrations");
       const std::uint64_t k = static_cast<std::uint64_t>(pos - suite.begin());
-      // the seeds lvla_lifelong's and lvla_pretrain's collect_task_data calls start from
-      first_seeds.push_back(from_stream ? stream_seed * 1000003 + 10007 * k
-                            : from_pretrain ? pretrain_seed * 100000 + 1000 * k
+      first_seeds.push_back(from_stream     ? stream_demo_seed(stream_seed, k)
+                            : from_pretrain ? pretrain_demo_seed(pretrain_seed, k)
                                             : 700000 + 1000 * static_cast<std::uint64_t>(i));
     }
-    std::vector<int> steps;
-    {
-      std::stringstream ss(steps_arg);
-      std::string item;
-      while (std::getline(ss, item, ',')) {
-        std::size_t used = 0;
-        int v = -1;
-        try {
-          v = std::stoi(item, &used);
-        } catch (const std::exception&) {
-          used = 0;
-        }
-        LVLA_CHECK(used == item.size() && v >= 0, "--steps: '", item, "' is not a step (a number >= 0)");
-        steps.push_back(v);
-      }
-      LVLA_CHECK(!steps.empty(), "--steps: give at least one step");
-    }
+    const std::vector<std::size_t> steps = parse_count_list(steps_arg, "--steps", 0);
     VlaPolicy<float> policy(pc, header.second, 0);
     policy.load(policy_path);
     policy.set_sampling_temperature(temperature);
@@ -136,12 +119,12 @@ int main(int argc, char** argv) {
                                                   env_options(pc, sim::LayoutSpread::Narrow), 0, false, &eps, 0.0,
                                                   pc.action_frame);
       nlohmann::json tj{{"task", tasks[ti]}, {"first_seed", first_seeds[ti]}, {"steps", nlohmann::json::array()}};
-      for (int t : steps) {
+      for (std::size_t t : steps) {
         std::vector<double> lx, ly, px, py;
         double ex = 0, ey = 0;
         for (const DemoEpisode& ep : eps) {
-          if (static_cast<std::size_t>(t) >= ep.length) continue;  // the demonstration ended before
-          const LifelongSample<float>& s = d.samples[ep.first + static_cast<std::size_t>(t)];
+          if (t >= ep.length) continue;  // the demonstration ended before
+          const LifelongSample<float>& s = d.samples[ep.first + t];
           const Mat<float> c = policy.act(s.images.data(), policy.encode_text(s.instruction), s.state, rng, ws);
           lx.push_back(s.actions(0, col));
           ly.push_back(s.actions(0, col + 1));
@@ -159,7 +142,7 @@ int main(int argc, char** argv) {
           sj["slope_y"] = slope(ly, py);
           sj["label_sd_x_cm"] = 100 * stddev(lx);
           sj["label_sd_y_cm"] = 100 * stddev(ly);
-          std::printf("  %-42s step %3d (%2zu demos): |dx| %.2f cm, |dy| %.2f cm; slope x %5.2f, y %5.2f; true "
+          std::printf("  %-42s step %3zu (%2zu demos): |dx| %.2f cm, |dy| %.2f cm; slope x %5.2f, y %5.2f; true "
                       "waypoint's sd x %.2f, y %.2f cm\n",
                       tasks[ti].c_str(), t, n, sj["abs_err_x_cm"].get<double>(), sj["abs_err_y_cm"].get<double>(),
                       sj["slope_x"].get<double>(), sj["slope_y"].get<double>(), sj["label_sd_x_cm"].get<double>(),

@@ -109,7 +109,6 @@ inline std::vector<std::uint8_t> observation_images(const sim::Observation& obs)
   return v;
 }
 
-/// Vocabulary from every task's instruction and paraphrases (pretraining and lifelong tasks).
 /// \brief The tasks of a --tasks argument: "lifelong" or "pretrain" (a suite, in its order) or a
 /// comma-separated list of task names; throws lvla::Error for an empty list or an unknown name.
 inline std::vector<std::string> parse_task_list(const std::string& arg) {
@@ -124,6 +123,29 @@ inline std::vector<std::string> parse_task_list(const std::string& arg) {
   return tasks;
 }
 
+/// The integers of a comma-separated option value such as "0,5,10" (`option` names it in the
+/// errors), each at least `min`; throws lvla::Error for anything else or an empty list.
+inline std::vector<std::size_t> parse_count_list(const std::string& arg, const char* option, std::size_t min) {
+  std::vector<std::size_t> v;
+  std::stringstream ss(arg);
+  for (std::string item; std::getline(ss, item, ',');) {
+    LVLA_CHECK(!item.empty() && item.size() < 10 && item.find_first_not_of("0123456789") == std::string::npos,
+               option, ": expected comma-separated integers >= ", min, ", got '", arg, "'");
+    v.push_back(static_cast<std::size_t>(std::stoul(item)));
+    LVLA_CHECK(v.back() >= min, option, ": values must be >= ", min, ", got ", v.back());
+  }
+  LVLA_CHECK(!v.empty(), option, ": at least one value");
+  return v;
+}
+
+/// The first episode seed of the demonstrations that lvla_lifelong collects for stage `t` (the
+/// t-th task of the order, from 0) of a stream with seed `seed`, and that lvla_pretrain collects
+/// for the k-th pretraining task with --seed `seed`. The other programs use them to reach the
+/// same demonstrations.
+inline std::uint64_t stream_demo_seed(std::uint64_t seed, std::uint64_t t) { return seed * 1000003 + 10007 * t; }
+inline std::uint64_t pretrain_demo_seed(std::uint64_t seed, std::uint64_t k) { return seed * 100000 + 1000 * k; }
+
+/// Vocabulary from every task's instruction and paraphrases (pretraining and lifelong tasks).
 inline WordTokenizer task_vocabulary() {
   std::vector<std::string> texts;
   for (const sim::Task& t : sim::all_tasks()) {
