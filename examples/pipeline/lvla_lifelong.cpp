@@ -643,8 +643,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     // (the evaluation's settings may differ only for --final-eval, which exists to try other
     // sampler settings on the same policy)
     const std::string diff = settings_difference(r, setup.record, !o.final_eval);
-    const bool sampler_diff = diff.rfind("--temperature", 0) == 0 || diff.rfind("--replan", 0) == 0 ||
-                              diff.rfind("--eval-episodes", 0) == 0;
+    // (a difference that goes once the sampler's settings are left out is one of theirs)
+    const bool sampler_diff = !diff.empty() && settings_difference(r, setup.record, false).empty();
     LVLA_CHECK(diff.empty(), "--resume: ", run_file, " was run with ", diff, "; pass the same or another --out",
                sampler_diff ? " (or --final-eval to evaluate its final policy with other settings)" : "");
     // The state is saved after every task, the last included, so it also restores the evaluation
