@@ -24,7 +24,8 @@ endforeach()
 # a relative-action backbone whose demonstrations' own chunks, replayed, succeed; --state-noise
 # recorded by lvla_pretrain and lvla_lifelong, and a --resume with another refused; waypoint and
 # delta_waypoint backbones (their chunks replayed, a stream on each) and lvla_waypoint_readout on
-# both, a delta policy refused.
+# both, a delta policy refused; --object-loss recorded, its head kept in the learner state, and a
+# --resume without it refused.
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   add_test(NAME pipeline.smoke
@@ -96,6 +97,11 @@ grep -q '\"train_decoder\": true' '${_smoke}/offline_dec/runs/joint_offline_seed
 grep -q 'was run with --train-decoder true (this call: false)' '${_smoke}/offline_dec_resume.log' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --methods er --train-decoder --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/er_dec' > '${_smoke}/er_dec.log' 2>&1; } && \
 grep -q 'er has no such variant' '${_smoke}/er_dec.log' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline,er --object-loss 0.5 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects' > '${_smoke}/objects.log' && \
+grep -q 'objects [0-9][.][0-9]' '${_smoke}/objects.log' && grep -q '\"object_loss\": 0.5' '${_smoke}/objects/runs/joint_offline_seed0/run.json' && \
+test -f '${_smoke}/objects/runs/er_seed0/state/aux_head.safetensors' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects' --resume > '${_smoke}/objects_resume.log' 2>&1; } && \
+grep -q 'was run with --object-loss 0.5 (this call: 0)' '${_smoke}/objects_resume.log' && \
 $<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 1 --expert-approach smooth --action-frame absolute --out '${_smoke}/patch16.safetensors' && \
 grep -q '\"patch\": 16' '${_smoke}/patch16.safetensors.json' && grep -q '\"expert_approach\": \"smooth\"' '${_smoke}/patch16.safetensors.json' && \
 grep -q '\"action_frame\": \"absolute\"' '${_smoke}/patch16.safetensors.json' && \

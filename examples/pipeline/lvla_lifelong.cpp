@@ -44,6 +44,7 @@ struct RunResult {
   double temperature = 1.0;   // the action sampler's initial-noise scale at evaluation
   double ema_decay = 0;       // weight average within each task (LearnerConfig::ema_decay)
   double state_noise = 0;     // training states' noise (LearnerConfig::state_noise; older runs: none)
+  double object_loss = 0;     // the auxiliary loss on the objects' positions (LearnerConfig::aux_weight)
   bool ema_warmup = false;    // LearnerConfig::ema_warmup
   bool lr_decay = false;      // cosine decay of the rate over each task's steps
   double lr_floor = LearnerConfig{}.lr_floor;  // its final factor
@@ -85,6 +86,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["temperature"] = r.temperature;
   j["ema_decay"] = r.ema_decay;
   j["state_noise"] = r.state_noise;
+  j["object_loss"] = r.object_loss;
   j["ema_warmup"] = r.ema_warmup;
   j["lr_decay"] = r.lr_decay ? "cosine" : "none";
   j["lr_floor"] = r.lr_floor;
@@ -147,6 +149,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.temperature = j.value("temperature", 1.0);  // older runs: the default
   r.ema_decay = j.value("ema_decay", 0.0);       // older runs: no average
   r.state_noise = j.value("state_noise", 0.0);   // older runs: none
+  r.object_loss = j.value("object_loss", 0.0);   // older runs: none
   r.ema_warmup = j.value("ema_warmup", false);
   r.lr_decay = j.value("lr_decay", std::string("none")) == "cosine";  // older runs: constant rate
   r.lr_floor = j.value("lr_floor", r.lr_floor);
@@ -415,6 +418,7 @@ struct RunOptions {
   bool final_eval = false;
   bool train_decoder = false;  // joint / joint_offline: fine-tune the decoder instead of adapters
   double state_noise = 0;      // LearnerConfig::state_noise
+  double object_loss = 0;      // LearnerConfig::aux_weight on the objects' positions
 };
 
 // The name of a final evaluation's settings, e.g. "temperature1_replan8_episodes50".
@@ -449,6 +453,7 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   lc.ema_decay = o.ema_decay;
   lc.ema_warmup = o.ema_warmup;
   lc.state_noise = o.state_noise;
+  lc.aux_weight = o.object_loss;
   MethodSpec& spec = st.spec;
   spec = method_spec(method);
   if (o.train_decoder) {
@@ -485,6 +490,7 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   r.temperature = o.temperature;
   r.ema_decay = lc.ema_decay;
   r.state_noise = lc.state_noise;
+  r.object_loss = lc.aux_weight;
   r.ema_warmup = lc.ema_warmup;
   r.lr_decay = o.lr_decay;
   r.lr_floor = lc.lr_floor;
@@ -521,6 +527,7 @@ std::string settings_difference(const RunResult& r, const RunResult& want, bool 
   differs(r.train_decoder == want.train_decoder, "--train-decoder", r.train_decoder, want.train_decoder);
   differs(r.ema_decay == want.ema_decay, "--ema", r.ema_decay, want.ema_decay);
   differs(r.state_noise == want.state_noise, "--state-noise", r.state_noise, want.state_noise);
+  differs(r.object_loss == want.object_loss, "--object-loss", r.object_loss, want.object_loss);
   differs(r.ema_warmup == want.ema_warmup, "--ema-warmup", r.ema_warmup, want.ema_warmup);
   auto decay = [](const RunResult& x) { return x.lr_decay ? detail::cat("cosine --lr-floor ", x.lr_floor) : std::string("none"); };
   differs(r.lr_decay == want.lr_decay && (!r.lr_decay || r.lr_floor == want.lr_floor), "--lr-decay", decay(r), decay(want));
@@ -744,13 +751,14 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     const std::string stage_name = spec.offline ? "all " + std::to_string(T) + " tasks"
                                                 : "task " + std::to_string(t + 1) + "/" + std::to_string(T) + " " +
                                                       order[static_cast<std::size_t>(t)];
-    double avg = 0;
+    double avg = 0, aux_avg = 0;  // the auxiliary loss's own average (--object-loss)
     // the gate's mean alpha on current / replay rows: over the task, and over the progress window
     double a_sum[2] = {0, 0}, a_win[2] = {0, 0};
     long a_n[2] = {0, 0}, a_wn[2] = {0, 0};
     for (int s = 1; s <= steps_task; ++s) {
       const StepLosses losses = L.train_step();
       avg = s == 1 ? losses.total : 0.95 * avg + 0.05 * losses.total;
+      aux_avg = s == 1 ? losses.aux : 0.95 * aux_avg + 0.05 * losses.aux;
       for (const auto& ar : L.last_step_alphas()) {
         const int k = ar.second ? 1 : 0;
         a_sum[k] += ar.first;
@@ -769,6 +777,11 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
         }
         a_win[0] = a_win[1] = 0;
         a_wn[0] = a_wn[1] = 0;
+        if (setup.lc.aux_weight > 0) {
+          char b[40];
+          std::snprintf(b, sizeof b, "  objects %.3f", aux_avg);
+          gate += b;
+        }
         std::printf("%s%s %-53s step %4d/%d loss %.4f%s  ETA %s %s%s", o.parallel ? "" : "\r", tag.c_str(),
                     stage_name.c_str(), s, steps_task, avg, gate.c_str(), spec.offline ? "training" : "task",
                     format_duration(el / s * (steps_task - s)).c_str(), o.parallel ? "\n" : "   ");
@@ -853,6 +866,7 @@ int main(int argc, char** argv) {
   bool resume = false, paraphrases = false, raw_gate_context = false, adapt_prefix = false, ema_warmup = false;
   bool train_decoder = false;
   double temperature = 1.0, ema_decay = 0, lr_floor = LearnerConfig{}.lr_floor, state_noise = 0;
+  double object_loss = 0;
   std::string lr_decay_arg = "none";
   int lora_rank = 0;
   std::string video_task, video_method;
@@ -884,6 +898,10 @@ int main(int argc, char** argv) {
                  "default: the learned distribution; 0: every chunk from the prior's mean, deterministic)")
       ->check(CLI::Range(0.0, 10.0));
   app.add_option("--state-noise", state_noise, state_noise_help())->check(CLI::Range(0.0, 10.0));
+  app.add_option("--object-loss", object_loss, "weight of an auxiliary loss (0, the default: off; e.g. 0.1): a linear "
+                 "head on the decoder's pooled action features regresses the five objects' (x, y) table positions at "
+                 "each training sample's step, standardised per task, so the trained weights must carry where the "
+                 "objects are from the image (LearnerConfig::aux_weight)")->check(CLI::Range(0.0, 100.0));
   app.add_option("--ema", ema_decay, "average the trained weights within each task with this decay (0, the "
                  "default: off; 0.99 averages over about 100 steps); the average is what is evaluated, "
                  "distilled from and trained on from the next task")
@@ -998,7 +1016,8 @@ int main(int argc, char** argv) {
     if (workers > 1) std::printf("lvla_lifelong: %zu runs on %d worker threads\n", work.size(), workers);
     RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long, lr_gate,
                   gate_pool_from_name(gate_pool_arg), !raw_gate_context, temperature, ema_decay,
-                  ema_warmup, lr_decay_arg == "cosine", lr_floor, final_eval, train_decoder, state_noise};
+                  ema_warmup, lr_decay_arg == "cosine", lr_floor, final_eval, train_decoder, state_noise,
+                  object_loss};
     std::vector<RunResult> results(work.size());
     std::vector<FinalEval> final_evals(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;

@@ -178,7 +178,9 @@ struct DemoEpisode {
 /// with the expert's waypoint (sim::ScriptedExpert::waypoint) and executes the demonstration as
 /// the policy's chunks will be, the position entries replaced by sim::delta_to_waypoint.
 /// DeltaWaypoint keeps the delta labels and the expert's own execution, and appends the
-/// waypoint to every action (action_frame_dim columns).
+/// waypoint to every action (action_frame_dim columns). Every sample's `aux` holds the (x, y)
+/// of the five objects (sim::Object order) at its step, the target of the learner's auxiliary
+/// loss (LearnerConfig::aux_weight).
 inline TaskData<float> collect_task_data(const std::string& task, int demos, std::uint64_t seed, Index horizon,
                                          const sim::EnvOptions& env_opt, std::int64_t task_id, bool verbose = true,
                                          std::vector<DemoEpisode>* episodes = nullptr, double action_noise = 0.0,
@@ -202,8 +204,16 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
     std::vector<sim::Observation> observations;
     std::vector<Eigen::Matrix<double, 7, 1>> actions;
     std::vector<sim::Vec3> waypoints;  // DeltaWaypoint's extra entries
+    std::vector<Eigen::VectorXf> objects;  // the samples' auxiliary targets
     sim::StepResult r;
     do {
+      Eigen::VectorXf xy(2 * sim::kNumObjects);
+      for (int o = 0; o < sim::kNumObjects; ++o) {
+        const sim::Vec3 p = env.scene().object_pos(env.data(), static_cast<sim::Object>(o));
+        xy[2 * o] = static_cast<float>(p.x());
+        xy[2 * o + 1] = static_cast<float>(p.y());
+      }
+      objects.push_back(std::move(xy));
       Eigen::Matrix<double, 7, 1> a = expert.act(env);
       if (frame == ActionFrame::Waypoint) a.head<3>() = sim::delta_to_waypoint(obs.ee_pos, expert.waypoint());
       if (action_noise > 0) {
@@ -237,6 +247,7 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
       else s.images = observation_images(o);
       s.instruction = env.instruction();
       s.state = o.state_vector();
+      s.aux = objects[static_cast<std::size_t>(t)];
       s.actions.resize(horizon, action_frame_dim(frame));
       for (Index k = 0; k < horizon; ++k) {
         const std::size_t src = static_cast<std::size_t>(std::min(t + k, n - 1));

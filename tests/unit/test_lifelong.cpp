@@ -1,11 +1,14 @@
 // Tests of the lifelong learners on synthetic task streams: sequential fine-tuning forgets,
 // replay-based methods (ER, LifelongVLA) retain, the gate's context standardisation and its
 // per-task alphas, the weight average, the per-task learning-rate decay, eq. 4's gradient routing inside the learner, the frozen backbone stays bit-identical,
+// the auxiliary loss against finite differences,
 // every method runs through the one interface, and invalid input.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
+#include <numeric>
 
 #include "lvla/lifelong/learner.hpp"
 #include "lvla/lifelong/metrics.hpp"
@@ -621,4 +624,118 @@ TEST_CASE("lifelong: invalid configs and data throw lvla::Error", "[lifelong][ba
   }
   REQUIRE_THROWS_WITH(atomic->begin_task(three[2]), Catch::Contains("max_experts"));
   CHECK(atomic->tasks_done() == 2);
+}
+
+namespace {
+
+// The synthetic stream with an auxiliary target per sample that only the image tells: every
+// sample's image brightened or darkened by its own amount, which is the target, and a constant
+// entry.
+std::vector<TaskData<float>> with_aux_targets(std::vector<TaskData<float>> tasks, Rng& rng) {
+  for (TaskData<float>& t : tasks)
+    for (LifelongSample<float>& s : t.samples) {
+      const double shift = rng.uniform(-40.0, 40.0);
+      for (std::uint8_t& v : s.images) v = static_cast<std::uint8_t>(std::clamp(v + shift, 0.0, 255.0));
+      s.aux = Vec<float>(2);
+      s.aux << static_cast<float>(shift), 0.5f;
+    }
+  return tasks;
+}
+
+}  // namespace
+
+TEST_CASE("lifelong: the auxiliary loss (aux_weight) against finite differences; it trains, resumes and is validated",
+          "[lifelong][grad]") {
+  Rng rng(31);
+  const std::vector<TaskData<float>> tasks = with_aux_targets(make_stream(rng, 12), rng);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  LearnerConfig cfg = small_batches(3);
+  cfg.aux_weight = 0.5;
+  cfg.seed = 5;
+  PolicyLearner<float> l(method_spec("er"), stream_policy(), tok, cfg);
+  CHECK(l.aux_head() == nullptr);
+  l.begin_task(tasks[0]);
+  REQUIRE(l.aux_head() != nullptr);
+  CHECK(l.aux_head()->group("aux_head").size() == 2 * (32 + 1));
+  // it trains: the head (zero at the start) and the adapters bring the error down
+  double first = 0, last = 0;
+  for (int s = 0; s < 150; ++s) {
+    const StepLosses L = l.train_step();
+    REQUIRE(L.aux >= 0);
+    CHECK(L.total == Approx(L.new_task + 0.5 * L.aux).epsilon(1e-12));
+    if (s < 10) first += L.aux / 10;
+    if (s >= 140) last += L.aux / 10;
+  }
+  CHECK(first > 0.3);  // standardised targets: about 1 for the zero head's first entry, 0 for the constant
+  CHECK(last < 0.5 * first);
+  // the gradients of the whole objective, on the adapters and on the head, against central
+  // differences of the loss on the same batch and diffusion draws (in double: the float loss)
+  const Rng::State state = l.rng_state();
+  l.compute_gradients();
+  const Vec<float> grads[2] = {l.policy().params().group("lora").grad, l.aux_head()->group("aux_head").grad};
+  for (int which = 0; which < 2; ++which) {
+    auto& g = which == 0 ? l.policy().params().group("lora") : l.aux_head()->group("aux_head");
+    const Vec<float>& grad = grads[which];
+    REQUIRE(grad.norm() > 0);
+    std::vector<Index> idx(static_cast<std::size_t>(grad.size()));
+    std::iota(idx.begin(), idx.end(), Index(0));
+    std::partial_sort(idx.begin(), idx.begin() + 4, idx.end(),
+                      [&](Index a, Index b) { return std::abs(grad[a]) > std::abs(grad[b]); });
+    for (int k = 0; k < 4; ++k) {
+      const Index i = idx[static_cast<std::size_t>(k)];
+      const float h = 1e-2f, v0 = g.value[i];
+      g.value[i] = v0 + h;
+      l.set_rng_state(state);
+      const double up = l.compute_gradients().total;
+      g.value[i] = v0 - h;
+      l.set_rng_state(state);
+      const double down = l.compute_gradients().total;
+      g.value[i] = v0;
+      const double fd = (up - down) / (2.0 * h);
+      CHECK(fd == Approx(grad[i]).epsilon(0.05).margin(1e-4));
+    }
+  }
+  l.set_rng_state(state);
+  l.end_task();
+  // a resumed learner continues bit-identically, head and its optimizer included
+  const std::string dir = (std::filesystem::temp_directory_path() / "lvla_aux_state").string();
+  l.save_state(dir);
+  PolicyLearner<float> r(method_spec("er"), stream_policy(), tok, cfg);
+  r.load_state(dir);
+  l.begin_task(tasks[1]);
+  r.begin_task(tasks[1]);
+  for (int s = 0; s < 3; ++s) {
+    const StepLosses a = l.train_step(), b = r.train_step();
+    CHECK(a.total == b.total);
+    CHECK(a.aux == b.aux);
+  }
+  CHECK(l.aux_head()->group("aux_head").value == r.aux_head()->group("aux_head").value);
+  // a state with the loss refused by a learner without it, and the other way round
+  LearnerConfig off = cfg;
+  off.aux_weight = 0;
+  PolicyLearner<float> r0(method_spec("er"), stream_policy(), tok, off);
+  REQUIRE_THROWS_WITH(r0.load_state(dir), Catch::Contains("auxiliary loss"));
+  std::filesystem::remove_all(dir);
+  // off: no head and no loss, the targets ignored
+  PolicyLearner<float> o(method_spec("er"), stream_policy(), tok, off);
+  o.begin_task(tasks[0]);
+  CHECK(o.train_step().aux == 0.0);
+  CHECK(o.aux_head() == nullptr);
+  // bad settings and data
+  for (double bad : {-0.1, std::nan("")}) {
+    LearnerConfig x = cfg;
+    x.aux_weight = bad;
+    REQUIRE_THROWS_WITH(make_learner<float>("er", stream_policy(), tok, x), Catch::Contains("aux_weight"));
+  }
+  std::vector<TaskData<float>> plain = make_stream(rng, 2);  // no targets
+  PolicyLearner<float> p(method_spec("er"), stream_policy(), tok, cfg);
+  REQUIRE_THROWS_WITH(p.begin_task(plain[0]), Catch::Contains("needs an auxiliary target"));
+  std::vector<TaskData<float>> odd = with_aux_targets(make_stream(rng, 2), rng);
+  odd[1].samples[1].aux = Vec<float>::Zero(3);
+  PolicyLearner<float> j(method_spec("joint_offline"), stream_policy(), tok, cfg);
+  j.begin_task(odd[0]);
+  REQUIRE_THROWS_WITH(j.restore_seen_task(odd[1]), Catch::Contains("expected 2"));
+  odd[1].samples[1].aux[0] = std::nanf("");
+  odd[1].samples[1].aux.conservativeResize(2);
+  REQUIRE_THROWS_WITH(j.restore_seen_task(odd[1]), Catch::Contains("non-finite"));
 }

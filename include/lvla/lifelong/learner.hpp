@@ -135,6 +135,15 @@ struct LearnerConfig {
   /// scale; 0 is off. It keeps the policy from reading the demonstration's path from its own
   /// proprioception, so that where to go must come from the image.
   double state_noise = 0.0;
+  /// Weight of an auxiliary regression in the objective (0: off). A linear head on the decoder's
+  /// pooled action features (VlaPolicy::pooled_action_features) predicts every current sample's
+  /// LifelongSample::aux target (the pipeline's: where the objects are), standardised per task
+  /// and entry with that task's own mean and spread; aux_weight times its mean squared error
+  /// joins L_new, and its gradient runs through the decoder into the trained weights, so that
+  /// they must carry what the target names from the observation. The head trains with them
+  /// (AdamW at lr_lora under the same schedule and clipping) and is never used at inference;
+  /// replay samples carry no target.
+  double aux_weight = 0.0;
   int warmup_steps = 20;
   /// Per-task learning-rate decay (0: off, the rate stays constant after the warm-up). With
   /// lr_decay_steps = T > warmup_steps every task's rate follows LrSchedule::cosine(warmup_steps, T,
@@ -176,6 +185,8 @@ struct LearnerConfig {
     LVLA_CHECK(grad_clip > 0, "LearnerConfig: grad_clip must be > 0");
     LVLA_CHECK(state_noise >= 0 && std::isfinite(state_noise), "LearnerConfig: state_noise must be >= 0, got ",
                state_noise);
+    LVLA_CHECK(aux_weight >= 0 && std::isfinite(aux_weight), "LearnerConfig: aux_weight must be >= 0, got ",
+               aux_weight);
     LVLA_CHECK(warmup_steps >= 0 && ewc_batches > 0, "LearnerConfig: warmup_steps >= 0 and ewc_batches > 0");
     LVLA_CHECK(lr_decay_steps >= 0, "LearnerConfig: lr_decay_steps must be >= 0, got ", lr_decay_steps);
     LVLA_CHECK(lr_decay_steps == 0 || lr_decay_steps > warmup_steps, "LearnerConfig: lr_decay_steps (",
@@ -192,6 +203,7 @@ struct LearnerConfig {
 /// \brief Losses of one training step (each already normalised by its sample count).
 struct StepLosses {
   double total = 0, new_task = 0, replay = 0, distill = 0, nce = 0, ewc = 0;
+  double aux = 0;  ///< the auxiliary regression's mean squared error (LearnerConfig::aux_weight)
 };
 
 /// \brief The interface every lifelong method implements.
@@ -272,6 +284,8 @@ class PolicyLearner final : public Learner<S> {
     LVLA_CHECK(!method_.new_expert_per_task || tasks_done_ < pc.adapter.max_experts, "Learner::begin_task: ",
                method_.name, " opens one LoRA expert per task and all ", pc.adapter.max_experts,
                " are in use; set PolicyConfig::adapter.max_experts to at least the number of tasks in the stream");
+    if (!method_.joint) aux_of_.clear();  // earlier tasks' data need not outlive them
+    check_aux_targets(data);
     current_ = &data;
     if (method_.joint) seen_.push_back(&data);
     if (method_.new_expert_per_task && tasks_done_ > 0) policy_->adapters()->activate_next_expert(policy_->params());
@@ -293,6 +307,10 @@ class PolicyLearner final : public Learner<S> {
     clip_grad_norm(policy_->params(), cfg_.grad_clip);
     ++step_in_task_;
     opt_->step(policy_->params(), lr_factor(step_in_task_));
+    if (aux_) {
+      clip_grad_norm(aux_->store, cfg_.grad_clip);
+      aux_->opt->step(aux_->store, lr_factor(step_in_task_));
+    }
     update_average();
     return L;
   }
@@ -389,6 +407,7 @@ class PolicyLearner final : public Learner<S> {
     }
     Mat<S> d_pooled;
     const bool have_teacher = teacher_ && tasks_done_ > 0;
+    if (aux_) aux_->store.zero_grad();
     if (have_teacher && method_.distill != DistillKind::None) {
       const bool on_replay = method_.distill == DistillKind::OnReplay;
       if (!on_replay || n_rep > 0) {
@@ -405,11 +424,17 @@ class PolicyLearner final : public Learner<S> {
       L.nce = info_nce(d_pooled);
       if (!terms.retention) d_pooled.setZero();
     }
+    if (aux_) L.aux = aux_loss(w_new, terms.new_task, d_pooled);
     policy_->backward(dv_, ws_, d_pooled.size() ? &d_pooled : nullptr);
     if (method_.ewc && !ewc_fisher_.empty()) L.ewc = ewc_penalty();
-    L.total = L.new_task + cfg_.lambda * L.replay + cfg_.beta * L.distill + cfg_.info_nce_weight * L.nce + L.ewc;
+    L.total = L.new_task + cfg_.lambda * L.replay + cfg_.beta * L.distill + cfg_.info_nce_weight * L.nce + L.ewc +
+              cfg_.aux_weight * L.aux;
     return L;
   }
+
+  /// \brief The auxiliary loss's head (LearnerConfig::aux_weight; its one group "aux_head": the
+  /// (targets, width) weight, then the bias), or null before the first task or with the loss off.
+  ParamStore<S>* aux_head() { return aux_ ? &aux_->store : nullptr; }
 
   /// \brief The learner's generator state (tests replay one step with other terms).
   Rng::State rng_state() const { return rng_.state(); }
@@ -494,6 +519,13 @@ class PolicyLearner final : public Learner<S> {
       ewc.push_back(make_tensor<S>("anchor." + kv.first, {static_cast<std::uint64_t>(a.size())}, a.data()));
     }
     safetensors_save(dir + "/ewc.safetensors", ewc);
+    if (aux_) {  // the auxiliary head: (targets, width + 1) values of its one group, and its optimizer
+      const Vec<S>& v = aux_->store.group("aux_head").value;
+      safetensors_save(dir + "/aux_head.safetensors",
+                       TensorDict{make_tensor<S>("aux_head", {static_cast<std::uint64_t>(aux_->w.rows()),
+                                                              static_cast<std::uint64_t>(aux_->w.cols() + 1)}, v.data())});
+      aux_->opt->save_state(dir + "/aux_optimizer.safetensors");
+    }
     nlohmann::json j;
     j["method"] = method_.name;
     j["tasks_done"] = tasks_done_;
@@ -539,6 +571,21 @@ class PolicyLearner final : public Learner<S> {
       if (t.name.rfind("fisher.", 0) == 0) ewc_fisher_[t.name.substr(7)] = x;
       else if (t.name.rfind("anchor.", 0) == 0) ewc_anchor_[t.name.substr(7)] = x;
     }
+    const bool has_aux = std::filesystem::exists(dir + "/aux_head.safetensors");
+    LVLA_CHECK(has_aux == (cfg_.aux_weight > 0) || (!has_aux && j.at("tasks_done").get<int>() == 0),
+               "Learner::load_state: '", dir, "' was ", has_aux ? "" : "not ", "trained with an auxiliary loss, this "
+               "learner has aux_weight = ", cfg_.aux_weight, "; build it with the settings of that run");
+    if (has_aux) {
+      const SafetensorsContents h = safetensors_load(dir + "/aux_head.safetensors");
+      const Index c = policy_->config().width;
+      LVLA_CHECK(h.tensors.size() == 1 && h.tensors[0].shape.size() == 2 && h.tensors[0].shape[0] > 0 &&
+                     h.tensors[0].shape[1] == static_cast<std::uint64_t>(c + 1),
+                 "Learner::load_state: ", dir, "/aux_head.safetensors is not an auxiliary head of width ", c);
+      const std::vector<S> v = tensor_values<S>(h.tensors[0]);
+      aux_ = std::make_unique<AuxHead>(static_cast<Index>(h.tensors[0].shape[0]), c, cfg_.lr_lora);
+      aux_->store.group("aux_head").value = Eigen::Map<const Vec<S>>(v.data(), static_cast<Index>(v.size()));
+      aux_->opt->load_state(dir + "/aux_optimizer.safetensors");
+    }
     rng_.set_state(rng_from_json(j.at("rng")));
     eval_rng_.set_state(rng_from_json(j.at("eval_rng")));
     normalizers_fitted_ = j.at("normalizers_fitted").get<bool>();
@@ -551,6 +598,7 @@ class PolicyLearner final : public Learner<S> {
   /// the set. Other methods ignore it.
   void restore_seen_task(const TaskData<S>& data) {
     if (!method_.joint) return;
+    check_aux_targets(data);
     seen_.push_back(&data);
     encode_task(data);
   }
@@ -718,7 +766,11 @@ class PolicyLearner final : public Learner<S> {
   // A current-task sample: its precomputed prefix when the prefix encoder is frozen, else raw.
   PolicySample<S> current_policy_sample(const TaskData<S>& task, std::size_t idx) const {
     auto it = prefix_of_.find(&task);
-    if (it == prefix_of_.end()) return raw_policy_sample(task.samples[idx], false);
+    if (it == prefix_of_.end()) {
+      PolicySample<S> p = raw_policy_sample(task.samples[idx], false);
+      p.aux = aux_target(task, idx);
+      return p;
+    }
     const LifelongSample<S>& s = task.samples[idx];
     const Decoded& d = it->second[idx];
     PolicySample<S> p;
@@ -727,6 +779,7 @@ class PolicyLearner final : public Learner<S> {
     p.context = &d.context;
     p.state = s.state;
     p.actions = s.actions;
+    p.aux = aux_target(task, idx);
     return p;
   }
 
@@ -863,6 +916,78 @@ class PolicyLearner final : public Learner<S> {
     return pen;
   }
 
+  // The auxiliary regression (LearnerConfig::aux_weight): a linear head (targets, width) and its
+  // own optimizer, zero at the start, so the first steps train the head alone.
+  struct AuxHead {
+    ParamStore<S> store;
+    MatMap<S> w{nullptr, 0, 0}, dw{nullptr, 0, 0};
+    VecMap<S> b{nullptr, 0}, db{nullptr, 0};
+    std::unique_ptr<AdamW<S>> opt;
+    AuxHead(Index targets, Index features, double lr) {
+      ParamGroupOptions o;
+      o.lr = lr;
+      store.add_group("aux_head", o);
+      store.add("aux_head", "aux_head.weight", targets, features, &w, &dw);
+      store.add("aux_head", "aux_head.bias", targets, &b, &db);
+      store.finalize();
+      opt = std::make_unique<AdamW<S>>(store);
+    }
+  };
+
+  // With the auxiliary loss on: every sample of `data` must carry a target of one size (the
+  // head's, once it exists); builds the head on the first task and standardises the task's
+  // targets with its own per-entry mean and spread (spreads below 1e-6 count as 1).
+  void check_aux_targets(const TaskData<S>& data) {
+    if (cfg_.aux_weight <= 0 || aux_of_.count(&data)) return;
+    const Index p = aux_ ? aux_->w.rows() : static_cast<Index>(data.samples.front().aux.size());
+    LVLA_CHECK(p > 0, "Learner: aux_weight = ", cfg_.aux_weight, " needs an auxiliary target in every sample "
+               "(LifelongSample::aux), and the samples of '", data.name, "' have none; set aux_weight to 0 or fill the targets");
+    Vec<S> mean = Vec<S>::Zero(p), sq = Vec<S>::Zero(p);
+    for (const LifelongSample<S>& s : data.samples) {
+      LVLA_CHECK(s.aux.size() == p, "Learner: a sample of '", data.name, "' has an auxiliary target of ", s.aux.size(),
+                 " entries, expected ", p, " (every sample of every task must have the same)");
+      LVLA_CHECK(s.aux.allFinite(), "Learner: a sample of '", data.name, "' has a non-finite auxiliary target");
+      mean += s.aux;
+    }
+    const S n = static_cast<S>(data.samples.size());
+    mean /= n;
+    for (const LifelongSample<S>& s : data.samples) sq += (s.aux - mean).array().square().matrix();
+    Vec<S> scale = (sq / n).array().sqrt().matrix();
+    for (Index j = 0; j < p; ++j)
+      if (!(scale[j] > S(1e-6))) scale[j] = S(1);
+    std::vector<Vec<S>>& out = aux_of_[&data];
+    out.reserve(data.samples.size());
+    for (const LifelongSample<S>& s : data.samples) out.push_back(((s.aux - mean).array() / scale.array()).matrix());
+    if (!aux_) aux_ = std::make_unique<AuxHead>(p, policy_->config().width, cfg_.lr_lora);
+  }
+
+  const Vec<S>* aux_target(const TaskData<S>& task, std::size_t idx) const {
+    auto it = aux_of_.find(&task);
+    return it == aux_of_.end() ? nullptr : &it->second[idx];
+  }
+
+  // Mean over the current samples (weights w_new) of the head's squared error per entry; adds
+  // aux_weight times its gradient to d_pooled (the pooled action features') and to the head.
+  double aux_loss(const Vec<S>& w_new, bool keep, Mat<S>& d_pooled) {
+    Mat<S> f;
+    policy_->pooled_action_features(ws_, f);
+    const Index b = f.rows(), p = aux_->w.rows();
+    if (d_pooled.size() == 0) d_pooled = Mat<S>::Zero(b, f.cols());
+    const S k = keep ? static_cast<S>(cfg_.aux_weight) : S(0);
+    double loss = 0;
+    for (Index i = 0; i < b; ++i) {
+      const Vec<S>* y = batch_[static_cast<std::size_t>(i)].aux;
+      if (!y || w_new[i] == S(0)) continue;
+      const Vec<S> r = aux_->w * f.row(i).transpose() + aux_->b - *y;
+      loss += static_cast<double>(w_new[i] * r.squaredNorm() / S(p));
+      const Vec<S> g = (k * S(2) * w_new[i] / S(p)) * r;  // d(aux_weight L_aux) / d prediction
+      d_pooled.row(i) += (aux_->w.transpose() * g).transpose();
+      aux_->dw.noalias() += g * f.row(i);
+      aux_->db += g;
+    }
+    return loss;
+  }
+
   struct Decoded {
     Mat<S> h_pre;
     std::vector<unsigned char> valid;
@@ -881,6 +1006,8 @@ class PolicyLearner final : public Learner<S> {
   const TaskData<S>* current_ = nullptr;
   std::vector<const TaskData<S>*> seen_;
   std::map<const TaskData<S>*, std::vector<Decoded>> prefix_of_;  // frozen prefixes of training data
+  std::map<const TaskData<S>*, std::vector<Vec<S>>> aux_of_;      // standardised auxiliary targets
+  std::unique_ptr<AuxHead> aux_;
   std::map<std::string, TextTokens> texts_;
   std::vector<PolicySample<S>> batch_;
   std::vector<Decoded> decoded_;

@@ -17,6 +17,10 @@ struct LifelongSample {
   std::string instruction;           ///< natural-language instruction
   Vec<S> state;                      ///< (Ds) raw robot state
   Mat<S> actions;                    ///< (H, A) raw action chunk starting at this step
+  /// Optional target of the learner's auxiliary loss (LearnerConfig::aux_weight), the same size
+  /// in every sample of a task; the pipeline's demonstrations hold the objects' (x, y) table
+  /// positions at this step. Never an input of the policy.
+  Vec<S> aux;
 };
 
 template <class S>

@@ -48,6 +48,7 @@ struct PolicySample {
   Vec<S> state;                          ///< (Ds) raw
   Mat<S> actions;                        ///< (H, A) raw action chunk
   bool replay = false;                   ///< routes gradients (eq. 4); never an input
+  const Vec<S>* aux = nullptr;           ///< the learner's auxiliary target (LearnerConfig::aux_weight); never an input
 };
 
 /// \brief Training-time state augmentation: adds `sigma` * scale_j * N(0, 1) to feature j of
