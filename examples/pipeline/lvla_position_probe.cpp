@@ -132,11 +132,7 @@ int main(int argc, char** argv) {
         X[3].row(e) = mean;
         Eigen::RowVectorXd unused(ti * c);
         prefix_features(random_policy, img.data(), text, ws_random, unused, X[4].row(e), nullptr);
-        for (int o = 0; o < sim::kNumObjects; ++o) {
-          const sim::Vec3 p = env.scene().object_pos(env.data(), static_cast<sim::Object>(o));
-          Y(e, 2 * o) = 100 * p.x();
-          Y(e, 2 * o + 1) = 100 * p.y();
-        }
+        Y.row(e) = 100 * object_table_xy(env).transpose();
       }
       // one random split per task
       std::vector<std::size_t> perm(static_cast<std::size_t>(states));

@@ -155,6 +155,18 @@ inline WordTokenizer task_vocabulary() {
   return WordTokenizer::build(texts);
 }
 
+/// The (x, y) table positions (m) of the five objects in sim::Object order, as they are now in
+/// `env`: the auxiliary targets of collect_task_data's samples and lvla_position_probe's labels.
+inline Eigen::VectorXd object_table_xy(const sim::Env& env) {
+  Eigen::VectorXd xy(2 * sim::kNumObjects);
+  for (int o = 0; o < sim::kNumObjects; ++o) {
+    const sim::Vec3 p = env.scene().object_pos(env.data(), static_cast<sim::Object>(o));
+    xy[2 * o] = p.x();
+    xy[2 * o + 1] = p.y();
+  }
+  return xy;
+}
+
 /// One kept demonstration of collect_task_data.
 struct DemoEpisode {
   std::uint64_t seed = 0;  ///< the Env::reset seed of the demonstration
@@ -207,13 +219,7 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
     std::vector<Eigen::VectorXf> objects;  // the samples' auxiliary targets
     sim::StepResult r;
     do {
-      Eigen::VectorXf xy(2 * sim::kNumObjects);
-      for (int o = 0; o < sim::kNumObjects; ++o) {
-        const sim::Vec3 p = env.scene().object_pos(env.data(), static_cast<sim::Object>(o));
-        xy[2 * o] = static_cast<float>(p.x());
-        xy[2 * o + 1] = static_cast<float>(p.y());
-      }
-      objects.push_back(std::move(xy));
+      objects.push_back(object_table_xy(env).cast<float>());
       Eigen::Matrix<double, 7, 1> a = expert.act(env);
       if (frame == ActionFrame::Waypoint) a.head<3>() = sim::delta_to_waypoint(obs.ee_pos, expert.waypoint());
       if (action_noise > 0) {

@@ -766,19 +766,18 @@ class PolicyLearner final : public Learner<S> {
   // A current-task sample: its precomputed prefix when the prefix encoder is frozen, else raw.
   PolicySample<S> current_policy_sample(const TaskData<S>& task, std::size_t idx) const {
     auto it = prefix_of_.find(&task);
-    if (it == prefix_of_.end()) {
-      PolicySample<S> p = raw_policy_sample(task.samples[idx], false);
-      p.aux = aux_target(task, idx);
-      return p;
-    }
-    const LifelongSample<S>& s = task.samples[idx];
-    const Decoded& d = it->second[idx];
     PolicySample<S> p;
-    p.h_pre = &d.h_pre;
-    p.prefix_valid = &d.valid;
-    p.context = &d.context;
-    p.state = s.state;
-    p.actions = s.actions;
+    if (it == prefix_of_.end()) {
+      p = raw_policy_sample(task.samples[idx], false);
+    } else {
+      const LifelongSample<S>& s = task.samples[idx];
+      const Decoded& d = it->second[idx];
+      p.h_pre = &d.h_pre;
+      p.prefix_valid = &d.valid;
+      p.context = &d.context;
+      p.state = s.state;
+      p.actions = s.actions;
+    }
     p.aux = aux_target(task, idx);
     return p;
   }
