@@ -45,6 +45,7 @@ struct RunResult {
   double ema_decay = 0;       // weight average within each task (LearnerConfig::ema_decay)
   double state_noise = 0;     // training states' noise (LearnerConfig::state_noise; older runs: none)
   double object_loss = 0;     // the auxiliary loss on the objects' positions (LearnerConfig::aux_weight)
+  std::string joint_sampling = "tasks";  // Joint methods: LearnerConfig::joint_sampling (older runs: tasks)
   bool ema_warmup = false;    // LearnerConfig::ema_warmup
   bool lr_decay = false;      // cosine decay of the rate over each task's steps
   double lr_floor = LearnerConfig{}.lr_floor;  // its final factor
@@ -87,6 +88,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["ema_decay"] = r.ema_decay;
   j["state_noise"] = r.state_noise;
   j["object_loss"] = r.object_loss;
+  j["joint_sampling"] = r.joint_sampling;
   j["ema_warmup"] = r.ema_warmup;
   j["lr_decay"] = r.lr_decay ? "cosine" : "none";
   j["lr_floor"] = r.lr_floor;
@@ -150,6 +152,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.ema_decay = j.value("ema_decay", 0.0);       // older runs: no average
   r.state_noise = j.value("state_noise", 0.0);   // older runs: none
   r.object_loss = j.value("object_loss", 0.0);   // older runs: none
+  r.joint_sampling = j.value("joint_sampling", std::string("tasks"));  // older runs: the only way
   r.ema_warmup = j.value("ema_warmup", false);
   r.lr_decay = j.value("lr_decay", std::string("none")) == "cosine";  // older runs: constant rate
   r.lr_floor = j.value("lr_floor", r.lr_floor);
@@ -419,6 +422,7 @@ struct RunOptions {
   bool train_decoder = false;  // joint / joint_offline: fine-tune the decoder instead of adapters
   double state_noise = 0;      // LearnerConfig::state_noise
   double object_loss = 0;      // LearnerConfig::aux_weight on the objects' positions
+  JointSampling joint_sampling = JointSampling::Tasks;  // Joint methods only (LearnerConfig::joint_sampling)
 };
 
 // The name of a final evaluation's settings, e.g. "temperature1_replan8_episodes50".
@@ -456,6 +460,7 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   lc.aux_weight = o.object_loss;
   MethodSpec& spec = st.spec;
   spec = method_spec(method);
+  lc.joint_sampling = spec.joint ? o.joint_sampling : JointSampling::Tasks;  // the others train on one task
   if (o.train_decoder) {
     spec.adapter = AdapterKind::None;
     spec.train_decoder = true;
@@ -491,6 +496,7 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   r.ema_decay = lc.ema_decay;
   r.state_noise = lc.state_noise;
   r.object_loss = lc.aux_weight;
+  r.joint_sampling = joint_sampling_name(lc.joint_sampling);
   r.ema_warmup = lc.ema_warmup;
   r.lr_decay = o.lr_decay;
   r.lr_floor = lc.lr_floor;
@@ -528,6 +534,7 @@ std::string settings_difference(const RunResult& r, const RunResult& want, bool 
   differs(r.ema_decay == want.ema_decay, "--ema", r.ema_decay, want.ema_decay);
   differs(r.state_noise == want.state_noise, "--state-noise", r.state_noise, want.state_noise);
   differs(r.object_loss == want.object_loss, "--object-loss", r.object_loss, want.object_loss);
+  differs(r.joint_sampling == want.joint_sampling, "--joint-sampling", r.joint_sampling, want.joint_sampling);
   differs(r.ema_warmup == want.ema_warmup, "--ema-warmup", r.ema_warmup, want.ema_warmup);
   auto decay = [](const RunResult& x) { return x.lr_decay ? detail::cat("cosine --lr-floor ", x.lr_floor) : std::string("none"); };
   differs(r.lr_decay == want.lr_decay && (!r.lr_decay || r.lr_floor == want.lr_floor), "--lr-decay", decay(r), decay(want));
@@ -867,7 +874,7 @@ int main(int argc, char** argv) {
   bool train_decoder = false;
   double temperature = 1.0, ema_decay = 0, lr_floor = LearnerConfig{}.lr_floor, state_noise = 0;
   double object_loss = 0;
-  std::string lr_decay_arg = "none";
+  std::string lr_decay_arg = "none", joint_sampling_arg = "tasks";
   int lora_rank = 0;
   std::string video_task, video_method;
   CLI::App app{"Run the LifelongVLA 10-task stream on the bundled xArm simulator for a set of methods"};
@@ -902,6 +909,12 @@ int main(int argc, char** argv) {
                  "head on the decoder's pooled action features regresses the five objects' (x, y) table positions at "
                  "each training sample's step, standardised per task, so the trained weights must carry where the "
                  "objects are from the image (LearnerConfig::aux_weight)")->check(CLI::Range(0.0, 100.0));
+  app.add_option("--joint-sampling", joint_sampling_arg, "joint and joint_offline: how each training sample is drawn "
+                 "from the tasks' demonstrations: tasks (the default: a uniformly chosen task, then one of its samples, "
+                 "so every task weighs the same) or samples (uniformly from the union of every task's samples, one "
+                 "dataset as in the paper's Joint, so each task weighs as its number of steps; "
+                 "LearnerConfig::joint_sampling)")
+      ->check(CLI::IsMember({"tasks", "samples"}))->multi_option_policy(last);
   app.add_option("--ema", ema_decay, "average the trained weights within each task with this decay (0, the "
                  "default: off; 0.99 averages over about 100 steps); the average is what is evaluated, "
                  "distilled from and trained on from the next task")
@@ -962,6 +975,10 @@ int main(int argc, char** argv) {
     for (const std::string& m : methods)
       LVLA_CHECK(!train_decoder || m == "joint" || m == "joint_offline", "--train-decoder replaces Joint's adapters by "
                  "the whole decoder; ", m, " has no such variant: run it without --train-decoder");
+    LVLA_CHECK(joint_sampling_arg == "tasks" || std::any_of(methods.begin(), methods.end(), [](const std::string& m) {
+                 return method_spec(m).joint;
+               }), "--joint-sampling samples sets how Joint methods draw from every task's data; --methods ", methods_arg,
+               " has none: add joint or joint_offline, or leave it out");
     LVLA_CHECK(!train_decoder || lora_rank == 0, "--train-decoder trains no adapters: leave --lora-rank out");
     LVLA_CHECK(!ema_warmup || ema_decay > 0, "--ema-warmup warms up the weight average: pass --ema D (e.g. 0.99) too");
     LVLA_CHECK(order_arg == "canonical" || order_arg == "reverse" || order_arg == "shuffle",
@@ -987,6 +1004,8 @@ int main(int argc, char** argv) {
                 sim::expert_approach_name(P.expert_approach), action_frame_name(pc.action_frame),
                 methods_arg.c_str(), seeds.size());
 
+    if (joint_sampling_arg == "samples")
+      std::printf("lvla_lifelong: Joint methods draw each training sample from the union of the tasks' samples\n");
     // Every (seed, method) run is independent (own learner, own seeded RNGs, seeded episodes), so
     // runs go to `jobs` worker threads and the results do not depend on how many there are.
     const auto t_all = std::chrono::steady_clock::now();
@@ -1017,7 +1036,7 @@ int main(int argc, char** argv) {
     RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long, lr_gate,
                   gate_pool_from_name(gate_pool_arg), !raw_gate_context, temperature, ema_decay,
                   ema_warmup, lr_decay_arg == "cosine", lr_floor, final_eval, train_decoder, state_noise,
-                  object_loss};
+                  object_loss, joint_sampling_from_name(joint_sampling_arg)};
     std::vector<RunResult> results(work.size());
     std::vector<FinalEval> final_evals(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;

@@ -58,7 +58,7 @@ int main(int argc, char** argv) {
   int episodes = 50, replan = 4;
   double temperature = 1.0, ensemble = std::nan("");
   std::uint64_t seed = 0, first_seed = 0;
-  bool verbose = false;
+  bool verbose = false, binary_gripper = false;
   app.add_option("--policy", policy_path, "policy checkpoint: a run's final_policy.safetensors (or a backbone)")->required();
   app.add_option("--out", out, "JSON report to write (atomically)")->required();
   app.add_option("--tasks", tasks_arg, "comma-separated task names, or 'lifelong' (the 10 lifelong tasks) or 'pretrain'");
@@ -75,6 +75,8 @@ int main(int argc, char** argv) {
   CLI::Option* first_seed_opt = app.add_option("--first-seed", first_seed, "episode seeds from this one upwards for every task (default: the "
                  "stream's, 500000 + 1000 i for task i of the canonical lifelong order)");
   app.add_option("--layout", layout_arg, "initial-state spread: narrow (the default of every run) or wide");
+  app.add_flag("--binary-gripper", binary_gripper, "threshold the gripper command at 0: close fully above it, open "
+               "fully otherwise (sim::EnvOptions::binary_gripper; default: the command sets the fingers' opening)");
   app.add_flag("--verbose", verbose, "print every episode's trace");
   CLI11_PARSE(app, argc, argv);
   try {
@@ -97,11 +99,13 @@ int main(int argc, char** argv) {
     ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
       return policy.act(img, policy.encode_text(text), st, rng, ws);
     };
-    const sim::EnvOptions eopt = env_options(pc, layout);
+    sim::EnvOptions eopt = env_options(pc, layout);
+    eopt.binary_gripper = binary_gripper;
     char settings[128];
     if (std::isnan(ensemble)) std::snprintf(settings, sizeof settings, "temperature %g, replan %d", temperature, replan);
     else std::snprintf(settings, sizeof settings, "temperature %g, temporal ensemble m = %g", temperature, ensemble);
-    std::printf("lvla_rollouts: %s, %zu task(s) x %d episodes, %s\n", policy_path.c_str(), tasks.size(), episodes, settings);
+    std::printf("lvla_rollouts: %s, %zu task(s) x %d episodes, %s%s\n", policy_path.c_str(), tasks.size(), episodes,
+                settings, binary_gripper ? ", binary gripper" : "");
 
     nlohmann::json report;
     report["policy"] = policy_path;
@@ -111,6 +115,7 @@ int main(int argc, char** argv) {
     report["ensemble"] = std::isnan(ensemble) ? nlohmann::json(nullptr) : nlohmann::json(ensemble);
     report["seed"] = seed;
     report["layout"] = layout_arg;
+    report["binary_gripper"] = binary_gripper;
     report["tasks"] = nlohmann::json::array();
     double sr_sum = 0;
     const auto t_all = std::chrono::steady_clock::now();

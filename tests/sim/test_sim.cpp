@@ -609,6 +609,27 @@ TEST_CASE("narrow layouts jitter each object around the task's fixed nominal lay
   CHECK_THROWS_WITH(layout_spread_from_name("tight"), Catch::Contains("narrow, wide"));
 }
 
+TEST_CASE("the binary gripper thresholds the command at 0; off, the command sets the opening", "[sim]") {
+  // press_button: no object between the fingers, so each finger settles at its target opening,
+  // kFingerStroke (1 - command) / 2 = 0.021 (1 - command) m, within the servo's error
+  for (const double cmd : {0.3, 0.0, -0.5}) {
+    for (const bool binary : {false, true}) {
+      EnvOptions opt = state_only();
+      opt.binary_gripper = binary;
+      Env env("press_button", opt);
+      env.reset(4);
+      Eigen::Matrix<double, 7, 1> a = Eigen::Matrix<double, 7, 1>::Zero();
+      a[6] = cmd;
+      StepResult r;
+      for (int i = 0; i < 20; ++i) r = env.step(a);
+      const double want = binary ? (cmd > 0 ? 0.0 : 0.042) : 0.021 * (1.0 - cmd);
+      INFO("command " << cmd << ", binary " << binary);
+      CHECK(std::abs(r.obs.gripper[0] - want) < 0.002);
+      CHECK(std::abs(r.obs.gripper[1] - want) < 0.002);
+    }
+  }
+}
+
 TEST_CASE("pressing the button latches the lamp", "[sim]") {
   Env env("press_button", state_only());
   const auto res = run_expert(env, 2);

@@ -1,7 +1,7 @@
 // Tests of the lifelong learners on synthetic task streams: sequential fine-tuning forgets,
 // replay-based methods (ER, LifelongVLA) retain, the gate's context standardisation and its
 // per-task alphas, the weight average, the per-task learning-rate decay, eq. 4's gradient routing inside the learner, the frozen backbone stays bit-identical,
-// the auxiliary loss against finite differences,
+// the auxiliary loss against finite differences, Joint's sampling over the seen tasks,
 // every method runs through the one interface, and invalid input.
 #include <catch2/catch.hpp>
 
@@ -447,6 +447,79 @@ TEST_CASE("lifelong: state noise changes the training steps, reproducibly, and i
     x.state_noise = bad;
     REQUIRE_THROWS_WITH(make_learner<float>("er", stream_policy(), tok, x), Catch::Contains("state_noise"));
   }
+}
+
+TEST_CASE("lifelong: Joint's sampling over the seen tasks (joint_sampling) against a slow reference", "[lifelong]") {
+  // three tasks of 1, 3 and 6 samples
+  std::vector<TaskData<float>> data(3);
+  const std::size_t sizes[3] = {1, 3, 6};
+  for (std::size_t t = 0; t < 3; ++t) {
+    data[t].name = "t" + std::to_string(t);
+    data[t].samples.resize(sizes[t]);
+  }
+  const std::vector<const TaskData<float>*> tasks = {&data[0], &data[1], &data[2]};
+  // the draws are the reference's: Tasks a task then a sample of it, Samples one index into the union
+  Rng rng(5), ref(5);
+  for (int i = 0; i < 200; ++i) {
+    const auto d = draw_joint_sample(tasks, JointSampling::Tasks, rng);
+    const std::size_t t = static_cast<std::size_t>(ref.uniform_int(3));
+    CHECK(d.first == t);
+    CHECK(d.second == static_cast<std::size_t>(ref.uniform_int(sizes[t])));
+  }
+  for (int i = 0; i < 200; ++i) {
+    const auto d = draw_joint_sample(tasks, JointSampling::Samples, rng);
+    const std::size_t u = static_cast<std::size_t>(ref.uniform_int(10));
+    const std::size_t t = u < 1 ? 0 : u < 4 ? 1 : 2;
+    CHECK(d.first == t);
+    CHECK(d.second == u - (t == 0 ? 0 : t == 1 ? 1 : 4));
+  }
+  // frequencies: Samples gives each of the 10 samples 1/10, Tasks each task 1/3
+  const int n = 30000;
+  std::vector<int> per_sample(10, 0), per_task(3, 0);
+  const std::size_t first[3] = {0, 1, 4};
+  for (int i = 0; i < n; ++i) {
+    const auto d = draw_joint_sample(tasks, JointSampling::Samples, rng);
+    ++per_sample[first[d.first] + d.second];
+    ++per_task[draw_joint_sample(tasks, JointSampling::Tasks, rng).first];
+  }
+  for (int c : per_sample) CHECK(std::abs(c / double(n) - 0.1) < 0.01);  // about 6 standard errors
+  for (int c : per_task) CHECK(std::abs(c / double(n) - 1.0 / 3) < 0.015);
+  // names, and bad input
+  CHECK(joint_sampling_from_name(joint_sampling_name(JointSampling::Samples)) == JointSampling::Samples);
+  CHECK(joint_sampling_from_name(joint_sampling_name(JointSampling::Tasks)) == JointSampling::Tasks);
+  CHECK_THROWS_WITH(joint_sampling_from_name("steps"), Catch::Contains("tasks") && Catch::Contains("samples"));
+  CHECK_THROWS_WITH(draw_joint_sample(std::vector<const TaskData<float>*>{}, JointSampling::Samples, rng),
+                    Catch::Contains("no tasks"));
+  TaskData<float> empty;
+  empty.name = "empty";
+  CHECK_THROWS_WITH(draw_joint_sample(std::vector<const TaskData<float>*>{&data[0], &empty}, JointSampling::Samples, rng),
+                    Catch::Contains("'empty' has no samples"));
+
+  // in the learner: reproducible, a different draw from Tasks, and refused by a one-task method
+  Rng srng(29);
+  std::vector<TaskData<float>> stream = make_stream(srng, 6);
+  stream[1].samples.resize(2);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  LearnerConfig cfg = small_batches(3);
+  LearnerConfig by_samples = cfg;
+  by_samples.joint_sampling = JointSampling::Samples;
+  PolicyLearner<float> a(method_spec("joint_offline"), stream_policy(), tok, by_samples);
+  PolicyLearner<float> b(method_spec("joint_offline"), stream_policy(), tok, by_samples);
+  PolicyLearner<float> c(method_spec("joint_offline"), stream_policy(), tok, cfg);
+  for (PolicyLearner<float>* l : {&a, &b, &c}) {
+    l->begin_task(stream[0]);
+    l->restore_seen_task(stream[1]);
+    l->restore_seen_task(stream[2]);
+  }
+  int differ = 0;
+  for (int s = 0; s < 4; ++s) {
+    const double la = a.train_step().total, lb = b.train_step().total, lc = c.train_step().total;
+    CHECK(la == lb);
+    differ += la != lc;
+  }
+  CHECK(differ > 0);
+  REQUIRE_THROWS_WITH(make_learner<float>("er", stream_policy(), tok, by_samples),
+                      Catch::Contains("joint_sampling") && Catch::Contains("er"));
 }
 
 TEST_CASE("lifelong: the weight average's decay warm-up (ema_warmup) against a slow reference", "[lifelong]") {

@@ -22,6 +22,7 @@
 #include <map>
 #include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "lvla/lifelong/task_data.hpp"
@@ -106,6 +107,48 @@ inline MethodSpec method_spec(const std::string& name) {
   return m;
 }
 
+/// \brief How a Joint learner draws each current sample from the tasks it has seen.
+enum class JointSampling {
+  /// A uniformly chosen task, then a uniform sample of it: every task weighs the same, so a step
+  /// of a short task's demonstrations is drawn more often than one of a long task's.
+  Tasks,
+  /// A uniform sample of the union of the tasks' samples (one dataset of every task, the paper's
+  /// Joint): every step of every demonstration weighs the same, and a task as its sample count.
+  Samples,
+};
+
+inline const char* joint_sampling_name(JointSampling m) { return m == JointSampling::Samples ? "samples" : "tasks"; }
+
+inline JointSampling joint_sampling_from_name(const std::string& name) {
+  if (name == "tasks") return JointSampling::Tasks;
+  if (name == "samples") return JointSampling::Samples;
+  throw Error(detail::cat("joint_sampling_from_name: expected \"tasks\" or \"samples\", got \"", name, "\""));
+}
+
+/// \brief One current sample of a Joint learner: (index into `tasks`, index into that task's
+/// samples), drawn as `mode` says. Tasks draws two uniform integers (the task, then the sample),
+/// Samples one (over the union). Every task must hold at least one sample.
+template <class S>
+std::pair<std::size_t, std::size_t> draw_joint_sample(const std::vector<const TaskData<S>*>& tasks, JointSampling mode,
+                                                      Rng& rng) {
+  LVLA_CHECK(!tasks.empty(), "draw_joint_sample: no tasks to draw from");
+  if (mode == JointSampling::Tasks) {
+    const std::size_t t = static_cast<std::size_t>(rng.uniform_int(tasks.size()));
+    LVLA_CHECK(!tasks[t]->samples.empty(), "draw_joint_sample: task '", tasks[t]->name, "' has no samples");
+    return {t, static_cast<std::size_t>(rng.uniform_int(tasks[t]->samples.size()))};
+  }
+  std::uint64_t total = 0;
+  for (const TaskData<S>* d : tasks) {
+    LVLA_CHECK(!d->samples.empty(), "draw_joint_sample: task '", d->name, "' has no samples");
+    total += d->samples.size();
+  }
+  std::uint64_t u = rng.uniform_int(total);
+  for (std::size_t t = 0;; ++t) {
+    if (u < tasks[t]->samples.size()) return {t, static_cast<std::size_t>(u)};
+    u -= tasks[t]->samples.size();
+  }
+}
+
 /// \brief Hyper-parameters shared by every method (paper defaults where the paper gives them).
 struct LearnerConfig {
   int batch_current = 16;      ///< current-task samples per step
@@ -144,6 +187,10 @@ struct LearnerConfig {
   /// (AdamW at lr_lora under the same schedule and clipping) and is never used at inference;
   /// replay samples carry no target.
   double aux_weight = 0.0;
+  /// Joint methods: how each current sample is drawn from the seen tasks (JointSampling). The
+  /// default, Tasks, weighs every task the same; Samples draws from their union. Other methods
+  /// train on one task and refuse Samples.
+  JointSampling joint_sampling = JointSampling::Tasks;
   int warmup_steps = 20;
   /// Per-task learning-rate decay (0: off, the rate stays constant after the warm-up). With
   /// lr_decay_steps = T > warmup_steps every task's rate follows LrSchedule::cosine(warmup_steps, T,
@@ -239,6 +286,9 @@ class PolicyLearner final : public Learner<S> {
       : method_(method), cfg_(cfg), rng_(cfg.seed), eval_rng_(Rng(cfg.seed).fork(7)),
         prefix_buffer_(cfg.memory), raw_buffer_(cfg.memory) {
     cfg_.validate();
+    LVLA_CHECK(method.joint || cfg.joint_sampling == JointSampling::Tasks, "PolicyLearner: joint_sampling = samples "
+               "draws from the union of the seen tasks, which only Joint methods train on; ", method.name,
+               " trains on the current task alone (leave joint_sampling at tasks)");
     PolicyConfig pc = policy_config(method, base, cfg);
     policy_ = std::make_unique<VlaPolicy<S>>(pc, tokenizer, cfg.seed);
     if (!backbone.empty()) policy_->load(backbone, true);
@@ -365,9 +415,12 @@ class PolicyLearner final : public Learner<S> {
     // current samples (all seen tasks for joint training)
     batch_.clear();
     for (int i = 0; i < cfg_.batch_current; ++i) {
-      const TaskData<S>& task = method_.joint ? *seen_[rng_.uniform_int(seen_.size())] : *current_;
-      const std::size_t idx = static_cast<std::size_t>(rng_.uniform_int(task.samples.size()));
-      batch_.push_back(current_policy_sample(task, idx));
+      if (method_.joint) {
+        const auto ti = draw_joint_sample(seen_, cfg_.joint_sampling, rng_);
+        batch_.push_back(current_policy_sample(*seen_[ti.first], ti.second));
+      } else {
+        batch_.push_back(current_policy_sample(*current_, static_cast<std::size_t>(rng_.uniform_int(current_->samples.size()))));
+      }
     }
     // replay samples
     const bool replay = replay_size() > 0;
@@ -594,8 +647,8 @@ class PolicyLearner final : public Learner<S> {
 
   /// \brief Adds a task's data to a Joint learner's training set: a finished task's data handed
   /// back to a resumed learner, or, during the first task of an offline Joint run, every other
-  /// task of the stream. Each training step draws its samples from a uniformly chosen task of
-  /// the set. Other methods ignore it.
+  /// task of the stream. Each training step draws its samples from the set as
+  /// LearnerConfig::joint_sampling says. Other methods ignore it.
   void restore_seen_task(const TaskData<S>& data) {
     if (!method_.joint) return;
     check_aux_targets(data);

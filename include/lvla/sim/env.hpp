@@ -52,6 +52,13 @@ struct EnvOptions {
   /// How the scripted expert (ScriptedExpert) travels to above a cube or a destination; only
   /// the demonstrations change, not the task, its success test or its step limit.
   ExpertApproach expert_approach = ExpertApproach::Fast;
+  /// Threshold the gripper command at 0: above it the fingers close fully (+1), otherwise they
+  /// open fully (-1), as a binary gripper does. Off (the default), the command a sets each
+  /// finger's target opening continuously, kFingerStroke (1 - a) / 2: a command near 0 leaves a
+  /// gap of about a cube's width and holds one with almost no force, 1 squeezes it at the servos'
+  /// force limit. The scripted expert commands only -1 and +1, so its demonstrations are the same
+  /// either way.
+  bool binary_gripper = false;
 };
 
 /// \brief One observation. Images are row-major HWC uint8, row 0 at the top.
@@ -225,7 +232,8 @@ class Env {
     keep_in_workspace(goal_p);  // exact, so sharing it with position_goal changes no bit
     const Vec7 q_target = ik_->solve(goal_p, goal_R, scene_->arm_qpos(d));
     for (int i = 0; i < kArmDof; ++i) d->ctrl[scene_->arm_actuator(i)] = q_target[i];
-    const double opening = kFingerStroke * 0.5 * (1.0 - a[6]);
+    const double grip = options_.binary_gripper ? (a[6] > 0.0 ? 1.0 : -1.0) : a[6];
+    const double opening = kFingerStroke * 0.5 * (1.0 - grip);
     for (int f = 0; f < 2; ++f) d->ctrl[scene_->finger_actuator(f)] = opening;
     for (int s = 0; s < kSubsteps; ++s) physics_substep();
     update_positions();
