@@ -26,7 +26,9 @@ endforeach()
 # delta_waypoint backbones (their chunks replayed, a stream on each) and lvla_waypoint_readout on
 # both, a delta policy refused; --object-loss recorded, its head kept in the learner state, and a
 # --resume without it refused; --joint-sampling samples recorded, a --resume without it and a
-# method without Joint's data refused; lvla_rollouts with --binary-gripper recorded.
+# method without Joint's data refused; lvla_rollouts with --binary-gripper and --inference-steps
+# recorded; --object-loss-decay and --lr-lora recorded, a --resume without them refused, the decay
+# refused without --lr-decay cosine.
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   add_test(NAME pipeline.smoke
@@ -79,8 +81,9 @@ grep -q 'results directory .*none. not found' '${_smoke}/none.log' && \
 grep -q 'chunks of 8 actions' '${_smoke}/replan.log' && \
 $<TARGET_FILE:lvla_rollouts> --policy '${_smoke}/run/runs/er_seed0/final_policy.safetensors' --tasks open_drawer,press_button --episodes 1 --ensemble 0.1 --verbose --out '${_smoke}/rollouts.json' && \
 grep -q grasped_not_lifted '${_smoke}/rollouts.json' && grep -q '\"ensemble\": 0.1' '${_smoke}/rollouts.json' && \
-$<TARGET_FILE:lvla_rollouts> --policy '${_smoke}/wrist.safetensors' --tasks pick_up_red_cube --first-seed 3 --episodes 1 --replan 8 --binary-gripper --out '${_smoke}/rollouts_wrist.json' && \
+$<TARGET_FILE:lvla_rollouts> --policy '${_smoke}/wrist.safetensors' --tasks pick_up_red_cube --first-seed 3 --episodes 1 --replan 8 --binary-gripper --inference-steps 3 --out '${_smoke}/rollouts_wrist.json' && \
 grep -q '\"seed\": 3' '${_smoke}/rollouts_wrist.json' && grep -q '\"binary_gripper\": true' '${_smoke}/rollouts_wrist.json' && \
+grep -q '\"inference_steps\": 3' '${_smoke}/rollouts_wrist.json' && \
 { ! $<TARGET_FILE:lvla_rollouts> --policy '${_smoke}/backbone.safetensors' --tasks pick_up_red_cube --out '${_smoke}/r.json' > '${_smoke}/rollouts_seed.log' 2>&1; } && \
 grep -q 'pass --first-seed' '${_smoke}/rollouts_seed.log' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline,joint --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/offline' > '${_smoke}/offline.log' && \
@@ -103,6 +106,14 @@ grep -q 'objects [0-9][.][0-9]' '${_smoke}/objects.log' && grep -q '\"object_los
 test -f '${_smoke}/objects/runs/er_seed0/state/aux_head.safetensors' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects' --resume > '${_smoke}/objects_resume.log' 2>&1; } && \
 grep -q 'was run with --object-loss 0.5 (this call: 0)' '${_smoke}/objects_resume.log' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --object-loss 0.5 --object-loss-decay --lr-decay cosine --lr-lora 2e-3 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects_decay' && \
+grep -q '\"object_loss_decay\": true' '${_smoke}/objects_decay/runs/er_seed0/run.json' && grep -q '\"lr_lora\": 0.002' '${_smoke}/objects_decay/runs/er_seed0/run.json' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --object-loss 0.5 --lr-decay cosine --lr-lora 2e-3 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects_decay' --resume > '${_smoke}/objects_decay_resume.log' 2>&1; } && \
+grep -q 'was run with --object-loss-decay true (this call: false)' '${_smoke}/objects_decay_resume.log' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --object-loss 0.5 --object-loss-decay --lr-decay cosine --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects_decay' --resume > '${_smoke}/lr_lora_resume.log' 2>&1; } && \
+grep -q 'was run with --lr-lora 0.002 (this call: 0.001)' '${_smoke}/lr_lora_resume.log' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --methods er --object-loss 0.5 --object-loss-decay --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects_nodecay' > '${_smoke}/objects_nodecay.log' 2>&1; } && \
+grep -q 'pass --lr-decay cosine too' '${_smoke}/objects_nodecay.log' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --joint-sampling samples --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/union' > '${_smoke}/union.log' && \
 grep -q 'union of the tasks' '${_smoke}/union.log' && grep -q '\"joint_sampling\": \"samples\"' '${_smoke}/union/runs/joint_offline_seed0/run.json' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/union' --resume > '${_smoke}/union_resume.log' 2>&1; } && \

@@ -45,6 +45,8 @@ struct RunResult {
   double ema_decay = 0;       // weight average within each task (LearnerConfig::ema_decay)
   double state_noise = 0;     // training states' noise (LearnerConfig::state_noise; older runs: none)
   double object_loss = 0;     // the auxiliary loss on the objects' positions (LearnerConfig::aux_weight)
+  bool object_loss_decay = false;  // its weight decayed to 0 over each task (LearnerConfig::aux_decay)
+  double lr_lora = LearnerConfig{}.lr_lora;  // single-LoRA / experts adapters' rate (older runs: the default)
   std::string joint_sampling = "tasks";  // Joint methods: LearnerConfig::joint_sampling (older runs: tasks)
   bool ema_warmup = false;    // LearnerConfig::ema_warmup
   bool lr_decay = false;      // cosine decay of the rate over each task's steps
@@ -88,6 +90,8 @@ nlohmann::json run_json(const RunResult& r) {
   j["ema_decay"] = r.ema_decay;
   j["state_noise"] = r.state_noise;
   j["object_loss"] = r.object_loss;
+  j["object_loss_decay"] = r.object_loss_decay;
+  j["lr_lora"] = r.lr_lora;
   j["joint_sampling"] = r.joint_sampling;
   j["ema_warmup"] = r.ema_warmup;
   j["lr_decay"] = r.lr_decay ? "cosine" : "none";
@@ -152,6 +156,8 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.ema_decay = j.value("ema_decay", 0.0);       // older runs: no average
   r.state_noise = j.value("state_noise", 0.0);   // older runs: none
   r.object_loss = j.value("object_loss", 0.0);   // older runs: none
+  r.object_loss_decay = j.value("object_loss_decay", false);
+  r.lr_lora = j.value("lr_lora", r.lr_lora);      // older runs: the default rate
   r.joint_sampling = j.value("joint_sampling", std::string("tasks"));  // older runs: the only way
   r.ema_warmup = j.value("ema_warmup", false);
   r.lr_decay = j.value("lr_decay", std::string("none")) == "cosine";  // older runs: constant rate
@@ -423,6 +429,8 @@ struct RunOptions {
   double state_noise = 0;      // LearnerConfig::state_noise
   double object_loss = 0;      // LearnerConfig::aux_weight on the objects' positions
   JointSampling joint_sampling = JointSampling::Tasks;  // Joint methods only (LearnerConfig::joint_sampling)
+  bool object_loss_decay = false;  // LearnerConfig::aux_decay
+  double lr_lora = 0;              // LearnerConfig::lr_lora; 0 keeps its default
 };
 
 // The name of a final evaluation's settings, e.g. "temperature1_replan8_episodes50".
@@ -458,6 +466,8 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   lc.ema_warmup = o.ema_warmup;
   lc.state_noise = o.state_noise;
   lc.aux_weight = o.object_loss;
+  lc.aux_decay = o.object_loss_decay;
+  if (o.lr_lora > 0) lc.lr_lora = o.lr_lora;
   MethodSpec& spec = st.spec;
   spec = method_spec(method);
   lc.joint_sampling = spec.joint ? o.joint_sampling : JointSampling::Tasks;  // the others train on one task
@@ -496,6 +506,8 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   r.ema_decay = lc.ema_decay;
   r.state_noise = lc.state_noise;
   r.object_loss = lc.aux_weight;
+  r.object_loss_decay = lc.aux_decay;
+  r.lr_lora = lc.lr_lora;
   r.joint_sampling = joint_sampling_name(lc.joint_sampling);
   r.ema_warmup = lc.ema_warmup;
   r.lr_decay = o.lr_decay;
@@ -534,6 +546,9 @@ std::string settings_difference(const RunResult& r, const RunResult& want, bool 
   differs(r.ema_decay == want.ema_decay, "--ema", r.ema_decay, want.ema_decay);
   differs(r.state_noise == want.state_noise, "--state-noise", r.state_noise, want.state_noise);
   differs(r.object_loss == want.object_loss, "--object-loss", r.object_loss, want.object_loss);
+  differs(r.object_loss_decay == want.object_loss_decay, "--object-loss-decay", r.object_loss_decay,
+          want.object_loss_decay);
+  differs(r.lr_lora == want.lr_lora, "--lr-lora", r.lr_lora, want.lr_lora);
   differs(r.joint_sampling == want.joint_sampling, "--joint-sampling", r.joint_sampling, want.joint_sampling);
   differs(r.ema_warmup == want.ema_warmup, "--ema-warmup", r.ema_warmup, want.ema_warmup);
   auto decay = [](const RunResult& x) { return x.lr_decay ? detail::cat("cosine --lr-floor ", x.lr_floor) : std::string("none"); };
@@ -873,7 +888,8 @@ int main(int argc, char** argv) {
   bool resume = false, paraphrases = false, raw_gate_context = false, adapt_prefix = false, ema_warmup = false;
   bool train_decoder = false;
   double temperature = 1.0, ema_decay = 0, lr_floor = LearnerConfig{}.lr_floor, state_noise = 0;
-  double object_loss = 0;
+  double object_loss = 0, lr_lora = 0;
+  bool object_loss_decay = false;
   std::string lr_decay_arg = "none", joint_sampling_arg = "tasks";
   int lora_rank = 0;
   std::string video_task, video_method;
@@ -909,6 +925,12 @@ int main(int argc, char** argv) {
                  "head on the decoder's pooled action features regresses the five objects' (x, y) table positions at "
                  "each training sample's step, standardised per task, so the trained weights must carry where the "
                  "objects are from the image (LearnerConfig::aux_weight)")->check(CLI::Range(0.0, 100.0));
+  app.add_flag("--object-loss-decay", object_loss_decay, "decay --object-loss's weight with a cosine to 0 over each "
+               "task's steps, so it shapes the early fit and the end is left to the action loss (needs "
+               "--lr-decay cosine, whose length it shares; LearnerConfig::aux_decay)");
+  app.add_option("--lr-lora", lr_lora, "learning rate of the single-LoRA and expert adapters (joint, joint_offline, "
+                 "er, lwf_lora, ewc, info_vla, atomic_vla, lifelong_vla_single_lora, and the --object-loss head; default 1e-3; the dual pathways' are "
+                 "--lr-short / --lr-long)")->check(CLI::PositiveNumber);
   app.add_option("--joint-sampling", joint_sampling_arg, "joint and joint_offline: how each training sample is drawn "
                  "from the tasks' demonstrations: tasks (the default: a uniformly chosen task, then one of its samples, "
                  "so every task weighs the same) or samples (uniformly from the union of every task's samples, one "
@@ -970,6 +992,10 @@ int main(int argc, char** argv) {
                "--offline-steps sets joint_offline's training: add joint_offline to --methods, or leave it out");
     LVLA_CHECK(lr_floor_opt->count() == 0 || lr_decay_arg == "cosine", "--lr-floor sets the end of the cosine decay: "
                "pass --lr-decay cosine too");
+    LVLA_CHECK(!object_loss_decay || object_loss > 0, "--object-loss-decay decays the object loss's weight: pass "
+               "--object-loss W (e.g. 0.1) too");
+    LVLA_CHECK(!object_loss_decay || lr_decay_arg == "cosine", "--object-loss-decay decays over the rate decay's "
+               "steps: pass --lr-decay cosine too");
     LVLA_CHECK(!final_eval || !paraphrases, "--final-eval evaluates the canonical instructions: leave --paraphrases out");
     if (final_eval) resume = true;  // it reads the finished runs
     for (const std::string& m : methods)
@@ -1036,7 +1062,7 @@ int main(int argc, char** argv) {
     RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long, lr_gate,
                   gate_pool_from_name(gate_pool_arg), !raw_gate_context, temperature, ema_decay,
                   ema_warmup, lr_decay_arg == "cosine", lr_floor, final_eval, train_decoder, state_noise,
-                  object_loss, joint_sampling_from_name(joint_sampling_arg)};
+                  object_loss, joint_sampling_from_name(joint_sampling_arg), object_loss_decay, lr_lora};
     std::vector<RunResult> results(work.size());
     std::vector<FinalEval> final_evals(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;

@@ -55,7 +55,7 @@ int main(int argc, char** argv) {
   CLI::App app{"Closed-loop rollouts of a saved policy with chosen execution settings (temperature, replanning, "
                "temporal ensembling), with a per-episode trace of how each episode ended"};
   std::string policy_path, out, tasks_arg = "lifelong", layout_arg = "narrow";
-  int episodes = 50, replan = 4;
+  int episodes = 50, replan = 4, inference_steps = 0;
   double temperature = 1.0, ensemble = std::nan("");
   std::uint64_t seed = 0, first_seed = 0;
   bool verbose = false, binary_gripper = false;
@@ -77,6 +77,9 @@ int main(int argc, char** argv) {
   app.add_option("--layout", layout_arg, "initial-state spread: narrow (the default of every run) or wide");
   app.add_flag("--binary-gripper", binary_gripper, "threshold the gripper command at 0: close fully above it, open "
                "fully otherwise (sim::EnvOptions::binary_gripper; default: the command sets the fingers' opening)");
+  app.add_option("--inference-steps", inference_steps, "network evaluations per sampled chunk (default: the "
+                 "policy's config, 10): the same learned flow integrated on a finer or coarser grid")
+      ->check(CLI::PositiveNumber);
   app.add_flag("--verbose", verbose, "print every episode's trace");
   CLI11_PARSE(app, argc, argv);
   try {
@@ -94,6 +97,7 @@ int main(int argc, char** argv) {
     VlaPolicy<float> policy(pc, header.second, 0);
     policy.load(policy_path);
     policy.set_sampling_temperature(temperature);
+    if (inference_steps > 0) policy.set_inference_steps(inference_steps);
     Rng rng(seed);
     PolicyWorkspace<float> ws;
     ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
@@ -104,8 +108,8 @@ int main(int argc, char** argv) {
     char settings[128];
     if (std::isnan(ensemble)) std::snprintf(settings, sizeof settings, "temperature %g, replan %d", temperature, replan);
     else std::snprintf(settings, sizeof settings, "temperature %g, temporal ensemble m = %g", temperature, ensemble);
-    std::printf("lvla_rollouts: %s, %zu task(s) x %d episodes, %s%s\n", policy_path.c_str(), tasks.size(), episodes,
-                settings, binary_gripper ? ", binary gripper" : "");
+    std::printf("lvla_rollouts: %s, %zu task(s) x %d episodes, %s, %d inference steps%s\n", policy_path.c_str(),
+                tasks.size(), episodes, settings, policy.inference_steps(), binary_gripper ? ", binary gripper" : "");
 
     nlohmann::json report;
     report["policy"] = policy_path;
@@ -116,6 +120,7 @@ int main(int argc, char** argv) {
     report["seed"] = seed;
     report["layout"] = layout_arg;
     report["binary_gripper"] = binary_gripper;
+    report["inference_steps"] = policy.inference_steps();
     report["tasks"] = nlohmann::json::array();
     double sr_sum = 0;
     const auto t_all = std::chrono::steady_clock::now();

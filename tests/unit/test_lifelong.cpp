@@ -815,3 +815,67 @@ TEST_CASE("lifelong: the auxiliary loss (aux_weight) against finite differences;
   odd[1].samples[1].aux.conservativeResize(2);
   REQUIRE_THROWS_WITH(j.restore_seen_task(odd[1]), Catch::Contains("non-finite"));
 }
+
+TEST_CASE("lifelong: the auxiliary loss's weight decay (aux_decay) follows its cosine and scales the loss's "
+          "gradients alone", "[lifelong]") {
+  Rng rng(37);
+  const std::vector<TaskData<float>> tasks = with_aux_targets(make_stream(rng, 6), rng);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  LearnerConfig cfg = small_batches(3);
+  cfg.aux_weight = 0.5;
+  cfg.warmup_steps = 0;
+  cfg.lr_decay_steps = 4;
+  cfg.seed = 9;
+  LearnerConfig dc = cfg;
+  dc.aux_decay = true;
+  PolicyLearner<float> plain(method_spec("er"), stream_policy(), tok, cfg);
+  PolicyLearner<float> decayed(method_spec("er"), stream_policy(), tok, dc);
+  const double pi = 3.14159265358979323846;
+  for (int s = 1; s <= 6; ++s) {
+    CHECK(plain.aux_weight_at(s) == 0.5);
+    const double want = s >= 4 ? 0.0 : 0.5 * 0.5 * (1 + std::cos(pi * s / 4));
+    CHECK(decayed.aux_weight_at(s) == Approx(want).margin(1e-15));
+  }
+  REQUIRE_THROWS_WITH(decayed.aux_weight_at(0), Catch::Contains("count from 1"));
+  // at the first step (the same weights, batch and draws in all three learners) the decayed
+  // weight k scales the loss's own part of every gradient: the head's by k / 0.5, and the
+  // adapters' part beyond the action loss's (a learner without the loss) by the same ratio
+  LearnerConfig off = cfg;
+  off.aux_weight = 0;
+  PolicyLearner<float> none(method_spec("er"), stream_policy(), tok, off);
+  for (auto* l : {&plain, &decayed, &none}) l->begin_task(tasks[0]);
+  // the head starts at zero, where no gradient reaches the adapters: give both the same weights
+  Vec<float> head(plain.aux_head()->group("aux_head").size());
+  rng.fill_normal(head);
+  plain.aux_head()->group("aux_head").value = head;
+  decayed.aux_head()->group("aux_head").value = head;
+  const StepLosses lp = plain.compute_gradients(), ld = decayed.compute_gradients(), ln = none.compute_gradients();
+  const double ratio = decayed.aux_weight_at(1) / 0.5;
+  REQUIRE(ratio > 0.5);
+  REQUIRE(ratio < 1.0);
+  CHECK(lp.aux == ld.aux);
+  CHECK(lp.new_task == ln.new_task);
+  CHECK(ld.total == Approx(ld.new_task + decayed.aux_weight_at(1) * ld.aux).epsilon(1e-12));
+  const Vec<double> hp = plain.aux_head()->group("aux_head").grad.cast<double>();
+  const Vec<double> hd = decayed.aux_head()->group("aux_head").grad.cast<double>();
+  REQUIRE(hp.norm() > 0);
+  CHECK((hd - ratio * hp).norm() < 1e-5 * hp.norm());
+  const Vec<double> gn = none.policy().params().group("lora").grad.cast<double>();
+  const Vec<double> dp = plain.policy().params().group("lora").grad.cast<double>() - gn;
+  const Vec<double> dd = decayed.policy().params().group("lora").grad.cast<double>() - gn;
+  REQUIRE(dp.norm() > 1e-6 * gn.norm());
+  CHECK((dd - ratio * dp).norm() < 1e-3 * dp.norm());
+  // from step T on the loss is out of the objective: the total is the action loss's
+  for (int s = 0; s < 5; ++s) {
+    const StepLosses L = decayed.train_step();
+    CHECK(L.total == Approx(L.new_task + decayed.aux_weight_at(s + 1) * L.aux).epsilon(1e-12));
+    if (s + 1 >= 4) CHECK(L.total == L.new_task);
+  }
+  // refused without the loss or without the decay's length
+  LearnerConfig x = dc;
+  x.aux_weight = 0;
+  REQUIRE_THROWS_WITH(make_learner<float>("er", stream_policy(), tok, x), Catch::Contains("aux_decay"));
+  x = dc;
+  x.lr_decay_steps = 0;
+  REQUIRE_THROWS_WITH(make_learner<float>("er", stream_policy(), tok, x), Catch::Contains("lr_decay_steps"));
+}

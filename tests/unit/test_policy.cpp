@@ -290,6 +290,42 @@ TEST_CASE("policy: cached-prefix decoding equals full recomputation at every den
   CHECK_THROWS_AS(p.set_sampling_temperature(11.0), Error);
 }
 
+TEST_CASE("policy: set_inference_steps samples on the finer grid, leaves the config and training alone",
+          "[policy]") {
+  VlaPolicy<double> p(tiny_config(AdapterKind::Lora), tiny_vocab(), 7);
+  Rng rng(8);
+  randomize(p, rng);
+  Images imgs(1, 8 * 8 * 3, rng);
+  PolicySample<double> s = raw_sample(p, imgs.data[0].data(), "push the red cube", rng);
+  PolicyWorkspace<double> ws;
+  const int trained = p.config().scheduler.inference_steps;
+  CHECK(p.inference_steps() == trained);
+  Rng d1(11);
+  const Mat<double> coarse = p.act(s.images, s.text, s.state, d1, ws);
+  p.set_inference_steps(25);
+  CHECK(p.inference_steps() == 25);
+  CHECK(p.scheduler().timesteps().size() == 26u);
+  CHECK(p.config().scheduler.inference_steps == trained);  // what a checkpoint records
+  Rng r1(11), r2(11);
+  const Mat<double> fine = p.act(s.images, s.text, s.state, r1, ws);
+  const Mat<double> x = reference_chunk(p, s, r2);  // the slow loop on the 25-step grid
+  CHECK((fine - x).norm() < 1e-12 * (1 + x.norm()));
+  CHECK((fine - coarse).norm() > 1e-9);  // the same noise integrated on another grid
+  // the training objective does not depend on the grid
+  std::vector<PolicySample<double>> batch{s};
+  Mat<double> eps(p.config().horizon, p.config().action_dim), v1, v2, t1, t2;
+  rng.fill_normal(eps);
+  p.forward(batch, {0.3}, eps, v1, t1, ws);
+  p.set_inference_steps(trained);
+  p.forward(batch, {0.3}, eps, v2, t2, ws);
+  CHECK(v1 == v2);
+  CHECK(t1 == t2);
+  Rng r3(11);
+  CHECK(p.act(s.images, s.text, s.state, r3, ws) == coarse);
+  CHECK_THROWS_AS(p.set_inference_steps(0), Error);
+  CHECK(p.inference_steps() == trained);  // a refused call changes nothing
+}
+
 TEST_CASE("policy: zero-initialised adapters leave the frozen policy unchanged", "[policy]") {
   Rng rng(9);
   Images imgs(2, 8 * 8 * 3, rng);

@@ -187,6 +187,12 @@ struct LearnerConfig {
   /// (AdamW at lr_lora under the same schedule and clipping) and is never used at inference;
   /// replay samples carry no target.
   double aux_weight = 0.0;
+  /// Decay the auxiliary loss's weight over each task's steps (needs lr_decay_steps = T > 0): at
+  /// the step-th step of a task (from 1) the weight is aux_weight (1 + cos(pi min(step, T) / T)) / 2,
+  /// from aux_weight at the start to 0 at step T, so that the loss shapes the early fit (where the
+  /// decoder must learn to read the objects from the observation) and leaves the end of training
+  /// to the action objective alone. Off by default (the weight stays aux_weight).
+  bool aux_decay = false;
   /// Joint methods: how each current sample is drawn from the seen tasks (JointSampling). The
   /// default, Tasks, weighs every task the same; Samples draws from their union. Other methods
   /// train on one task and refuse Samples.
@@ -234,6 +240,10 @@ struct LearnerConfig {
                state_noise);
     LVLA_CHECK(aux_weight >= 0 && std::isfinite(aux_weight), "LearnerConfig: aux_weight must be >= 0, got ",
                aux_weight);
+    LVLA_CHECK(!aux_decay || aux_weight > 0, "LearnerConfig: aux_decay decays the auxiliary loss's weight, which is ",
+               "off (aux_weight = 0); set aux_weight (e.g. 0.1) or leave aux_decay false");
+    LVLA_CHECK(!aux_decay || lr_decay_steps > 0, "LearnerConfig: aux_decay decays the auxiliary loss's weight over ",
+               "lr_decay_steps, which is 0; set it to the steps each task trains for (lvla_lifelong: --lr-decay cosine)");
     LVLA_CHECK(warmup_steps >= 0 && ewc_batches > 0, "LearnerConfig: warmup_steps >= 0 and ewc_batches > 0");
     LVLA_CHECK(lr_decay_steps >= 0, "LearnerConfig: lr_decay_steps must be >= 0, got ", lr_decay_steps);
     LVLA_CHECK(lr_decay_steps == 0 || lr_decay_steps > warmup_steps, "LearnerConfig: lr_decay_steps (",
@@ -376,6 +386,15 @@ class PolicyLearner final : public Learner<S> {
     return cfg_.warmup_steps > 0 ? std::min(1.0, static_cast<double>(step) / cfg_.warmup_steps) : 1.0;
   }
 
+  /// \brief The auxiliary loss's weight at the `step`-th step of a task (from 1): aux_weight, or
+  /// with LearnerConfig::aux_decay its cosine decay to 0 at step lr_decay_steps.
+  double aux_weight_at(int step) const {
+    LVLA_CHECK(step >= 1, "Learner::aux_weight_at: steps count from 1, got ", step);
+    if (!cfg_.aux_decay) return cfg_.aux_weight;
+    const double T = cfg_.lr_decay_steps, u = std::min(static_cast<double>(step), T) / T;
+    return cfg_.aux_weight * 0.5 * (1.0 + std::cos(3.14159265358979323846 * u));
+  }
+
   /// \brief The decay of the weight average's `step`-th update in a task (from 1): ema_decay, or
   /// with LearnerConfig::ema_warmup min(ema_decay, (1 + step) / (10 + step)).
   double ema_decay_at(int step) const {
@@ -481,7 +500,7 @@ class PolicyLearner final : public Learner<S> {
     policy_->backward(dv_, ws_, d_pooled.size() ? &d_pooled : nullptr);
     if (method_.ewc && !ewc_fisher_.empty()) L.ewc = ewc_penalty();
     L.total = L.new_task + cfg_.lambda * L.replay + cfg_.beta * L.distill + cfg_.info_nce_weight * L.nce + L.ewc +
-              cfg_.aux_weight * L.aux;
+              aux_weight_at(step_in_task_ + 1) * L.aux;
     return L;
   }
 
@@ -1026,7 +1045,7 @@ class PolicyLearner final : public Learner<S> {
     policy_->pooled_action_features(ws_, f);
     const Index b = f.rows(), p = aux_->w.rows();
     if (d_pooled.size() == 0) d_pooled = Mat<S>::Zero(b, f.cols());
-    const S k = keep ? static_cast<S>(cfg_.aux_weight) : S(0);
+    const S k = keep ? static_cast<S>(aux_weight_at(step_in_task_ + 1)) : S(0);  // this step's weight
     double loss = 0;
     for (Index i = 0; i < b; ++i) {
       const Vec<S>* y = batch_[static_cast<std::size_t>(i)].aux;

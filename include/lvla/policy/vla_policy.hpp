@@ -404,6 +404,19 @@ class VlaPolicy {
   }
   double sampling_temperature() const { return temperature_; }
 
+  /// \brief Sets how many network evaluations sampling takes (the config's
+  /// SchedulerConfig::inference_steps, 10 by default): the same learned velocity field (or noise
+  /// model) integrated on a finer or coarser time grid. Training is unaffected, and config() and
+  /// saved checkpoints keep the trained config's value. DDPM / DDIM allow at most train_steps.
+  void set_inference_steps(int n) {
+    LVLA_CHECK(n >= 1, "VlaPolicy::set_inference_steps: expected at least 1 network evaluation, got ", n);
+    SchedulerConfig c = cfg_.scheduler;
+    c.inference_steps = n;
+    scheduler_ = NoiseScheduler<S>(c);  // validates (DDPM / DDIM: n <= train_steps)
+  }
+  /// \brief The network evaluations sampling takes (set_inference_steps, or the config's).
+  int inference_steps() const { return scheduler_.num_inference_steps(); }
+
   /// \brief Denoises x (H, A) from noise against the prefix prepared in ws (B = 1): the decoder
   /// memory (prefix keys/values) is computed once and reused for every step.
   void sample_from_prefix(Mat<S>& x, Rng& rng, PolicyWorkspace<S>& ws) const {
