@@ -106,11 +106,11 @@ grep -q 'objects [0-9][.][0-9]' '${_smoke}/objects.log' && grep -q '\"object_los
 test -f '${_smoke}/objects/runs/er_seed0/state/aux_head.safetensors' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects' --resume > '${_smoke}/objects_resume.log' 2>&1; } && \
 grep -q 'was run with --object-loss 0.5 (this call: 0)' '${_smoke}/objects_resume.log' && \
-$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --object-loss 0.5 --object-loss-decay --lr-decay cosine --lr-lora 2e-3 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects_decay' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --steps 30 --methods er --object-loss 0.5 --object-loss-decay --lr-decay cosine --lr-lora 2e-3 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects_decay' && \
 grep -q '\"object_loss_decay\": true' '${_smoke}/objects_decay/runs/er_seed0/run.json' && grep -q '\"lr_lora\": 0.002' '${_smoke}/objects_decay/runs/er_seed0/run.json' && \
-{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --object-loss 0.5 --lr-decay cosine --lr-lora 2e-3 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects_decay' --resume > '${_smoke}/objects_decay_resume.log' 2>&1; } && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --steps 30 --methods er --object-loss 0.5 --lr-decay cosine --lr-lora 2e-3 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects_decay' --resume > '${_smoke}/objects_decay_resume.log' 2>&1; } && \
 grep -q 'was run with --object-loss-decay true (this call: false)' '${_smoke}/objects_decay_resume.log' && \
-{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --object-loss 0.5 --object-loss-decay --lr-decay cosine --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects_decay' --resume > '${_smoke}/lr_lora_resume.log' 2>&1; } && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --steps 30 --methods er --object-loss 0.5 --object-loss-decay --lr-decay cosine --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects_decay' --resume > '${_smoke}/lr_lora_resume.log' 2>&1; } && \
 grep -q 'was run with --lr-lora 0.002 (this call: 0.001)' '${_smoke}/lr_lora_resume.log' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --methods er --object-loss 0.5 --object-loss-decay --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects_nodecay' > '${_smoke}/objects_nodecay.log' 2>&1; } && \
 grep -q 'pass --lr-decay cosine too' '${_smoke}/objects_nodecay.log' && \
