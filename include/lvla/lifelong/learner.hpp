@@ -391,8 +391,7 @@ class PolicyLearner final : public Learner<S> {
   double aux_weight_at(int step) const {
     LVLA_CHECK(step >= 1, "Learner::aux_weight_at: steps count from 1, got ", step);
     if (!cfg_.aux_decay) return cfg_.aux_weight;
-    const double T = cfg_.lr_decay_steps, u = std::min(static_cast<double>(step), T) / T;
-    return cfg_.aux_weight * 0.5 * (1.0 + std::cos(3.14159265358979323846 * u));
+    return cfg_.aux_weight * LrSchedule::cosine(0, cfg_.lr_decay_steps, 0.0).factor(step);  // 0 from step T
   }
 
   /// \brief The decay of the weight average's `step`-th update in a task (from 1): ema_decay, or
