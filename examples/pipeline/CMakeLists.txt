@@ -28,7 +28,7 @@ endforeach()
 # --resume without it refused; --joint-sampling samples recorded, a --resume without it and a
 # method without Joint's data refused; lvla_rollouts with --binary-gripper and --inference-steps
 # recorded; --object-loss-decay and --lr-lora recorded, a --resume without them refused, the decay
-# refused without --lr-decay cosine.
+# refused without --lr-decay cosine, --lr-lora refused where no method uses it.
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   add_test(NAME pipeline.smoke
@@ -114,6 +114,8 @@ grep -q 'was run with --object-loss-decay true (this call: false)' '${_smoke}/ob
 grep -q 'was run with --lr-lora 0.002 (this call: 0.001)' '${_smoke}/lr_lora_resume.log' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --methods er --object-loss 0.5 --object-loss-decay --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/objects_nodecay' > '${_smoke}/objects_nodecay.log' 2>&1; } && \
 grep -q 'pass --lr-decay cosine too' '${_smoke}/objects_nodecay.log' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --methods lifelong_vla --lr-lora 2e-3 --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/lr_lora_dual' > '${_smoke}/lr_lora_dual.log' 2>&1; } && \
+grep -q 'trains none: the dual pathways' '${_smoke}/lr_lora_dual.log' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --joint-sampling samples --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/union' > '${_smoke}/union.log' && \
 grep -q 'union of the tasks' '${_smoke}/union.log' && grep -q '\"joint_sampling\": \"samples\"' '${_smoke}/union/runs/joint_offline_seed0/run.json' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods joint_offline --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/union' --resume > '${_smoke}/union_resume.log' 2>&1; } && \

@@ -1006,6 +1006,16 @@ int main(int argc, char** argv) {
                }), "--joint-sampling samples sets how Joint methods draw from every task's data; --methods ", methods_arg,
                " has none: add joint or joint_offline, or leave it out");
     LVLA_CHECK(!train_decoder || lora_rank == 0, "--train-decoder trains no adapters: leave --lora-rank out");
+    // --lr-lora is the single-LoRA / expert adapters' rate and the object-loss head's; with only
+    // dual-LoRA, SFT or whole-decoder runs and no object loss it would change nothing
+    LVLA_CHECK(lr_lora == 0 || object_loss > 0 || (!train_decoder && std::any_of(methods.begin(), methods.end(),
+                   [](const std::string& m) {
+                     const AdapterKind k = method_spec(m).adapter;
+                     return k == AdapterKind::Lora || k == AdapterKind::Experts;
+                   })),
+               "--lr-lora sets the single-LoRA and expert adapters' rate (and the --object-loss head's); --methods ",
+               methods_arg, train_decoder ? " with --train-decoder" : "", " trains none: the dual pathways' rates are "
+               "--lr-short / --lr-long, SFT's and the decoder's the backbone rate; leave --lr-lora out");
     LVLA_CHECK(!ema_warmup || ema_decay > 0, "--ema-warmup warms up the weight average: pass --ema D (e.g. 0.99) too");
     LVLA_CHECK(order_arg == "canonical" || order_arg == "reverse" || order_arg == "shuffle",
                "--order must be canonical, reverse or shuffle, got '", order_arg, "'");

@@ -811,6 +811,9 @@ TEST_CASE("lifelong: the auxiliary loss (aux_weight) against finite differences;
   TaskData<float> empty;
   empty.name = "empty";
   REQUIRE_THROWS_WITH(j.restore_seen_task(empty), Catch::Contains("has no samples"));
+  TaskData<float> misshapen = odd[0];  // refused by the same checks as begin_task's, before it is stored
+  misshapen.samples[0].state = Vec<float>::Zero(misshapen.samples[0].state.size() + 1);
+  REQUIRE_THROWS_WITH(j.restore_seen_task(misshapen), Catch::Contains("Learner::restore_seen_task: a sample of"));
   odd[1].samples[1].aux[0] = std::nanf("");
   odd[1].samples[1].aux.conservativeResize(2);
   REQUIRE_THROWS_WITH(j.restore_seen_task(odd[1]), Catch::Contains("non-finite"));

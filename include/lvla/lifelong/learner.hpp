@@ -329,18 +329,9 @@ class PolicyLearner final : public Learner<S> {
   int tasks_done() const { return tasks_done_; }
 
   void begin_task(const TaskData<S>& data) override {
-    LVLA_CHECK(!data.samples.empty(), "Learner::begin_task: task '", data.name, "' has no samples");
+    check_task_data(data, "Learner::begin_task");
     LVLA_CHECK(current_ == nullptr, "Learner::begin_task: end_task() the previous task first");
     const PolicyConfig& pc = policy_->config();
-    for (const LifelongSample<S>& s : data.samples) {
-      LVLA_CHECK(static_cast<Index>(s.images.size()) == pc.cameras * pc.image_size * pc.image_size * 3,
-                 "Learner::begin_task: a sample of '", data.name, "' has ", s.images.size(), " image bytes, the policy expects ",
-                 pc.cameras * pc.image_size * pc.image_size * 3);
-      LVLA_CHECK(s.state.size() == pc.state_dim && s.actions.rows() == pc.horizon && s.actions.cols() == pc.action_dim,
-                 "Learner::begin_task: a sample of '", data.name, "' has state ", s.state.size(), " and actions (",
-                 s.actions.rows(), ", ", s.actions.cols(), "), the policy expects ", pc.state_dim, " and (", pc.horizon,
-                 ", ", pc.action_dim, ")");
-    }
     LVLA_CHECK(!method_.new_expert_per_task || tasks_done_ < pc.adapter.max_experts, "Learner::begin_task: ",
                method_.name, " opens one LoRA expert per task and all ", pc.adapter.max_experts,
                " are in use; set PolicyConfig::adapter.max_experts to at least the number of tasks in the stream");
@@ -495,11 +486,12 @@ class PolicyLearner final : public Learner<S> {
       L.nce = info_nce(d_pooled);
       if (!terms.retention) d_pooled.setZero();
     }
-    if (aux_) L.aux = aux_loss(w_new, terms.new_task, d_pooled);
+    const double aux_w = aux_ ? aux_weight_at(step_in_task_ + 1) : 0.0;  // this step's weight, once
+    if (aux_) L.aux = aux_loss(w_new, terms.new_task ? static_cast<S>(aux_w) : S(0), d_pooled);
     policy_->backward(dv_, ws_, d_pooled.size() ? &d_pooled : nullptr);
     if (method_.ewc && !ewc_fisher_.empty()) L.ewc = ewc_penalty();
     L.total = L.new_task + cfg_.lambda * L.replay + cfg_.beta * L.distill + cfg_.info_nce_weight * L.nce + L.ewc +
-              aux_weight_at(step_in_task_ + 1) * L.aux;
+              aux_w * L.aux;
     return L;
   }
 
@@ -669,6 +661,7 @@ class PolicyLearner final : public Learner<S> {
   /// LearnerConfig::joint_sampling says. Other methods ignore it.
   void restore_seen_task(const TaskData<S>& data) {
     if (!method_.joint) return;
+    check_task_data(data, "Learner::restore_seen_task");
     check_aux_targets(data);
     seen_.push_back(&data);
     encode_task(data);
@@ -1037,14 +1030,30 @@ class PolicyLearner final : public Learner<S> {
     return it == aux_of_.end() ? nullptr : &it->second[idx];
   }
 
+  // A task's data must hold samples of the policy's shapes: every entry point that takes a
+  // task's data (begin_task, restore_seen_task) refuses anything else before it is stored.
+  void check_task_data(const TaskData<S>& data, const char* who) const {
+    LVLA_CHECK(!data.samples.empty(), who, ": task '", data.name, "' has no samples");
+    const PolicyConfig& pc = policy_->config();
+    for (const LifelongSample<S>& s : data.samples) {
+      LVLA_CHECK(static_cast<Index>(s.images.size()) == pc.cameras * pc.image_size * pc.image_size * 3, who,
+                 ": a sample of '", data.name, "' has ", s.images.size(), " image bytes, the policy expects ",
+                 pc.cameras * pc.image_size * pc.image_size * 3);
+      LVLA_CHECK(s.state.size() == pc.state_dim && s.actions.rows() == pc.horizon && s.actions.cols() == pc.action_dim,
+                 who, ": a sample of '", data.name, "' has state ", s.state.size(), " and actions (", s.actions.rows(),
+                 ", ", s.actions.cols(), "), the policy expects ", pc.state_dim, " and (", pc.horizon, ", ",
+                 pc.action_dim, ")");
+    }
+  }
+
   // Mean over the current samples (weights w_new) of the head's squared error per entry; adds
-  // aux_weight times its gradient to d_pooled (the pooled action features') and to the head.
-  double aux_loss(const Vec<S>& w_new, bool keep, Mat<S>& d_pooled) {
+  // k (this step's weight, 0 where the new-task term is masked out) times its gradient to
+  // d_pooled (the pooled action features') and to the head.
+  double aux_loss(const Vec<S>& w_new, S k, Mat<S>& d_pooled) {
     Mat<S> f;
     policy_->pooled_action_features(ws_, f);
     const Index b = f.rows(), p = aux_->w.rows();
     if (d_pooled.size() == 0) d_pooled = Mat<S>::Zero(b, f.cols());
-    const S k = keep ? static_cast<S>(aux_weight_at(step_in_task_ + 1)) : S(0);  // this step's weight
     double loss = 0;
     for (Index i = 0; i < b; ++i) {
       const Vec<S>* y = batch_[static_cast<std::size_t>(i)].aux;
