@@ -999,10 +999,10 @@ class PolicyLearner final : public Learner<S> {
 
   // With the auxiliary loss on: every sample of `data` must carry a target of one size (the
   // head's, once it exists); builds the head on the first task and standardises the task's
-  // targets with its own per-entry mean and spread (spreads below 1e-6 count as 1).
+  // targets with its own per-entry mean and spread (spreads below 1e-6 count as 1). Its callers
+  // have run check_task_data first, so `data` holds samples.
   void check_aux_targets(const TaskData<S>& data) {
     if (cfg_.aux_weight <= 0 || aux_of_.count(&data)) return;
-    LVLA_CHECK(!data.samples.empty(), "Learner: task '", data.name, "' has no samples");
     const Index p = aux_ ? aux_->w.rows() : static_cast<Index>(data.samples.front().aux.size());
     LVLA_CHECK(p > 0, "Learner: aux_weight = ", cfg_.aux_weight, " needs an auxiliary target in every sample "
                "(LifelongSample::aux), and the samples of '", data.name, "' have none; set aux_weight to 0 or fill the targets");
