@@ -14,8 +14,16 @@ cube: the least-squares slope of the TCP's x (and y) on the cube's x (and y) ove
 and the correlation of the TCP's x with the step of the closing. The pretraining tasks that
 pick a cube first are included, so a backbone's own rollouts can be compared.
 
+With --signed it prints, per task, the sign of the misses along the approach: of the episodes
+that never lift the cube, how many first close beyond it (dx > 0, farther from the robot than
+the cube) and the median signed dx and dy; and, for the tasks that put the cube on or in an
+object (the red cube, the plate, the basket), where the cube ends relative to that object in
+the failed episodes that did lift it (median signed dx, dy, dz in cm, and how many end beyond
+it in x).
+
     python3 scripts/grasp_misses.py results/rollouts/*.json
     python3 scripts/grasp_misses.py --tracking results/rollouts/*.json
+    python3 scripts/grasp_misses.py --signed results/rollouts/*.json
 """
 import gzip
 import json
@@ -35,6 +43,12 @@ TARGET = {
     "put_green_cube_on_plate": "green_cube",
 }
 LIFTED_Z = 0.08  # m, as lvla_rollouts' "lifted"
+# where the task puts its cube (the lifelong tasks that place it on or in a free object)
+DESTINATION = {
+    "put_red_cube_in_basket": "basket",
+    "stack_green_on_red": "red_cube",
+    "put_blue_cube_on_plate": "plate",
+}
 
 
 def median_cm(values):
@@ -91,13 +105,37 @@ def tracking(path):
         print(line)
 
 
+def signed_cm(values):
+    return f"{median_cm(values):+.1f}"
+
+
+def signed(path):
+    print(path)
+    for task in load(path):
+        cube = TARGET.get(task["task"])
+        if cube is None:
+            continue
+        missed = [d for ep, _, d, _ in closings(task, cube) if ep["cubes"][cube]["max_z"] <= LIFTED_Z]
+        line = (f"  {task['task']:<34} success {100 * task['success_rate']:3.0f} | never lifted {len(missed):2d}, "
+                f"closing beyond the cube {sum(d[0] > 0 for d in missed):2d}, median dx "
+                f"{signed_cm([d[0] for d in missed])} dy {signed_cm([d[1] for d in missed])} cm")
+        dest = DESTINATION.get(task["task"])
+        if dest:
+            ends = [[ep["end"][cube][i] - ep["end"][dest][i] for i in range(3)] for ep in task["episodes"]
+                    if not ep["success"] and ep["cubes"][cube]["max_z"] > LIFTED_Z]
+            line += (f" | lifted and failed {len(ends):2d}: the cube ends at dx {signed_cm([e[0] for e in ends])}"
+                     f" dy {signed_cm([e[1] for e in ends])} dz {signed_cm([e[2] for e in ends])} cm from the "
+                     f"{dest}, beyond it in x {sum(e[0] > 0 for e in ends)}")
+        print(line)
+
+
 def main(args):
-    paths = [a for a in args if a != "--tracking"]
+    paths = [a for a in args if a not in ("--tracking", "--signed")]
     if not paths:
         sys.exit(__doc__)
-    if "--tracking" in args:
+    if "--tracking" in args or "--signed" in args:
         for path in paths:
-            tracking(path)
+            (tracking if "--tracking" in args else signed)(path)
         return
     for path in paths:
         tasks = load(path)
