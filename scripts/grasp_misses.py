@@ -14,8 +14,8 @@ cube: the least-squares slope of the TCP's x (and y) on the cube's x (and y) ove
 and the correlation of the TCP's x with the step of the closing. The pretraining tasks that
 pick a cube first are included, so a backbone's own rollouts can be compared.
 
-With --signed it prints, per task, the sign of the misses along the approach: of the episodes
-that never lift the cube, how many first close beyond it (dx > 0, farther from the robot than
+With --signed it prints, per task, the sign of the misses along the approach: the mean signed
+dx of every first closing on the cube; of the episodes that never lift the cube, how many first close beyond it (dx > 0, farther from the robot than
 the cube) and the median signed dx and dy; and, for the tasks that put the cube on or in an
 object (the red cube, the plate, the basket), where the cube ends relative to that object in
 the failed episodes that did lift it (median signed dx, dy, dz in cm, and how many end beyond
@@ -115,8 +115,11 @@ def signed(path):
         cube = TARGET.get(task["task"])
         if cube is None:
             continue
-        missed = [d for ep, _, d, _ in closings(task, cube) if ep["cubes"][cube]["max_z"] <= LIFTED_Z]
-        line = (f"  {task['task']:<34} success {100 * task['success_rate']:3.0f} | never lifted {len(missed):2d}, "
+        rows = list(closings(task, cube))
+        missed = [d for ep, _, d, _ in rows if ep["cubes"][cube]["max_z"] <= LIFTED_Z]
+        mean_dx = 100 * statistics.fmean([d[0] for _, _, d, _ in rows]) if rows else float("nan")
+        line = (f"  {task['task']:<34} success {100 * task['success_rate']:3.0f} | closings {len(rows):2d}, mean dx "
+                f"{mean_dx:+.1f} cm | never lifted {len(missed):2d}, "
                 f"closing beyond the cube {sum(d[0] > 0 for d in missed):2d}, median dx "
                 f"{signed_cm([d[0] for d in missed])} dy {signed_cm([d[1] for d in missed])} cm")
         dest = DESTINATION.get(task["task"])
