@@ -1,10 +1,15 @@
 // Measures every scripted expert: success rate and mean episode length over N seeded episodes
 // per task (seeds 0 .. N-1), printed as the Markdown table of docs/sim.md, with the task's step
 // limit and 1.5x the longest successful episode rounded up to a multiple of 10 (the rule the
-// limits follow).
+// limits follow). `--report tracking` prints instead, per task and expert phase, how far the TCP
+// goal of each step lies from the TCP (what the delta action commands) and how far the TCP moves
+// in that step, both as mean signed cm per step along x, y and z, and where the TCP ends against
+// the step's goal (docs/sim.md, "How the arm follows its goals").
+#include <array>
 #include <chrono>
 #include <cstdio>
 #include <iostream>
+#include <map>
 
 #include "lvla/sim/sim.hpp"
 #include "sim_cli.hpp"
@@ -12,15 +17,18 @@
 int main(int argc, char** argv) {
   using namespace lvla::sim;
   try {
-    const auto args = sim_cli::parse(argc, argv, {"episodes", "task", "suite", "layout", "approach"});
+    const auto args = sim_cli::parse(argc, argv, {"episodes", "task", "suite", "layout", "approach", "report"});
     if (args.help) {
       std::cout << "usage: sim_expert_eval [--episodes N] [--task NAME] [--suite lifelong|pretrain|all] [--layout narrow|wide]\n"
-                   "                       [--approach fast|smooth]\n"
+                   "                       [--approach fast|smooth] [--report success|tracking]\n"
                    "Runs the scripted expert of each task for N seeded episodes (seeds 0..N-1, default 100)\n"
                    "and prints success rate, mean / max episode length, the step limit and 1.5x the longest\n"
                    "successful episode (rounded up to a multiple of 10) as Markdown. --layout picks the initial-state\n"
                    "spread (default narrow: LIBERO-like jitter around each task's nominal layout); --approach how the\n"
-                   "expert travels to above a cube or a destination (default fast; see sim::ExpertApproach).\n";
+                   "expert travels to above a cube or a destination (default fast; see sim::ExpertApproach).\n"
+                   "--report tracking prints, per task and expert phase, the mean goal the expert's delta sets (goal -\n"
+                   "TCP), the mean motion of the TCP in the step and the mean of TCP - goal after it, in signed cm per\n"
+                   "step along x, y, z, over every step of the N episodes, instead of the success table.\n";
       return 0;
     }
     const int episodes = static_cast<int>(sim_cli::get_int(args, "episodes", 100, 1, 100000));
@@ -31,8 +39,17 @@ int main(int argc, char** argv) {
     if (!only.empty()) (void)find_task(only);  // validates the name
     const LayoutSpread spread = layout_spread_from_name(sim_cli::get_str(args, "layout", "narrow"));
     const ExpertApproach approach = expert_approach_from_name(sim_cli::get_str(args, "approach", "fast"));
-    std::printf("| suite | task | expert success | mean steps | max steps | step limit | 1.5 x max steps |\n");
-    std::printf("|---|---|---|---|---|---|---|\n");
+    const std::string report = sim_cli::get_str(args, "report", "success");
+    if (report != "success" && report != "tracking")
+      throw std::runtime_error("--report must be success or tracking, got '" + report + "'");
+    const bool tracking = report == "tracking";
+    if (tracking) {
+      std::printf("| task | phase | steps | goal - TCP x / y / z (cm) | TCP motion x / y / z (cm) | TCP - goal after x / y / z (cm) |\n");
+      std::printf("|---|---|---|---|---|---|\n");
+    } else {
+      std::printf("| suite | task | expert success | mean steps | max steps | step limit | 1.5 x max steps |\n");
+      std::printf("|---|---|---|---|---|---|---|\n");
+    }
     for (const Task& t : all_tasks()) {
       if (!only.empty() && t.name != only) continue;
       if (suite == "lifelong" && t.suite != TaskSuite::Lifelong) continue;
@@ -45,18 +62,48 @@ int main(int argc, char** argv) {
       int ok = 0;
       long steps = 0;
       int longest = 0;
+      // tracking: per phase, in order of first use, sums of (goal - TCP), motion, (TCP - goal after)
+      std::vector<std::string> phases;
+      std::map<std::string, std::pair<long, std::array<Vec3, 3>>> sums;
       for (int s = 0; s < episodes; ++s) {
         env.reset(static_cast<std::uint64_t>(s));
         ScriptedExpert expert;
         StepResult r;
         do {
-          r = env.step(expert.act(env));
+          const Eigen::Matrix<double, 7, 1> a = expert.act(env);
+          const Vec3 before = env.scene().tcp_pos(env.data());
+          const Vec3 goal = position_goal(before, a.head<3>());
+          r = env.step(a);
+          if (tracking) {
+            const Vec3 after = env.scene().tcp_pos(env.data());
+            const std::string phase = expert.phase_name();
+            auto it = sums.find(phase);
+            if (it == sums.end()) {
+              phases.push_back(phase);
+              it = sums.emplace(phase, std::make_pair(0L, std::array<Vec3, 3>{Vec3::Zero(), Vec3::Zero(), Vec3::Zero()})).first;
+            }
+            it->second.first += 1;
+            it->second.second[0] += goal - before;
+            it->second.second[1] += after - before;
+            it->second.second[2] += after - goal;
+          }
         } while (!r.done);
         if (r.success) {
           ++ok;
           steps += r.step;
           longest = std::max(longest, r.step);
         }
+      }
+      if (tracking) {
+        for (const std::string& phase : phases) {
+          const auto& [n, v] = sums.at(phase);
+          const double k = 100.0 / static_cast<double>(n);  // mean, in cm
+          std::printf("| %s | %s | %ld | %+.2f / %+.2f / %+.2f | %+.2f / %+.2f / %+.2f | %+.2f / %+.2f / %+.2f |\n",
+                      t.name.c_str(), phase.c_str(), n, k * v[0].x(), k * v[0].y(), k * v[0].z(), k * v[1].x(),
+                      k * v[1].y(), k * v[1].z(), k * v[2].x(), k * v[2].y(), k * v[2].z());
+        }
+        std::fflush(stdout);
+        continue;
       }
       const int rule = (3 * longest + 19) / 20 * 10;  // ceil(1.5 x longest / 10) x 10
       std::printf("| %s | %s | %d/%d (%.0f%%) | %.1f | %d | %d | %d |\n",
