@@ -14,12 +14,12 @@ cube: the least-squares slope of the TCP's x (and y) on the cube's x (and y) ove
 and the correlation of the TCP's x with the step of the closing. The pretraining tasks that
 pick a cube first are included, so a backbone's own rollouts can be compared.
 
-With --signed it prints, per task, the sign of the misses along the approach: the mean signed
-dx of every first closing on the cube; of the episodes that never lift the cube, how many first close beyond it (dx > 0, farther from the robot than
-the cube) and the median signed dx and dy; and, for the tasks that put the cube on or in an
-object (the red cube, the plate, the basket), where the cube ends relative to that object in
-the failed episodes that did lift it (median signed dx, dy, dz in cm, and how many end beyond
-it in x).
+With --signed it prints, per task, the sign of the misses along x: the mean signed dx of every
+first closing on the cube; of the episodes that never lift the cube, how many first close
+beyond it (dx > 0, farther from the robot than the cube) and the median signed dx and dy; and,
+for the tasks that put the cube on or in an object (the red cube, the plate, the basket), where
+the cube ends relative to that object in the failed episodes that did lift it (median signed
+dx, dy, dz in cm, and how many end beyond it in x). --tracking and --signed are exclusive.
 
     python3 scripts/grasp_misses.py results/rollouts/*.json
     python3 scripts/grasp_misses.py --tracking results/rollouts/*.json
@@ -136,6 +136,8 @@ def main(args):
     paths = [a for a in args if a not in ("--tracking", "--signed")]
     if not paths:
         sys.exit(__doc__)
+    if "--tracking" in args and "--signed" in args:
+        sys.exit("grasp_misses.py: --tracking and --signed are two reports; pass one of them")
     if "--tracking" in args or "--signed" in args:
         for path in paths:
             (tracking if "--tracking" in args else signed)(path)
