@@ -5,11 +5,13 @@
 // goal of each step lies from the TCP (what the delta action commands) and how far the TCP moves
 // in that step, both as mean signed cm per step along x, y and z, and where the TCP ends against
 // the step's goal (docs/sim.md, "How the arm follows its goals").
+#include <algorithm>
 #include <array>
 #include <chrono>
 #include <cstdio>
 #include <iostream>
-#include <map>
+#include <string>
+#include <vector>
 
 #include "lvla/sim/sim.hpp"
 #include "sim_cli.hpp"
@@ -62,9 +64,14 @@ int main(int argc, char** argv) {
       int ok = 0;
       long steps = 0;
       int longest = 0;
-      // tracking: per phase, in order of first use, sums of (goal - TCP), motion, (TCP - goal after)
-      std::vector<std::string> phases;
-      std::map<std::string, std::pair<long, std::array<Vec3, 3>>> sums;
+      // tracking: per phase, in order of first use: its steps and the sums of (goal - TCP), the
+      // TCP's motion and (TCP - goal after)
+      struct PhaseSums {
+        std::string name;
+        long steps = 0;
+        std::array<Vec3, 3> sum{Vec3::Zero(), Vec3::Zero(), Vec3::Zero()};
+      };
+      std::vector<PhaseSums> phases;
       for (int s = 0; s < episodes; ++s) {
         env.reset(static_cast<std::uint64_t>(s));
         ScriptedExpert expert;
@@ -77,15 +84,12 @@ int main(int argc, char** argv) {
           if (tracking) {
             const Vec3 after = env.scene().tcp_pos(env.data());
             const std::string phase = expert.phase_name();
-            auto it = sums.find(phase);
-            if (it == sums.end()) {
-              phases.push_back(phase);
-              it = sums.emplace(phase, std::make_pair(0L, std::array<Vec3, 3>{Vec3::Zero(), Vec3::Zero(), Vec3::Zero()})).first;
-            }
-            it->second.first += 1;
-            it->second.second[0] += goal - before;
-            it->second.second[1] += after - before;
-            it->second.second[2] += after - goal;
+            auto it = std::find_if(phases.begin(), phases.end(), [&](const PhaseSums& p) { return p.name == phase; });
+            if (it == phases.end()) it = phases.insert(phases.end(), PhaseSums{phase});
+            it->steps += 1;
+            it->sum[0] += goal - before;
+            it->sum[1] += after - before;
+            it->sum[2] += after - goal;
           }
         } while (!r.done);
         if (r.success) {
@@ -95,11 +99,11 @@ int main(int argc, char** argv) {
         }
       }
       if (tracking) {
-        for (const std::string& phase : phases) {
-          const auto& [n, v] = sums.at(phase);
-          const double k = 100.0 / static_cast<double>(n);  // mean, in cm
+        for (const PhaseSums& p : phases) {
+          const std::array<Vec3, 3>& v = p.sum;
+          const double k = 100.0 / static_cast<double>(p.steps);  // mean, in cm
           std::printf("| %s | %s | %ld | %+.2f / %+.2f / %+.2f | %+.2f / %+.2f / %+.2f | %+.2f / %+.2f / %+.2f |\n",
-                      t.name.c_str(), phase.c_str(), n, k * v[0].x(), k * v[0].y(), k * v[0].z(), k * v[1].x(),
+                      t.name.c_str(), p.name.c_str(), p.steps, k * v[0].x(), k * v[0].y(), k * v[0].z(), k * v[1].x(),
                       k * v[1].y(), k * v[1].z(), k * v[2].x(), k * v[2].y(), k * v[2].z());
         }
         std::fflush(stdout);
