@@ -29,6 +29,7 @@ endforeach()
 # method without Joint's data refused; lvla_rollouts with --binary-gripper and --inference-steps
 # recorded; --object-loss-decay and --lr-lora recorded, a --resume without them refused, the decay
 # refused without --lr-decay cosine, --lr-lora refused where no method uses it.
+# pipeline.state_velocity (below): a backbone with the velocity state, end to end.
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   add_test(NAME pipeline.smoke
@@ -161,4 +162,22 @@ $<TARGET_FILE:lvla_position_probe> --backbone '${_smoke}/wrist.safetensors' --ta
 grep -q 'run lvla_pretrain first' '${_smoke}/probe_missing.log' && \
 grep -q '\"cameras\": 2' '${_smoke}/wrist.safetensors.json'")
   set_tests_properties(pipeline.smoke PROPERTIES TIMEOUT 600)
+
+  # A backbone whose robot state holds the velocities (lvla_pretrain --state velocity): the state
+  # recorded in its report, a stream on it recording it in run.json, its final policy rolled out,
+  # and a --resume of that stream on a pose backbone refused.
+  set(_vel ${CMAKE_CURRENT_BINARY_DIR}/state_velocity)
+  add_test(NAME pipeline.state_velocity
+    COMMAND sh -c "rm -rf '${_vel}' && \
+$<TARGET_FILE:lvla_pretrain> --state velocity --demos 1 --steps 3 --batch 2 --eval-episodes 1 --out '${_vel}/velocity.safetensors' && \
+grep -q '\"state\": \"velocity\"' '${_vel}/velocity.safetensors.json' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_vel}/velocity.safetensors' --out '${_vel}/run' > '${_vel}/run.log' && \
+grep -q '^lvla_lifelong: .* velocity state' '${_vel}/run.log' && grep -q '\"state\": \"velocity\"' '${_vel}/run/runs/er_seed0/run.json' && \
+$<TARGET_FILE:lvla_rollouts> --policy '${_vel}/run/runs/er_seed0/final_policy.safetensors' --tasks pick_up_red_cube --first-seed 3 --episodes 1 --out '${_vel}/rollouts.json' && \
+grep -q '\"seed\": 3' '${_vel}/rollouts.json' && \
+$<TARGET_FILE:lvla_pretrain> --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out '${_vel}/pose.safetensors' && \
+grep -q '\"state\": \"pose\"' '${_vel}/pose.safetensors.json' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_vel}/pose.safetensors' --out '${_vel}/run' --resume > '${_vel}/resume.log' 2>&1; } && \
+grep -q 'robot state velocity (this call: pose)' '${_vel}/resume.log'")
+  set_tests_properties(pipeline.state_velocity PROPERTIES TIMEOUT 300)
 endif()

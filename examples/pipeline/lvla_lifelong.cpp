@@ -34,6 +34,7 @@ struct RunResult {
   std::string layout = "narrow";  // initial-state spread of the run's episodes
   std::string expert_approach = "fast";  // how the demonstrations' expert travels (older runs: fast)
   std::string action_frame = "delta";    // the backbone's PolicyConfig::action_frame (older runs: delta)
+  std::string state = "pose";            // the backbone's robot state (sim::StateLayout; older runs: pose)
   double lr_short = LearnerConfig{}.lr_short, lr_long = LearnerConfig{}.lr_long;  // dual LoRA rates
   double lr_gate = LearnerConfig{}.lr_gate;
   std::string gate_pool = "all";  // tokens of the gate context
@@ -78,6 +79,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["layout"] = r.layout;
   j["expert_approach"] = r.expert_approach;
   j["action_frame"] = r.action_frame;
+  j["state"] = r.state;
   j["lr_short"] = r.lr_short;
   j["lr_long"] = r.lr_long;
   j["lr_gate"] = r.lr_gate;
@@ -144,6 +146,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.layout = j.value("layout", std::string("wide"));  // runs before the narrow spread existed were wide
   r.expert_approach = j.value("expert_approach", std::string("fast"));  // the only style before the option
   r.action_frame = j.value("action_frame", std::string("delta"));       // the only frame before the option
+  r.state = j.value("state", std::string("pose"));                     // the only state before the option
   r.lr_short = j.value("lr_short", r.lr_short);
   r.lr_long = j.value("lr_long", r.lr_long);
   r.lr_gate = j.value("lr_gate", r.lr_gate);
@@ -494,6 +497,7 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   r.layout = sim::layout_spread_name(P.layout);
   r.expert_approach = sim::expert_approach_name(P.expert_approach);
   r.action_frame = action_frame_name(mpc.action_frame);
+  r.state = sim::state_layout_name(sim::state_layout_for_dim(static_cast<long>(mpc.state_dim)));
   r.lr_short = lc.lr_short;
   r.lr_long = lc.lr_long;
   r.lr_gate = lc.lr_gate;
@@ -536,6 +540,7 @@ std::string settings_difference(const RunResult& r, const RunResult& want, bool 
   differs(r.layout == want.layout, "--layout", r.layout, want.layout);
   differs(r.expert_approach == want.expert_approach, "--expert-approach", r.expert_approach, want.expert_approach);
   differs(r.action_frame == want.action_frame, "the backbone's action frame", r.action_frame, want.action_frame);
+  differs(r.state == want.state, "the backbone's robot state", r.state, want.state);
   differs(r.demos == 0 || r.demos == want.demos, "--demos", r.demos, want.demos);
   differs(r.batch == 0 || r.batch == want.batch, "batch", r.batch, want.batch);
   differs(r.steps_per_stage == 0 || r.steps_per_stage == want.steps_per_stage, "steps per stage", r.steps_per_stage,
@@ -1035,9 +1040,10 @@ int main(int argc, char** argv) {
                "' not found: run the stream first, or pass its --out");
     std::filesystem::create_directories(out);
     std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task, %s layouts, %s expert "
-                "approach, %s actions), methods %s, %zu seed(s)\n",
+                "approach, %s actions, %s state), methods %s, %zu seed(s)\n",
                 P.name.c_str(), P.demos_per_task, P.steps_per_task, P.eval_episodes, sim::layout_spread_name(P.layout),
                 sim::expert_approach_name(P.expert_approach), action_frame_name(pc.action_frame),
+                sim::state_layout_name(sim::state_layout_for_dim(static_cast<long>(pc.state_dim))),
                 methods_arg.c_str(), seeds.size());
 
     if (joint_sampling_arg == "samples")

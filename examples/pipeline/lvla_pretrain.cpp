@@ -18,7 +18,7 @@ int main(int argc, char** argv) {
   int demos = 20, steps = 3000, batch = 32, eval_episodes = 10, replan = 4;
   double lr = 3e-4, state_noise = 0;
   std::uint64_t seed = 1;
-  std::string layout_arg = "narrow", approach_arg = "fast", frame_arg = "delta";
+  std::string layout_arg = "narrow", approach_arg = "fast", frame_arg = "delta", state_arg = "pose";
   bool canonical_only = false, wrist_camera = false;
   int image_size = 0, patch = 0;
   CLI::App app{"Pretrain the policy backbone on the 10 pretraining tasks of the bundled xArm simulator"};
@@ -43,6 +43,12 @@ int main(int argc, char** argv) {
                  "sees). Stored in the checkpoint, so the lifelong stream on this backbone uses it too "
                  "(PolicyConfig::action_frame)")
       ->check(CLI::IsMember({"delta", "absolute", "relative", "waypoint", "delta_waypoint"}));
+  app.add_option("--state", state_arg,
+                 "what the policy's robot state holds: pose (default; joint positions, finger openings, the TCP's "
+                 "position and orientation: 16 features) or velocity (the same and the joint, finger and TCP "
+                 "velocities: 28; sim::StateLayout). Stored in the checkpoint as its state size, so the lifelong "
+                 "stream and the rollouts on this backbone use it too")
+      ->check(CLI::IsMember({"pose", "velocity"}));
   app.add_flag("--canonical-only", canonical_only, "train on the canonical instructions only (default: each sample's "
                "instruction drawn from the task's canonical one and its paraphrases)");
   app.add_flag("--wrist-camera", wrist_camera, "give the policy the wrist (eye-in-hand) camera besides the agentview "
@@ -60,6 +66,7 @@ int main(int argc, char** argv) {
     const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
     const sim::ExpertApproach approach = sim::expert_approach_from_name(approach_arg);
     PolicyConfig pc = default_policy_config();
+    pc.state_dim = sim::state_dim(sim::state_layout_from_name(state_arg));
     if (wrist_camera) pc.cameras = 2;
     if (image_size > 0) pc.image_size = image_size;
     if (patch > 0) pc.patch = patch;
@@ -152,6 +159,7 @@ int main(int argc, char** argv) {
     meta["lvla.pretrain.layout"] = layout_arg;
     meta["lvla.pretrain.expert_approach"] = approach_arg;
     meta["lvla.pretrain.action_frame"] = frame_arg;
+    meta["lvla.pretrain.state"] = state_arg;
     meta["lvla.pretrain.state_noise"] = std::to_string(state_noise);
     meta["lvla.pretrain.paraphrases"] = canonical_only ? "no" : "yes";
     meta["lvla.pretrain.cameras"] = pc.cameras == 2 ? "agentview+wrist" : "agentview";
@@ -167,6 +175,7 @@ int main(int argc, char** argv) {
     rep["layout"] = layout_arg;
     rep["expert_approach"] = approach_arg;
     rep["action_frame"] = frame_arg;
+    rep["state"] = state_arg;
     rep["state_noise"] = state_noise;
     rep["final_loss"] = avg;
     rep["cameras"] = pc.cameras;

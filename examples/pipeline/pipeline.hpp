@@ -86,8 +86,10 @@ inline const char* state_noise_help() {
 }
 
 /// The environment options of the pipeline for a policy: square camera images of the policy's
-/// image_size, the wrist camera when it reads two cameras, the initial-state spread `layout` and
-/// the scripted expert's travel style `approach` (it matters only where demonstrations are collected).
+/// image_size, the wrist camera when it reads two cameras, the robot state its state_dim stands
+/// for (sim::state_layout_for_dim: 16 pose, 28 pose and velocity; it throws for any other), the
+/// initial-state spread `layout` and the scripted expert's travel style `approach` (it matters
+/// only where demonstrations are collected).
 inline sim::EnvOptions env_options(const PolicyConfig& pc, sim::LayoutSpread layout,
                                    sim::ExpertApproach approach = sim::ExpertApproach::Fast) {
   sim::EnvOptions opt;
@@ -95,6 +97,7 @@ inline sim::EnvOptions env_options(const PolicyConfig& pc, sim::LayoutSpread lay
   opt.image_height = static_cast<int>(pc.image_size);
   opt.image_width = static_cast<int>(pc.image_size);
   opt.wrist_camera = pc.cameras == 2;
+  opt.state_layout = sim::state_layout_for_dim(static_cast<long>(pc.state_dim));
   opt.layout = layout;
   return opt;
 }

@@ -266,6 +266,53 @@ TEST_CASE("the wrist camera renders an image of the requested size", "[sim]") {
   CHECK(obs.ee_quat.norm() == Approx(1.0));
 }
 
+TEST_CASE("the velocity state layout appends the joint, finger and TCP velocities", "[sim]") {
+  CHECK(state_dim(StateLayout::Pose) == kStateDim);
+  CHECK(state_dim(StateLayout::PoseVelocity) == kStateDimVelocity);
+  CHECK(state_layout_for_dim(16) == StateLayout::Pose);
+  CHECK(state_layout_for_dim(28) == StateLayout::PoseVelocity);
+  CHECK_THROWS_AS(state_layout_for_dim(17), lvla::Error);
+  CHECK(state_layout_from_name(state_layout_name(StateLayout::PoseVelocity)) == StateLayout::PoseVelocity);
+  CHECK_THROWS_AS(state_layout_from_name("joint_velocity"), lvla::Error);
+
+  EnvOptions pose = state_only(), vel = state_only();
+  vel.state_layout = StateLayout::PoseVelocity;
+  Env ep("pick_up_red_cube", pose), ev("pick_up_red_cube", vel);
+  Observation op = ep.reset(5), ov = ev.reset(5);
+  REQUIRE(op.state_vector().size() == kStateDim);
+  REQUIRE(ov.state_vector().size() == kStateDimVelocity);
+  // at rest after the reset's settling: the velocity entries are (near) zero
+  CHECK(ov.state_vector().tail(12).cwiseAbs().maxCoeff() < 0.05f);
+  Eigen::Matrix<double, 7, 1> a = Eigen::Matrix<double, 7, 1>::Zero();
+  a[0] = 0.6;   // 3 cm per step away from the robot
+  a[6] = 1.0;   // and close the fingers
+  op = ep.step(a).obs;
+  ov = ev.step(a).obs;
+  // the fingers are closing during the first step (opening is positive)
+  CHECK(ov.gripper_vel.maxCoeff() < -0.01);
+  for (int k = 0; k < 2; ++k) {
+    op = ep.step(a).obs;
+    ov = ev.step(a).obs;
+  }
+  const Eigen::VectorXf sp = op.state_vector(), sv = ov.state_vector();
+  // the layout changes what is reported, not the simulation: the pose entries are the same bits
+  CHECK((sv.head(kStateDim) - sp).cwiseAbs().maxCoeff() == 0.0f);
+  for (int i = 0; i < 7; ++i) CHECK(sv[16 + i] == static_cast<float>(ov.joint_vel[i]));
+  CHECK(sv[23] == static_cast<float>(ov.gripper_vel[0]));
+  for (int i = 0; i < 3; ++i) CHECK(sv[25 + i] == static_cast<float>(ov.ee_vel[i]));
+  // the arm is still travelling in +x: it lags its goals
+  CHECK(ov.ee_vel.x() > 0.05);
+  CHECK(std::abs(ov.ee_vel.y()) < ov.ee_vel.x());
+  // the TCP velocity (site Jacobian times qvel) against MuJoCo's own site velocity
+  const mjModel* m = ev.model();
+  mjData* d = mj_copyData(nullptr, m, ev.data());
+  mj_forward(m, d);
+  mjtNum res[6];
+  mj_objectVelocity(m, d, mjOBJ_SITE, mj_name2id(m, mjOBJ_SITE, "tcp"), res, 0);
+  for (int i = 0; i < 3; ++i) CHECK(ov.ee_vel[i] == Approx(res[3 + i]).margin(1e-9));
+  mj_deleteData(d);
+}
+
 TEST_CASE("goal positions and the deltas toward them invert each other", "[sim]") {
   const Vec3 p(0.40, -0.05, 0.20);
   // inside the workspace and within 5 cm: the round trip returns the delta and the goal

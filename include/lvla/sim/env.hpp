@@ -32,8 +32,47 @@ namespace sim {
 /// Control rate (Hz) and physics substeps per control step.
 constexpr int kControlHz = 20;
 constexpr int kSubsteps = 25;
-/// Length of the fixed-size robot state vector (see Observation::state_vector).
+/// Length of the fixed-size robot state vector of the default layout, StateLayout::Pose (see
+/// Observation::state_vector).
 constexpr int kStateDim = 16;
+/// Length of the state vector of StateLayout::PoseVelocity.
+constexpr int kStateDimVelocity = 28;
+
+/// \brief What the robot state vector (Observation::state_vector) holds.
+///
+/// - Pose (16, the default): joint positions (7), finger openings (2), TCP position (3), TCP
+///   orientation (4, w x y z).
+/// - PoseVelocity (28): the same, then joint velocities (7, rad/s), finger velocities (2, m/s)
+///   and the TCP's linear velocity (3, m/s, world frame). The servos do not reach a step's goal
+///   within the step (see docs/sim.md, "How the arm follows its goals"), so where the arm goes
+///   next depends on how fast it moves now, which positions alone do not tell.
+enum class StateLayout { Pose, PoseVelocity };
+
+/// Length of the state vector of `layout` (16 or 28).
+inline int state_dim(StateLayout layout) { return layout == StateLayout::PoseVelocity ? kStateDimVelocity : kStateDim; }
+
+/// \brief The layout of a state vector of `dim` features (a policy's PolicyConfig::state_dim).
+/// \throws lvla::Error for a length that is neither layout's.
+inline StateLayout state_layout_for_dim(long dim) {
+  if (dim == kStateDim) return StateLayout::Pose;
+  if (dim == kStateDimVelocity) return StateLayout::PoseVelocity;
+  throw Error(lvla::detail::cat("state_layout_for_dim: the simulator's state vector has ", kStateDim, " (pose) or ",
+                          kStateDimVelocity, " (pose and velocity) features, not ", dim,
+                          "; was the policy made for another environment?"));
+}
+
+/// "pose" or "velocity" (the programs' --state values).
+inline const char* state_layout_name(StateLayout layout) {
+  return layout == StateLayout::PoseVelocity ? "velocity" : "pose";
+}
+
+/// \brief The layout named by `name`: "pose" or "velocity".
+/// \throws lvla::Error for any other name.
+inline StateLayout state_layout_from_name(const std::string& name) {
+  if (name == "pose") return StateLayout::Pose;
+  if (name == "velocity") return StateLayout::PoseVelocity;
+  throw Error("unknown state layout '" + name + "' (pose, velocity)");
+}
 
 /// \brief Options of an Env.
 struct EnvOptions {
@@ -59,6 +98,8 @@ struct EnvOptions {
   /// force limit. The scripted expert commands only -1 and +1, so its demonstrations are the same
   /// either way.
   bool binary_gripper = false;
+  /// What Observation::state_vector holds (Pose: positions only; PoseVelocity: and velocities).
+  StateLayout state_layout = StateLayout::Pose;
 };
 
 /// \brief One observation. Images are row-major HWC uint8, row 0 at the top.
@@ -71,15 +112,27 @@ struct Observation {
   Eigen::Vector2d gripper = Eigen::Vector2d::Zero();  ///< (2) finger openings, each 0..0.042 m
   Vec3 ee_pos = Vec3::Zero();               ///< (3) TCP position (m), world = robot base frame
   Eigen::Vector4d ee_quat = Eigen::Vector4d(1, 0, 0, 0);  ///< (4) TCP orientation, w x y z
+  Vec7 joint_vel = Vec7::Zero();            ///< (7) arm joint velocities (rad/s)
+  Eigen::Vector2d gripper_vel = Eigen::Vector2d::Zero();  ///< (2) finger velocities (m/s)
+  Vec3 ee_vel = Vec3::Zero();               ///< (3) TCP linear velocity (m/s), world frame
+  /// The layout state_vector() writes (the env's EnvOptions::state_layout).
+  StateLayout state_layout = StateLayout::Pose;
 
-  /// \brief Fixed-size robot state (16): joint_pos (7), gripper (2), ee_pos (3), ee_quat (4).
+  /// \brief Fixed-size robot state of `state_layout` (StateLayout): joint_pos (7), gripper (2),
+  /// ee_pos (3), ee_quat (4); with PoseVelocity then joint_vel (7), gripper_vel (2), ee_vel (3).
   Eigen::VectorXf state_vector() const {
-    Eigen::VectorXf s(kStateDim);
+    Eigen::VectorXf s(state_dim(state_layout));
     for (int i = 0; i < 7; ++i) s[i] = static_cast<float>(joint_pos[i]);
     s[7] = static_cast<float>(gripper[0]);
     s[8] = static_cast<float>(gripper[1]);
     for (int i = 0; i < 3; ++i) s[9 + i] = static_cast<float>(ee_pos[i]);
     for (int i = 0; i < 4; ++i) s[12 + i] = static_cast<float>(ee_quat[i]);
+    if (state_layout == StateLayout::PoseVelocity) {
+      for (int i = 0; i < 7; ++i) s[16 + i] = static_cast<float>(joint_vel[i]);
+      s[23] = static_cast<float>(gripper_vel[0]);
+      s[24] = static_cast<float>(gripper_vel[1]);
+      for (int i = 0; i < 3; ++i) s[25 + i] = static_cast<float>(ee_vel[i]);
+    }
     return s;
   }
 };
@@ -259,6 +312,10 @@ class Env {
     const Eigen::Quaterniond q(scene_->tcp_rot(d));
     o.ee_quat = Eigen::Vector4d(q.w(), q.x(), q.y(), q.z());
     if (q.w() < 0) o.ee_quat = -o.ee_quat;
+    o.joint_vel = scene_->arm_qvel(d);
+    o.gripper_vel = scene_->finger_qvel(d);
+    o.ee_vel = scene_->tcp_linear_velocity(d);
+    o.state_layout = options_.state_layout;
     if (options_.render) {
       o.image_height = options_.image_height;
       o.image_width = options_.image_width;
