@@ -29,7 +29,7 @@ endforeach()
 # method without Joint's data refused; lvla_rollouts with --binary-gripper and --inference-steps
 # recorded; --object-loss-decay and --lr-lora recorded, a --resume without them refused, the decay
 # refused without --lr-decay cosine, --lr-lora refused where no method uses it.
-# pipeline.state_velocity (below): a backbone with the velocity state, end to end.
+# pipeline.state_layouts (below): backbones with the velocity and the gripper-only states, end to end.
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   add_test(NAME pipeline.smoke
@@ -165,9 +165,9 @@ grep -q '\"cameras\": 2' '${_smoke}/wrist.safetensors.json'")
 
   # A backbone whose robot state holds the velocities (lvla_pretrain --state velocity): the state
   # recorded in its report, a stream on it recording it in run.json, its final policy rolled out,
-  # and a --resume of that stream on a pose backbone refused.
-  set(_vel ${CMAKE_CURRENT_BINARY_DIR}/state_velocity)
-  add_test(NAME pipeline.state_velocity
+  # and a --resume of that stream on a pose backbone refused; a stream on a gripper-only backbone.
+  set(_vel ${CMAKE_CURRENT_BINARY_DIR}/state_layouts)
+  add_test(NAME pipeline.state_layouts
     COMMAND sh -c "rm -rf '${_vel}' && \
 $<TARGET_FILE:lvla_pretrain> --state velocity --demos 1 --steps 3 --batch 2 --eval-episodes 1 --out '${_vel}/velocity.safetensors' && \
 grep -q '\"state\": \"velocity\"' '${_vel}/velocity.safetensors.json' && \
@@ -178,6 +178,9 @@ grep -q '\"seed\": 3' '${_vel}/rollouts.json' && \
 $<TARGET_FILE:lvla_pretrain> --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out '${_vel}/pose.safetensors' && \
 grep -q '\"state\": \"pose\"' '${_vel}/pose.safetensors.json' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_vel}/pose.safetensors' --out '${_vel}/run' --resume > '${_vel}/resume.log' 2>&1; } && \
-grep -q 'robot state velocity (this call: pose)' '${_vel}/resume.log'")
-  set_tests_properties(pipeline.state_velocity PROPERTIES TIMEOUT 300)
+grep -q 'robot state velocity (this call: pose)' '${_vel}/resume.log' && \
+$<TARGET_FILE:lvla_pretrain> --state gripper --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out '${_vel}/gripper.safetensors' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods joint_offline --backbone '${_vel}/gripper.safetensors' --out '${_vel}/gripper_run' > '${_vel}/gripper_run.log' && \
+grep -q '^lvla_lifelong: .* gripper state' '${_vel}/gripper_run.log' && grep -q '\"state\": \"gripper\"' '${_vel}/gripper_run/runs/joint_offline_seed0/run.json'")
+  set_tests_properties(pipeline.state_layouts PROPERTIES TIMEOUT 300)
 endif()

@@ -87,7 +87,7 @@ inline const char* state_noise_help() {
 
 /// The environment options of the pipeline for a policy: square camera images of the policy's
 /// image_size, the wrist camera when it reads two cameras, the robot state its state_dim stands
-/// for (sim::state_layout_for_dim: 16 pose, 28 pose and velocity; it throws for any other), the
+/// for (sim::state_layout_for_dim: 16 pose, 28 pose and velocity, 2 gripper; it throws for any other), the
 /// initial-state spread `layout` and the scripted expert's travel style `approach` (it matters
 /// only where demonstrations are collected).
 inline sim::EnvOptions env_options(const PolicyConfig& pc, sim::LayoutSpread layout,

@@ -266,13 +266,15 @@ TEST_CASE("the wrist camera renders an image of the requested size", "[sim]") {
   CHECK(obs.ee_quat.norm() == Approx(1.0));
 }
 
-TEST_CASE("the velocity state layout appends the joint, finger and TCP velocities", "[sim]") {
+TEST_CASE("the state layouts: the velocity one appends the joint, finger and TCP velocities, the gripper one keeps the fingers", "[sim]") {
   CHECK(state_dim(StateLayout::Pose) == kStateDim);
   CHECK(state_dim(StateLayout::PoseVelocity) == kStateDimVelocity);
   CHECK(state_layout_for_dim(16) == StateLayout::Pose);
   CHECK(state_layout_for_dim(28) == StateLayout::PoseVelocity);
+  CHECK(state_layout_for_dim(2) == StateLayout::Gripper);
   CHECK_THROWS_AS(state_layout_for_dim(17), lvla::Error);
-  CHECK(state_layout_from_name(state_layout_name(StateLayout::PoseVelocity)) == StateLayout::PoseVelocity);
+  for (StateLayout l : {StateLayout::Pose, StateLayout::PoseVelocity, StateLayout::Gripper})
+    CHECK(state_layout_from_name(state_layout_name(l)) == l);
   CHECK_THROWS_AS(state_layout_from_name("joint_velocity"), lvla::Error);
 
   EnvOptions pose = state_only(), vel = state_only();
@@ -311,6 +313,13 @@ TEST_CASE("the velocity state layout appends the joint, finger and TCP velocitie
   mj_objectVelocity(m, d, mjOBJ_SITE, mj_name2id(m, mjOBJ_SITE, "tcp"), res, 0);
   for (int i = 0; i < 3; ++i) CHECK(ov.ee_vel[i] == Approx(res[3 + i]).margin(1e-9));
   mj_deleteData(d);
+  // the gripper layout: the finger openings alone
+  Observation og = ov;
+  og.state_layout = StateLayout::Gripper;
+  const Eigen::VectorXf sg = og.state_vector();
+  REQUIRE(sg.size() == kStateDimGripper);
+  CHECK(sg[0] == sp[7]);
+  CHECK(sg[1] == sp[8]);
 }
 
 TEST_CASE("goal positions and the deltas toward them invert each other", "[sim]") {

@@ -37,6 +37,8 @@ constexpr int kSubsteps = 25;
 constexpr int kStateDim = 16;
 /// Length of the state vector of StateLayout::PoseVelocity.
 constexpr int kStateDimVelocity = 28;
+/// Length of the state vector of StateLayout::Gripper.
+constexpr int kStateDimGripper = 2;
 
 /// \brief What the robot state vector (Observation::state_vector) holds.
 ///
@@ -46,32 +48,47 @@ constexpr int kStateDimVelocity = 28;
 ///   and the TCP's linear velocity (3, m/s, world frame). The servos do not reach a step's goal
 ///   within the step (see docs/sim.md, "How the arm follows its goals"), so where the arm goes
 ///   next depends on how fast it moves now, which positions alone do not tell.
-enum class StateLayout { Pose, PoseVelocity };
+/// - Gripper (2): the finger openings only. Where the arm is, and so where it stands against the
+///   objects, is then in the camera image alone: the policy cannot read the demonstration's path
+///   from its proprioception and has to find the arm and the cube in the same picture.
+enum class StateLayout { Pose, PoseVelocity, Gripper };
 
-/// Length of the state vector of `layout` (16 or 28).
-inline int state_dim(StateLayout layout) { return layout == StateLayout::PoseVelocity ? kStateDimVelocity : kStateDim; }
+/// Length of the state vector of `layout` (16, 28 or 2).
+inline int state_dim(StateLayout layout) {
+  switch (layout) {
+    case StateLayout::PoseVelocity: return kStateDimVelocity;
+    case StateLayout::Gripper: return kStateDimGripper;
+    default: return kStateDim;
+  }
+}
 
 /// \brief The layout of a state vector of `dim` features (a policy's PolicyConfig::state_dim).
-/// \throws lvla::Error for a length that is neither layout's.
+/// \throws lvla::Error for a length that is no layout's.
 inline StateLayout state_layout_for_dim(long dim) {
   if (dim == kStateDim) return StateLayout::Pose;
   if (dim == kStateDimVelocity) return StateLayout::PoseVelocity;
-  throw Error(lvla::detail::cat("state_layout_for_dim: the simulator's state vector has ", kStateDim, " (pose) or ",
-                          kStateDimVelocity, " (pose and velocity) features, not ", dim,
-                          "; was the policy made for another environment?"));
+  if (dim == kStateDimGripper) return StateLayout::Gripper;
+  throw Error(lvla::detail::cat("state_layout_for_dim: the simulator's state vector has ", kStateDim, " (pose), ",
+                                kStateDimVelocity, " (pose and velocity) or ", kStateDimGripper,
+                                " (gripper) features, not ", dim, "; was the policy made for another environment?"));
 }
 
-/// "pose" or "velocity" (the programs' --state values).
+/// "pose", "velocity" or "gripper" (the programs' --state values).
 inline const char* state_layout_name(StateLayout layout) {
-  return layout == StateLayout::PoseVelocity ? "velocity" : "pose";
+  switch (layout) {
+    case StateLayout::PoseVelocity: return "velocity";
+    case StateLayout::Gripper: return "gripper";
+    default: return "pose";
+  }
 }
 
-/// \brief The layout named by `name`: "pose" or "velocity".
+/// \brief The layout named by `name`: "pose", "velocity" or "gripper".
 /// \throws lvla::Error for any other name.
 inline StateLayout state_layout_from_name(const std::string& name) {
   if (name == "pose") return StateLayout::Pose;
   if (name == "velocity") return StateLayout::PoseVelocity;
-  throw Error("unknown state layout '" + name + "' (pose, velocity)");
+  if (name == "gripper") return StateLayout::Gripper;
+  throw Error("unknown state layout '" + name + "' (pose, velocity, gripper)");
 }
 
 /// \brief Options of an Env.
@@ -98,7 +115,8 @@ struct EnvOptions {
   /// force limit. The scripted expert commands only -1 and +1, so its demonstrations are the same
   /// either way.
   bool binary_gripper = false;
-  /// What Observation::state_vector holds (Pose: positions only; PoseVelocity: and velocities).
+  /// What Observation::state_vector holds (Pose: positions only; PoseVelocity: and velocities;
+  /// Gripper: the finger openings only).
   StateLayout state_layout = StateLayout::Pose;
 };
 
@@ -119,9 +137,15 @@ struct Observation {
   StateLayout state_layout = StateLayout::Pose;
 
   /// \brief Fixed-size robot state of `state_layout` (StateLayout): joint_pos (7), gripper (2),
-  /// ee_pos (3), ee_quat (4); with PoseVelocity then joint_vel (7), gripper_vel (2), ee_vel (3).
+  /// ee_pos (3), ee_quat (4); with PoseVelocity then joint_vel (7), gripper_vel (2), ee_vel (3);
+  /// with Gripper only gripper (2).
   Eigen::VectorXf state_vector() const {
     Eigen::VectorXf s(state_dim(state_layout));
+    if (state_layout == StateLayout::Gripper) {
+      s[0] = static_cast<float>(gripper[0]);
+      s[1] = static_cast<float>(gripper[1]);
+      return s;
+    }
     for (int i = 0; i < 7; ++i) s[i] = static_cast<float>(joint_pos[i]);
     s[7] = static_cast<float>(gripper[0]);
     s[8] = static_cast<float>(gripper[1]);
