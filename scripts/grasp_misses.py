@@ -126,9 +126,11 @@ def signed(path):
         if dest:
             ends = [[ep["end"][cube][i] - ep["end"][dest][i] for i in range(3)] for ep in task["episodes"]
                     if not ep["success"] and ep["cubes"][cube]["max_z"] > LIFTED_Z]
-            line += (f" | lifted and failed {len(ends):2d}: the cube ends at dx {signed_cm([e[0] for e in ends])}"
-                     f" dy {signed_cm([e[1] for e in ends])} dz {signed_cm([e[2] for e in ends])} cm from the "
-                     f"{dest}, beyond it in x {sum(e[0] > 0 for e in ends)}")
+            line += f" | lifted and failed {len(ends):2d}"
+            if ends:  # no medians of an empty set
+                line += (f": the cube ends at dx {signed_cm([e[0] for e in ends])}"
+                         f" dy {signed_cm([e[1] for e in ends])} dz {signed_cm([e[2] for e in ends])} cm from the "
+                         f"{dest}, beyond it in x {sum(e[0] > 0 for e in ends)}")
         print(line)
 
 
