@@ -106,7 +106,8 @@ def tracking(path):
 
 
 def signed_cm(values):
-    return f"{median_cm(values):+.1f}"
+    """The median in cm with its sign, or "-" for no values (a median of none is no number)."""
+    return f"{median_cm(values):+.1f}" if values else "-"
 
 
 def signed(path):
