@@ -47,9 +47,9 @@ int main(int argc, char** argv) {
                  "what the policy's robot state holds: pose (default; joint positions, finger openings, the TCP's "
                  "position and orientation: 16 features) or velocity (the same and the joint, finger and TCP "
                  "velocities: 28) or gripper (the finger openings alone: 2, so where the arm is must come from the "
-                 "image; sim::StateLayout). Stored in the checkpoint as its state size, so the lifelong stream and "
+                 "image) or gripper_height (the finger openings and the TCP's height: 3; sim::StateLayout). Stored in the checkpoint as its state size, so the lifelong stream and "
                  "the rollouts on this backbone use it too")
-      ->check(CLI::IsMember({"pose", "velocity", "gripper"}));
+      ->check(CLI::IsMember({"pose", "velocity", "gripper", "gripper_height"}));
   app.add_flag("--canonical-only", canonical_only, "train on the canonical instructions only (default: each sample's "
                "instruction drawn from the task's canonical one and its paraphrases)");
   app.add_flag("--wrist-camera", wrist_camera, "give the policy the wrist (eye-in-hand) camera besides the agentview "

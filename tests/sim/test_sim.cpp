@@ -266,14 +266,16 @@ TEST_CASE("the wrist camera renders an image of the requested size", "[sim]") {
   CHECK(obs.ee_quat.norm() == Approx(1.0));
 }
 
-TEST_CASE("the state layouts: the velocity one appends the joint, finger and TCP velocities, the gripper one keeps the fingers", "[sim]") {
+TEST_CASE("the state layouts: the velocity one appends the joint, finger and TCP velocities, the gripper ones keep the fingers (and the TCP height)", "[sim]") {
   CHECK(state_dim(StateLayout::Pose) == kStateDim);
   CHECK(state_dim(StateLayout::PoseVelocity) == kStateDimVelocity);
   CHECK(state_layout_for_dim(16) == StateLayout::Pose);
   CHECK(state_layout_for_dim(28) == StateLayout::PoseVelocity);
   CHECK(state_layout_for_dim(2) == StateLayout::Gripper);
+  CHECK(state_layout_for_dim(3) == StateLayout::GripperHeight);
+  CHECK(state_dim(StateLayout::GripperHeight) == kStateDimGripperHeight);
   CHECK_THROWS_AS(state_layout_for_dim(17), lvla::Error);
-  for (StateLayout l : {StateLayout::Pose, StateLayout::PoseVelocity, StateLayout::Gripper})
+  for (StateLayout l : {StateLayout::Pose, StateLayout::PoseVelocity, StateLayout::Gripper, StateLayout::GripperHeight})
     CHECK(state_layout_from_name(state_layout_name(l)) == l);
   CHECK_THROWS_AS(state_layout_from_name("joint_velocity"), lvla::Error);
 
@@ -320,6 +322,13 @@ TEST_CASE("the state layouts: the velocity one appends the joint, finger and TCP
   REQUIRE(sg.size() == kStateDimGripper);
   CHECK(sg[0] == sp[7]);
   CHECK(sg[1] == sp[8]);
+  // the gripper-and-height layout: the same, then the TCP's z (the pose layout's entry 11)
+  og.state_layout = StateLayout::GripperHeight;
+  const Eigen::VectorXf sh = og.state_vector();
+  REQUIRE(sh.size() == kStateDimGripperHeight);
+  CHECK(sh.head(2) == sg);
+  CHECK(sh[2] == sp[11]);
+  CHECK(sh[2] > 0.0f);
 }
 
 TEST_CASE("goal positions and the deltas toward them invert each other", "[sim]") {

@@ -39,6 +39,8 @@ constexpr int kStateDim = 16;
 constexpr int kStateDimVelocity = 28;
 /// Length of the state vector of StateLayout::Gripper.
 constexpr int kStateDimGripper = 2;
+/// Length of the state vector of StateLayout::GripperHeight.
+constexpr int kStateDimGripperHeight = 3;
 
 /// \brief What the robot state vector (Observation::state_vector) holds.
 ///
@@ -51,13 +53,18 @@ constexpr int kStateDimGripper = 2;
 /// - Gripper (2): the finger openings only. Where the arm is, and so where it stands against the
 ///   objects, is then in the camera image alone: the policy cannot read the demonstration's path
 ///   from its proprioception and has to find the arm and the cube in the same picture.
-enum class StateLayout { Pose, PoseVelocity, Gripper };
+/// - GripperHeight (3): the finger openings, then the TCP's height z (m, world frame). The arm's
+///   place over the table (x, y) is still in the image alone, but how high the fingers are, which
+///   the image shows least (one camera, from the front and above), is given: it matters most
+///   where the fingers must meet a handle or the table's surface (drawers, pushes).
+enum class StateLayout { Pose, PoseVelocity, Gripper, GripperHeight };
 
-/// Length of the state vector of `layout` (16, 28 or 2).
+/// Length of the state vector of `layout` (16, 28, 2 or 3).
 inline int state_dim(StateLayout layout) {
   switch (layout) {
     case StateLayout::PoseVelocity: return kStateDimVelocity;
     case StateLayout::Gripper: return kStateDimGripper;
+    case StateLayout::GripperHeight: return kStateDimGripperHeight;
     default: return kStateDim;
   }
 }
@@ -68,27 +75,31 @@ inline StateLayout state_layout_for_dim(long dim) {
   if (dim == kStateDim) return StateLayout::Pose;
   if (dim == kStateDimVelocity) return StateLayout::PoseVelocity;
   if (dim == kStateDimGripper) return StateLayout::Gripper;
+  if (dim == kStateDimGripperHeight) return StateLayout::GripperHeight;
   throw Error(lvla::detail::cat("state_layout_for_dim: the simulator's state vector has ", kStateDim, " (pose), ",
-                                kStateDimVelocity, " (pose and velocity) or ", kStateDimGripper,
-                                " (gripper) features, not ", dim, "; was the policy made for another environment?"));
+                                kStateDimVelocity, " (pose and velocity), ", kStateDimGripper, " (gripper) or ",
+                                kStateDimGripperHeight, " (gripper_height) features, not ", dim,
+                                "; was the policy made for another environment?"));
 }
 
-/// "pose", "velocity" or "gripper" (the programs' --state values).
+/// "pose", "velocity", "gripper" or "gripper_height" (the programs' --state values).
 inline const char* state_layout_name(StateLayout layout) {
   switch (layout) {
     case StateLayout::PoseVelocity: return "velocity";
     case StateLayout::Gripper: return "gripper";
+    case StateLayout::GripperHeight: return "gripper_height";
     default: return "pose";
   }
 }
 
-/// \brief The layout named by `name`: "pose", "velocity" or "gripper".
+/// \brief The layout named by `name`: "pose", "velocity", "gripper" or "gripper_height".
 /// \throws lvla::Error for any other name.
 inline StateLayout state_layout_from_name(const std::string& name) {
   if (name == "pose") return StateLayout::Pose;
   if (name == "velocity") return StateLayout::PoseVelocity;
   if (name == "gripper") return StateLayout::Gripper;
-  throw Error("unknown state layout '" + name + "' (pose, velocity, gripper)");
+  if (name == "gripper_height") return StateLayout::GripperHeight;
+  throw Error("unknown state layout '" + name + "' (pose, velocity, gripper, gripper_height)");
 }
 
 /// \brief Options of an Env.
@@ -138,12 +149,13 @@ struct Observation {
 
   /// \brief Fixed-size robot state of `state_layout` (StateLayout): joint_pos (7), gripper (2),
   /// ee_pos (3), ee_quat (4); with PoseVelocity then joint_vel (7), gripper_vel (2), ee_vel (3);
-  /// with Gripper only gripper (2).
+  /// with Gripper only gripper (2); with GripperHeight gripper (2) and ee_pos's z (1).
   Eigen::VectorXf state_vector() const {
     Eigen::VectorXf s(state_dim(state_layout));
-    if (state_layout == StateLayout::Gripper) {
+    if (state_layout == StateLayout::Gripper || state_layout == StateLayout::GripperHeight) {
       s[0] = static_cast<float>(gripper[0]);
       s[1] = static_cast<float>(gripper[1]);
+      if (state_layout == StateLayout::GripperHeight) s[2] = static_cast<float>(ee_pos[2]);
       return s;
     }
     for (int i = 0; i < 7; ++i) s[i] = static_cast<float>(joint_pos[i]);
