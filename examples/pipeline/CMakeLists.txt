@@ -29,7 +29,8 @@ endforeach()
 # method without Joint's data refused; lvla_rollouts with --binary-gripper and --inference-steps
 # recorded; --object-loss-decay and --lr-lora recorded, a --resume without them refused, the decay
 # refused without --lr-decay cosine, --lr-lora refused where no method uses it.
-# pipeline.state_layouts (below): backbones with the velocity and the gripper-only states, end to end.
+# pipeline.state_layouts (below): backbones with the velocity, the gripper-only and the gripper-and-height
+# states, end to end.
 if(LVLA_BUILD_TESTS)
   set(_smoke ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   add_test(NAME pipeline.smoke
@@ -181,6 +182,10 @@ grep -q '\"state\": \"pose\"' '${_vel}/pose.safetensors.json' && \
 grep -q 'robot state velocity (this call: pose)' '${_vel}/resume.log' && \
 $<TARGET_FILE:lvla_pretrain> --state gripper --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out '${_vel}/gripper.safetensors' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods joint_offline --backbone '${_vel}/gripper.safetensors' --out '${_vel}/gripper_run' > '${_vel}/gripper_run.log' && \
-grep -q '^lvla_lifelong: .* gripper state' '${_vel}/gripper_run.log' && grep -q '\"state\": \"gripper\"' '${_vel}/gripper_run/runs/joint_offline_seed0/run.json'")
+grep -q '^lvla_lifelong: .* gripper state' '${_vel}/gripper_run.log' && grep -q '\"state\": \"gripper\"' '${_vel}/gripper_run/runs/joint_offline_seed0/run.json' && \
+$<TARGET_FILE:lvla_pretrain> --state gripper_height --demos 1 --steps 2 --batch 2 --eval-episodes 1 --out '${_vel}/gripper_height.safetensors' && \
+grep -q '\"state\": \"gripper_height\"' '${_vel}/gripper_height.safetensors.json' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_vel}/gripper_height.safetensors' --out '${_vel}/gripper_height_run' > '${_vel}/gripper_height_run.log' && \
+grep -q '^lvla_lifelong: .* gripper_height state' '${_vel}/gripper_height_run.log' && grep -q '\"state\": \"gripper_height\"' '${_vel}/gripper_height_run/runs/er_seed0/run.json'")
   set_tests_properties(pipeline.state_layouts PROPERTIES TIMEOUT 300)
 endif()
