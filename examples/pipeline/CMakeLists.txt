@@ -166,7 +166,10 @@ grep -q '\"cameras\": 2' '${_smoke}/wrist.safetensors.json'")
 
   # A backbone whose robot state holds the velocities (lvla_pretrain --state velocity): the state
   # recorded in its report, a stream on it recording it in run.json, its final policy rolled out,
-  # and a --resume of that stream on a pose backbone refused; a stream on a gripper-only backbone.
+  # and a --resume of that stream on a pose backbone refused; a stream on a gripper-only backbone,
+  # and streams on it whose object loss regresses the TCP's position too (--object-loss-targets
+  # objects_tcp: a head of 13 targets, recorded, a --resume with the objects alone refused) or
+  # alone (tcp: 3), and the targets refused without the loss.
   set(_vel ${CMAKE_CURRENT_BINARY_DIR}/state_layouts)
   add_test(NAME pipeline.state_layouts
     COMMAND sh -c "rm -rf '${_vel}' && \
@@ -183,6 +186,15 @@ grep -q 'robot state velocity (this call: pose)' '${_vel}/resume.log' && \
 $<TARGET_FILE:lvla_pretrain> --state gripper --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out '${_vel}/gripper.safetensors' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods joint_offline --backbone '${_vel}/gripper.safetensors' --out '${_vel}/gripper_run' > '${_vel}/gripper_run.log' && \
 grep -q '^lvla_lifelong: .* gripper state' '${_vel}/gripper_run.log' && grep -q '\"state\": \"gripper\"' '${_vel}/gripper_run/runs/joint_offline_seed0/run.json' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --object-loss 0.5 --object-loss-targets objects_tcp --backbone '${_vel}/gripper.safetensors' --out '${_vel}/tcp_run' > '${_vel}/tcp_run.log' && \
+grep -q '\"object_loss_targets\": \"objects_tcp\"' '${_vel}/tcp_run/runs/er_seed0/run.json' && \
+grep -a -q '\"shape\":\\[13,' '${_vel}/tcp_run/runs/er_seed0/state/aux_head.safetensors' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --object-loss 0.5 --backbone '${_vel}/gripper.safetensors' --out '${_vel}/tcp_run' --resume > '${_vel}/tcp_resume.log' 2>&1; } && \
+grep -q 'was run with --object-loss-targets objects_tcp (this call: objects)' '${_vel}/tcp_resume.log' && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --object-loss 0.5 --object-loss-targets tcp --backbone '${_vel}/gripper.safetensors' --out '${_vel}/tcp_only' > /dev/null && \
+grep -a -q '\"shape\":\\[3,' '${_vel}/tcp_only/runs/er_seed0/state/aux_head.safetensors' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --object-loss-targets tcp --backbone '${_vel}/gripper.safetensors' --out '${_vel}/tcp_noweight' > '${_vel}/tcp_noweight.log' 2>&1; } && \
+grep -q 'object-loss-targets sets what the object loss regresses: pass --object-loss W' '${_vel}/tcp_noweight.log' && \
 $<TARGET_FILE:lvla_pretrain> --state gripper_height --demos 1 --steps 2 --batch 2 --eval-episodes 1 --out '${_vel}/gripper_height.safetensors' && \
 grep -q '\"state\": \"gripper_height\"' '${_vel}/gripper_height.safetensors.json' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --backbone '${_vel}/gripper_height.safetensors' --out '${_vel}/gripper_height_run' > '${_vel}/gripper_height_run.log' && \

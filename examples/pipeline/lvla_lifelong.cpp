@@ -47,6 +47,7 @@ struct RunResult {
   double state_noise = 0;     // training states' noise (LearnerConfig::state_noise; older runs: none)
   double object_loss = 0;     // the auxiliary loss on the objects' positions (LearnerConfig::aux_weight)
   bool object_loss_decay = false;  // its weight decayed to 0 over each task (LearnerConfig::aux_decay)
+  std::string object_loss_targets = "objects";  // what it regresses (AuxTargets; older runs: the objects)
   double lr_lora = LearnerConfig{}.lr_lora;  // single-LoRA / experts adapters' rate (older runs: the default)
   std::string joint_sampling = "tasks";  // Joint methods: LearnerConfig::joint_sampling (older runs: tasks)
   bool ema_warmup = false;    // LearnerConfig::ema_warmup
@@ -93,6 +94,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["state_noise"] = r.state_noise;
   j["object_loss"] = r.object_loss;
   j["object_loss_decay"] = r.object_loss_decay;
+  j["object_loss_targets"] = r.object_loss_targets;
   j["lr_lora"] = r.lr_lora;
   j["joint_sampling"] = r.joint_sampling;
   j["ema_warmup"] = r.ema_warmup;
@@ -160,6 +162,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.state_noise = j.value("state_noise", 0.0);   // older runs: none
   r.object_loss = j.value("object_loss", 0.0);   // older runs: none
   r.object_loss_decay = j.value("object_loss_decay", false);
+  r.object_loss_targets = j.value("object_loss_targets", std::string("objects"));
   r.lr_lora = j.value("lr_lora", r.lr_lora);      // older runs: the default rate
   r.joint_sampling = j.value("joint_sampling", std::string("tasks"));  // older runs: the only way
   r.ema_warmup = j.value("ema_warmup", false);
@@ -388,15 +391,17 @@ std::string render_final_eval(const std::vector<FinalEval>& evals, const std::st
 // by every method (and worker thread) of that seed.
 class SeedData {
  public:
-  SeedData(std::uint64_t seed, std::vector<std::string> order, const Preset& p, const PolicyConfig& pc)
-      : seed(seed), order(std::move(order)), preset_(p), pc_(pc), data_(this->order.size()), once_(this->order.size()) {}
+  SeedData(std::uint64_t seed, std::vector<std::string> order, const Preset& p, const PolicyConfig& pc,
+           AuxTargets aux = AuxTargets::Objects)
+      : seed(seed), order(std::move(order)), preset_(p), pc_(pc), aux_(aux), data_(this->order.size()),
+        once_(this->order.size()) {}
   const TaskData<float>& task(Index t) {
     const std::size_t k = static_cast<std::size_t>(t);
     std::call_once(once_[k], [&] {
       data_[k] = std::make_unique<TaskData<float>>(collect_task_data(order[k], preset_.demos_per_task,
                                                                      stream_demo_seed(seed, static_cast<std::uint64_t>(t)),
                                                                      pc_.horizon, env_options(pc_, preset_.layout, preset_.expert_approach), t,
-                                                                     true, nullptr, 0.0, pc_.action_frame));
+                                                                     true, nullptr, 0.0, pc_.action_frame, aux_));
     });
     return *data_[k];
   }
@@ -406,6 +411,7 @@ class SeedData {
  private:
   Preset preset_;
   PolicyConfig pc_;
+  AuxTargets aux_;  // the samples' auxiliary targets (--object-loss-targets)
   std::vector<std::unique_ptr<TaskData<float>>> data_;
   std::deque<std::once_flag> once_;
 };
@@ -434,6 +440,7 @@ struct RunOptions {
   JointSampling joint_sampling = JointSampling::Tasks;  // Joint methods only (LearnerConfig::joint_sampling)
   bool object_loss_decay = false;  // LearnerConfig::aux_decay
   double lr_lora = 0;              // LearnerConfig::lr_lora; 0 keeps its default
+  AuxTargets object_loss_targets = AuxTargets::Objects;  // what the object loss regresses
 };
 
 // The name of a final evaluation's settings, e.g. "temperature1_replan8_episodes50".
@@ -511,6 +518,7 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   r.state_noise = lc.state_noise;
   r.object_loss = lc.aux_weight;
   r.object_loss_decay = lc.aux_decay;
+  r.object_loss_targets = aux_targets_name(o.object_loss_targets);
   r.lr_lora = lc.lr_lora;
   r.joint_sampling = joint_sampling_name(lc.joint_sampling);
   r.ema_warmup = lc.ema_warmup;
@@ -553,6 +561,8 @@ std::string settings_difference(const RunResult& r, const RunResult& want, bool 
   differs(r.object_loss == want.object_loss, "--object-loss", r.object_loss, want.object_loss);
   differs(r.object_loss_decay == want.object_loss_decay, "--object-loss-decay", r.object_loss_decay,
           want.object_loss_decay);
+  differs(r.object_loss_targets == want.object_loss_targets, "--object-loss-targets", r.object_loss_targets,
+          want.object_loss_targets);
   differs(r.lr_lora == want.lr_lora, "--lr-lora", r.lr_lora, want.lr_lora);
   differs(r.joint_sampling == want.joint_sampling, "--joint-sampling", r.joint_sampling, want.joint_sampling);
   differs(r.ema_warmup == want.ema_warmup, "--ema-warmup", r.ema_warmup, want.ema_warmup);
@@ -895,6 +905,7 @@ int main(int argc, char** argv) {
   double temperature = 1.0, ema_decay = 0, lr_floor = LearnerConfig{}.lr_floor, state_noise = 0;
   double object_loss = 0, lr_lora = 0;
   bool object_loss_decay = false;
+  std::string object_loss_targets_arg = "objects";
   std::string lr_decay_arg = "none", joint_sampling_arg = "tasks";
   int lora_rank = 0;
   std::string video_task, video_method;
@@ -933,6 +944,11 @@ int main(int argc, char** argv) {
   app.add_flag("--object-loss-decay", object_loss_decay, "decay --object-loss's weight with a cosine to 0 over each "
                "task's steps, so it shapes the early fit and the end is left to the action loss (needs "
                "--lr-decay cosine, whose length it shares; LearnerConfig::aux_decay)");
+  app.add_option("--object-loss-targets", object_loss_targets_arg, "what --object-loss regresses: objects (the "
+                 "default: the five objects' (x, y)), objects_tcp (those, then the TCP's (x, y, z)) or tcp (the TCP's "
+                 "position alone); with --state gripper backbones the TCP targets make the trained weights carry where "
+                 "the arm is from the image, as the state does not")
+      ->check(CLI::IsMember({"objects", "objects_tcp", "tcp"}));
   app.add_option("--lr-lora", lr_lora, "learning rate of the single-LoRA and expert adapters (joint, joint_offline, "
                  "er, lwf_lora, ewc, info_vla, atomic_vla, lifelong_vla_single_lora, and the --object-loss head; default 1e-3; the dual pathways' are "
                  "--lr-short / --lr-long)")->check(CLI::PositiveNumber);
@@ -999,6 +1015,8 @@ int main(int argc, char** argv) {
                "pass --lr-decay cosine too");
     LVLA_CHECK(!object_loss_decay || object_loss > 0, "--object-loss-decay decays the object loss's weight: pass "
                "--object-loss W (e.g. 0.1) too");
+    LVLA_CHECK(object_loss_targets_arg == "objects" || object_loss > 0, "--object-loss-targets sets what the object "
+               "loss regresses: pass --object-loss W (e.g. 0.1) too");
     LVLA_CHECK(!object_loss_decay || lr_decay_arg == "cosine", "--object-loss-decay decays over the rate decay's "
                "steps: pass --lr-decay cosine too");
     LVLA_CHECK(!final_eval || !paraphrases, "--final-eval evaluates the canonical instructions: leave --paraphrases out");
@@ -1060,7 +1078,7 @@ int main(int argc, char** argv) {
         orng.shuffle(order);
       }
       if (tasks_limit > 0 && tasks_limit < static_cast<int>(order.size())) order.resize(static_cast<std::size_t>(tasks_limit));
-      seed_data.push_back(std::make_unique<SeedData>(seed, order, P, pc));
+      seed_data.push_back(std::make_unique<SeedData>(seed, order, P, pc, aux_targets_from_name(object_loss_targets_arg)));
     }
     struct Job {
       SeedData* sd;
@@ -1078,7 +1096,8 @@ int main(int argc, char** argv) {
     RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long, lr_gate,
                   gate_pool_from_name(gate_pool_arg), !raw_gate_context, temperature, ema_decay,
                   ema_warmup, lr_decay_arg == "cosine", lr_floor, final_eval, train_decoder, state_noise,
-                  object_loss, joint_sampling_from_name(joint_sampling_arg), object_loss_decay, lr_lora};
+                  object_loss, joint_sampling_from_name(joint_sampling_arg), object_loss_decay, lr_lora,
+                  aux_targets_from_name(object_loss_targets_arg)};
     std::vector<RunResult> results(work.size());
     std::vector<FinalEval> final_evals(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;

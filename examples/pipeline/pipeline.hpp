@@ -170,6 +170,46 @@ inline Eigen::VectorXd object_table_xy(const sim::Env& env) {
   return xy;
 }
 
+/// \brief What every sample's auxiliary target (LifelongSample::aux, the regression of
+/// LearnerConfig::aux_weight) holds.
+///
+/// - Objects (the default): the (x, y) table positions of the five objects (object_table_xy).
+/// - ObjectsAndTcp: the same, then the TCP position (x, y, z; m, world frame), as the sample's
+///   observation reports it. With a state that leaves the arm's pose out
+///   (sim::StateLayout::Gripper), the trained weights must then carry where the arm is, as well
+///   as the objects, from the image alone.
+/// - Tcp: the TCP position alone.
+enum class AuxTargets { Objects, ObjectsAndTcp, Tcp };
+
+/// "objects", "objects_tcp" or "tcp" (lvla_lifelong's --object-loss-targets values).
+inline const char* aux_targets_name(AuxTargets a) {
+  switch (a) {
+    case AuxTargets::ObjectsAndTcp: return "objects_tcp";
+    case AuxTargets::Tcp: return "tcp";
+    default: return "objects";
+  }
+}
+
+/// \brief The AuxTargets named `name`: "objects", "objects_tcp" or "tcp".
+/// \throws lvla::Error for any other name.
+inline AuxTargets aux_targets_from_name(const std::string& name) {
+  if (name == "objects") return AuxTargets::Objects;
+  if (name == "objects_tcp") return AuxTargets::ObjectsAndTcp;
+  if (name == "tcp") return AuxTargets::Tcp;
+  throw Error("unknown auxiliary targets '" + name + "' (objects, objects_tcp, tcp)");
+}
+
+/// The auxiliary target `which` of the step whose observation is `obs`, in `env` as it is now:
+/// 10, 13 or 3 values (AuxTargets).
+inline Eigen::VectorXd aux_target(const sim::Env& env, const sim::Observation& obs, AuxTargets which) {
+  if (which == AuxTargets::Tcp) return obs.ee_pos;
+  const Eigen::VectorXd xy = object_table_xy(env);
+  if (which == AuxTargets::Objects) return xy;
+  Eigen::VectorXd t(xy.size() + 3);
+  t << xy, obs.ee_pos;
+  return t;
+}
+
 /// One kept demonstration of collect_task_data.
 struct DemoEpisode {
   std::uint64_t seed = 0;  ///< the Env::reset seed of the demonstration
@@ -193,13 +233,14 @@ struct DemoEpisode {
 /// with the expert's waypoint (sim::ScriptedExpert::waypoint) and executes the demonstration as
 /// the policy's chunks will be, the position entries replaced by sim::delta_to_waypoint.
 /// DeltaWaypoint keeps the delta labels and the expert's own execution, and appends the
-/// waypoint to every action (action_frame_dim columns). Every sample's `aux` holds the (x, y)
-/// of the five objects (sim::Object order) at its step, the target of the learner's auxiliary
-/// loss (LearnerConfig::aux_weight).
+/// waypoint to every action (action_frame_dim columns). Every sample's `aux` holds the target of
+/// the learner's auxiliary loss (LearnerConfig::aux_weight) at its step: `aux` (AuxTargets), by
+/// default the (x, y) of the five objects (sim::Object order).
 inline TaskData<float> collect_task_data(const std::string& task, int demos, std::uint64_t seed, Index horizon,
                                          const sim::EnvOptions& env_opt, std::int64_t task_id, bool verbose = true,
                                          std::vector<DemoEpisode>* episodes = nullptr, double action_noise = 0.0,
-                                         ActionFrame frame = ActionFrame::Delta) {
+                                         ActionFrame frame = ActionFrame::Delta,
+                                         AuxTargets aux = AuxTargets::Objects) {
   LVLA_CHECK(action_noise >= 0.0 && std::isfinite(action_noise), "collect_task_data: action_noise must be >= 0, got ",
              action_noise);
   sim::Env env(task, env_opt);
@@ -222,7 +263,7 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
     std::vector<Eigen::VectorXf> objects;  // the samples' auxiliary targets
     sim::StepResult r;
     do {
-      objects.push_back(object_table_xy(env).cast<float>());
+      objects.push_back(aux_target(env, obs, aux).cast<float>());
       Eigen::Matrix<double, 7, 1> a = expert.act(env);
       if (frame == ActionFrame::Waypoint) a.head<3>() = sim::delta_to_waypoint(obs.ee_pos, expert.waypoint());
       if (action_noise > 0) {
