@@ -191,7 +191,8 @@ grep -q '\"object_loss_targets\": \"objects_tcp\"' '${_vel}/tcp_run/runs/er_seed
 grep -a -q '\"shape\":\\[13,' '${_vel}/tcp_run/runs/er_seed0/state/aux_head.safetensors' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --object-loss 0.5 --backbone '${_vel}/gripper.safetensors' --out '${_vel}/tcp_run' --resume > '${_vel}/tcp_resume.log' 2>&1; } && \
 grep -q 'was run with --object-loss-targets objects_tcp (this call: objects)' '${_vel}/tcp_resume.log' && \
-$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --object-loss 0.5 --object-loss-targets tcp --backbone '${_vel}/gripper.safetensors' --out '${_vel}/tcp_only' > /dev/null && \
+$<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --object-loss 0.5 --object-loss-targets tcp --backbone '${_vel}/gripper.safetensors' --out '${_vel}/tcp_only' > '${_vel}/tcp_only.log' && \
+grep -q ' tcp [0-9][.][0-9]' '${_vel}/tcp_only.log' && grep -q ' objects_tcp [0-9][.][0-9]' '${_vel}/tcp_run.log' && \
 grep -a -q '\"shape\":\\[3,' '${_vel}/tcp_only/runs/er_seed0/state/aux_head.safetensors' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --object-loss-targets tcp --backbone '${_vel}/gripper.safetensors' --out '${_vel}/tcp_noweight' > '${_vel}/tcp_noweight.log' 2>&1; } && \
 grep -q 'object-loss-targets sets what the object loss regresses: pass --object-loss W' '${_vel}/tcp_noweight.log' && \

@@ -816,7 +816,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
         a_wn[0] = a_wn[1] = 0;
         if (setup.lc.aux_weight > 0) {
           char b[40];
-          std::snprintf(b, sizeof b, "  objects %.3f", aux_avg);
+          std::snprintf(b, sizeof b, "  %s %.3f", aux_targets_name(o.object_loss_targets), aux_avg);  // e.g. "objects"
           gate += b;
         }
         std::printf("%s%s %-53s step %4d/%d loss %.4f%s  ETA %s %s%s", o.parallel ? "" : "\r", tag.c_str(),
