@@ -29,6 +29,7 @@ endforeach()
 # method without Joint's data refused; lvla_rollouts with --binary-gripper and --inference-steps
 # recorded; --object-loss-decay and --lr-lora recorded, a --resume without them refused, the decay
 # refused without --lr-decay cosine, --lr-lora refused where no method uses it.
+# The plot is drawn (where gnuplot is installed) and no temporary file is left in the results folder.
 # pipeline.state_layouts (below): backbones with the velocity, the gripper-only and the gripper-and-height
 # states, end to end.
 if(LVLA_BUILD_TESTS)
@@ -38,6 +39,7 @@ if(LVLA_BUILD_TESTS)
 $<TARGET_FILE:lvla_pretrain> --demos 1 --steps 3 --batch 2 --eval-episodes 0 --out '${_smoke}/backbone.safetensors' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla,er,sft --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' && \
 test -f '${_smoke}/run/tables.md' && test -f '${_smoke}/run/results.csv' && \
+{ ! command -v gnuplot > /dev/null || test -s '${_smoke}/run/process.png'; } && ! ls -a '${_smoke}/run' | grep -q '[.]tmp' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla,er,sft --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run_jobs2' --jobs 2 && \
 cmp '${_smoke}/run/results.csv' '${_smoke}/run_jobs2/results.csv' && \
 cmp '${_smoke}/run/runs/lifelong_vla_seed0/final_policy.safetensors' '${_smoke}/run_jobs2/runs/lifelong_vla_seed0/final_policy.safetensors' && \

@@ -333,19 +333,40 @@ void render_plots(const std::map<std::string, std::vector<RunResult>>& runs, Ind
     tr << "\n";
   }
   write_text_atomic(out + "/acc_over_tasks_columns.dat", tr.str());
-  std::ostringstream gp;
-  gp << "set terminal png size 1200,500 noenhanced\nset output '" << out << "/process.png'\nset multiplot layout 1,2\n"
-      << "set title 'Stability-plasticity trade-off'\nset xlabel 'stability: 100 - FOR (%)'\n"
-      << "set ylabel 'plasticity: accuracy right after learning (%)'\nset xrange [0:105]\nset yrange [0:105]\nset key off\n"
-      << "plot '" << out << "/stability_plasticity.dat' using 2:3 with points pt 7 ps 2, '' using 2:3:1 with labels offset 1,1\n"
-      << "set title 'Incremental accuracy ACC_t'\nset xlabel 'tasks learned'\nset ylabel 'ACC_t (%)'\nset key outside right\n"
-      << "set xrange [1:" << tasks << "]\nset yrange [0:105]\n"
-      << "plot for [i=2:" << cols.size() + 1 << "] '" << out << "/acc_over_tasks_columns.dat' using 1:i with linespoints title columnhead(i)\n"
-      << "unset multiplot\n";
-  write_text_atomic(out + "/process.gp", gp.str());
-  const std::string cmd = "gnuplot '" + out + "/process.gp' 2>/dev/null";
-  if (std::system(cmd.c_str()) == 0) std::printf("plots: %s/process.png\n", out.c_str());
-  else std::printf("gnuplot failed; plot data in %s/*.dat\n", out.c_str());
+  // process.gp (kept, to re-plot by hand) draws process.png; this run draws with a copy of its
+  // own into a temporary image renamed when done, so runs finishing together into one folder
+  // neither share a file nor leave a half-written image
+  const std::string png = out + "/process.png";
+  const std::string pid = std::to_string(static_cast<long>(::getpid()));
+  const std::string png_tmp = png + ".tmp." + pid, gp_tmp = out + "/process.gp.tmp." + pid;
+  const auto script = [&](const std::string& image) {
+    std::ostringstream gp;
+    gp << "set terminal png size 1200,500 noenhanced\nset output '" << image << "'\nset multiplot layout 1,2\n"
+       << "set title 'Stability-plasticity trade-off'\nset xlabel 'stability: 100 - FOR (%)'\n"
+       << "set ylabel 'plasticity: accuracy right after learning (%)'\nset xrange [0:105]\nset yrange [0:105]\nset key off\n"
+       << "plot '" << out << "/stability_plasticity.dat' using 2:3 with points pt 7 ps 2, '' using 2:3:1 with labels offset 1,1\n"
+       << "set title 'Incremental accuracy ACC_t'\nset xlabel 'tasks learned'\nset ylabel 'ACC_t (%)'\nset key outside right\n"
+       << "set xrange [1:" << tasks << "]\nset yrange [0:105]\n"
+       << "plot for [i=2:" << cols.size() + 1 << "] '" << out << "/acc_over_tasks_columns.dat' using 1:i with linespoints title columnhead(i)\n"
+       << "unset multiplot\n";
+    return gp.str();
+  };
+  write_text_atomic(out + "/process.gp", script(png));
+  {
+    std::ofstream f(gp_tmp, std::ios::binary | std::ios::trunc);
+    f << script(png_tmp);
+  }
+  const std::string cmd = "gnuplot '" + gp_tmp + "' 2>/dev/null";
+  const bool drawn = std::system(cmd.c_str()) == 0 && std::filesystem::exists(png_tmp);
+  std::error_code ec;
+  std::filesystem::remove(gp_tmp, ec);
+  if (drawn) {
+    std::filesystem::rename(png_tmp, png);
+    std::printf("plots: %s\n", png.c_str());
+  } else {
+    std::filesystem::remove(png_tmp, ec);
+    std::printf("gnuplot failed; plot data in %s/*.dat\n", out.c_str());
+  }
 }
 
 // A finished run's final policy evaluated again with other sampler settings (--final-eval).
