@@ -59,10 +59,9 @@ Plan contact_plan(double b) {
     double x = 0.0, last = -1.0;
     int still = 0;
   };
-  auto stop = std::make_shared<Stop>();
+  auto stop = std::make_shared<Stop>();  // one plan per episode, so it starts fresh
   Plan plan;
   plan.push_back(detail::phase("approach", [=](const ExpertView& v) {
-    *stop = Stop{};
     return make_target(Vec3(v.scene.drawer_handle_front_x(v.d) - 0.03 + b, y, z_enter), 0.0, 1.0);
   }, 0.01, 60));
   plan.push_back(detail::phase("enter", [=](const ExpertView& v) {
