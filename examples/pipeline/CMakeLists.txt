@@ -57,6 +57,9 @@ grep -q 'was run with --layout narrow' '${_smoke}/layout.log' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --expert-approach smooth --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/approach.log' 2>&1; } && \
 grep -q 'was run with --expert-approach fast (this call: smooth)' '${_smoke}/approach.log' && \
 grep -q '\"expert_approach\": \"fast\"' '${_smoke}/run/runs/er_seed0/run.json' && \
+{ ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods er --drawer-approach contact --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/drawer.log' 2>&1; } && \
+grep -q 'was run with --drawer-approach gap (this call: contact)' '${_smoke}/drawer.log' && \
+grep -q '\"drawer_approach\": \"gap\"' '${_smoke}/run/runs/er_seed0/run.json' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 2 --methods lifelong_vla --raw-gate-context --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/run' --resume > '${_smoke}/gate.log' 2>&1; } && \
 grep -q 'was run with --raw-gate-context false (this call: true)' '${_smoke}/gate.log' && \
 grep -q gate_alpha '${_smoke}/run/runs/lifelong_vla_seed0/run.json' && \
@@ -126,8 +129,8 @@ grep -q 'union of the tasks' '${_smoke}/union.log' && grep -q '\"joint_sampling\
 grep -q 'was run with --joint-sampling samples (this call: tasks)' '${_smoke}/union_resume.log' && \
 { ! $<TARGET_FILE:lvla_lifelong> --preset tiny --methods er --joint-sampling samples --backbone '${_smoke}/backbone.safetensors' --out '${_smoke}/union_er' > '${_smoke}/union_er.log' 2>&1; } && \
 grep -q 'has none: add joint or joint_offline' '${_smoke}/union_er.log' && \
-$<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 1 --expert-approach smooth --action-frame absolute --out '${_smoke}/patch16.safetensors' && \
-grep -q '\"patch\": 16' '${_smoke}/patch16.safetensors.json' && grep -q '\"expert_approach\": \"smooth\"' '${_smoke}/patch16.safetensors.json' && \
+$<TARGET_FILE:lvla_pretrain> --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 1 --expert-approach smooth --drawer-approach contact --action-frame absolute --out '${_smoke}/patch16.safetensors' && \
+grep -q '\"patch\": 16' '${_smoke}/patch16.safetensors.json' && grep -q '\"expert_approach\": \"smooth\"' '${_smoke}/patch16.safetensors.json' && grep -q '\"drawer_approach\": \"contact\"' '${_smoke}/patch16.safetensors.json' && \
 grep -q '\"action_frame\": \"absolute\"' '${_smoke}/patch16.safetensors.json' && \
 $<TARGET_FILE:lvla_lifelong> --preset tiny --tasks 1 --methods er --state-noise 0.25 --backbone '${_smoke}/patch16.safetensors' --out '${_smoke}/absolute' > '${_smoke}/absolute.log' && \
 grep -q 'absolute actions' '${_smoke}/absolute.log' && \

@@ -33,6 +33,7 @@ struct RunResult {
   int completed = 0;
   std::string layout = "narrow";  // initial-state spread of the run's episodes
   std::string expert_approach = "fast";  // how the demonstrations' expert travels (older runs: fast)
+  std::string drawer_approach = "gap";   // how it opens the drawer (sim::DrawerApproach; older runs: gap)
   std::string action_frame = "delta";    // the backbone's PolicyConfig::action_frame (older runs: delta)
   std::string state = "pose";            // the backbone's robot state (sim::StateLayout; older runs: pose)
   double lr_short = LearnerConfig{}.lr_short, lr_long = LearnerConfig{}.lr_long;  // dual LoRA rates
@@ -79,6 +80,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["completed_tasks"] = r.completed;
   j["layout"] = r.layout;
   j["expert_approach"] = r.expert_approach;
+  j["drawer_approach"] = r.drawer_approach;
   j["action_frame"] = r.action_frame;
   j["state"] = r.state;
   j["lr_short"] = r.lr_short;
@@ -147,6 +149,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.completed = j.at("completed_tasks").get<int>();
   r.layout = j.value("layout", std::string("wide"));  // runs before the narrow spread existed were wide
   r.expert_approach = j.value("expert_approach", std::string("fast"));  // the only style before the option
+  r.drawer_approach = j.value("drawer_approach", std::string("gap"));    // the only way before the option
   r.action_frame = j.value("action_frame", std::string("delta"));       // the only frame before the option
   r.state = j.value("state", std::string("pose"));                     // the only state before the option
   r.lr_short = j.value("lr_short", r.lr_short);
@@ -419,10 +422,11 @@ class SeedData {
   const TaskData<float>& task(Index t) {
     const std::size_t k = static_cast<std::size_t>(t);
     std::call_once(once_[k], [&] {
+      const sim::EnvOptions eo = env_options(pc_, preset_.layout, preset_.expert_approach, preset_.drawer_approach);
       data_[k] = std::make_unique<TaskData<float>>(collect_task_data(order[k], preset_.demos_per_task,
                                                                      stream_demo_seed(seed, static_cast<std::uint64_t>(t)),
-                                                                     pc_.horizon, env_options(pc_, preset_.layout, preset_.expert_approach), t,
-                                                                     true, nullptr, 0.0, pc_.action_frame, aux_));
+                                                                     pc_.horizon, eo, t, true, nullptr, 0.0,
+                                                                     pc_.action_frame, aux_));
     });
     return *data_[k];
   }
@@ -524,6 +528,7 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   r.method = method;
   r.layout = sim::layout_spread_name(P.layout);
   r.expert_approach = sim::expert_approach_name(P.expert_approach);
+  r.drawer_approach = sim::drawer_approach_name(P.drawer_approach);
   r.action_frame = action_frame_name(mpc.action_frame);
   r.state = sim::state_layout_name(sim::state_layout_for_dim(static_cast<long>(mpc.state_dim)));
   r.lr_short = lc.lr_short;
@@ -568,6 +573,7 @@ std::string settings_difference(const RunResult& r, const RunResult& want, bool 
   };
   differs(r.layout == want.layout, "--layout", r.layout, want.layout);
   differs(r.expert_approach == want.expert_approach, "--expert-approach", r.expert_approach, want.expert_approach);
+  differs(r.drawer_approach == want.drawer_approach, "--drawer-approach", r.drawer_approach, want.drawer_approach);
   differs(r.action_frame == want.action_frame, "the backbone's action frame", r.action_frame, want.action_frame);
   differs(r.state == want.state, "the backbone's robot state", r.state, want.state);
   differs(r.demos == 0 || r.demos == want.demos, "--demos", r.demos, want.demos);
@@ -916,7 +922,7 @@ int main(int argc, char** argv) {
   std::string out = "results/small";
   std::vector<std::uint64_t> seeds{0};
   std::string order_arg = "canonical";
-  std::string layout_arg = "narrow", approach_arg = "fast";
+  std::string layout_arg = "narrow", approach_arg = "fast", drawer_arg = "gap";
   double lr_short = 0, lr_long = 0, lr_gate = 0;
   std::string gate_pool_arg = "all";
   int demos = 0, steps = 0, offline_steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1, replan = 0;
@@ -945,6 +951,8 @@ int main(int argc, char** argv) {
                  "task's nominal layout) or wide (anywhere in the task's regions)")->multi_option_policy(last);
   app.add_option("--expert-approach", approach_arg, expert_approach_help())
       ->check(CLI::IsMember({"fast", "smooth"}))->multi_option_policy(last);
+  app.add_option("--drawer-approach", drawer_arg, drawer_approach_help())
+      ->check(CLI::IsMember({"gap", "contact"}))->multi_option_policy(last);
   app.add_option("--lr-short", lr_short, "dual LoRA: short-term pathway rate eta_sh (default 1e-3)")->check(CLI::PositiveNumber);
   app.add_option("--lr-long", lr_long, "dual LoRA: long-term pathway rate eta_lg, < eta_sh (default 3e-4)")->check(CLI::PositiveNumber);
   app.add_option("--lr-gate", lr_gate, "dual LoRA: rate of the shared gate (default 1e-2)")->check(CLI::PositiveNumber);
@@ -1022,6 +1030,7 @@ int main(int argc, char** argv) {
     if (replan) P.replan = replan;
     P.layout = sim::layout_spread_from_name(layout_arg);
     P.expert_approach = sim::expert_approach_from_name(approach_arg);
+    P.drawer_approach = sim::drawer_approach_from_name(drawer_arg);
     std::vector<std::string> methods;
     if (methods_arg == "all") methods = method_names();
     else {
@@ -1079,9 +1088,10 @@ int main(int argc, char** argv) {
                "' not found: run the stream first, or pass its --out");
     std::filesystem::create_directories(out);
     std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task, %s layouts, %s expert "
-                "approach, %s actions, %s state), methods %s, %zu seed(s)\n",
+                "approach, %s drawer approach, %s actions, %s state), methods %s, %zu seed(s)\n",
                 P.name.c_str(), P.demos_per_task, P.steps_per_task, P.eval_episodes, sim::layout_spread_name(P.layout),
-                sim::expert_approach_name(P.expert_approach), action_frame_name(pc.action_frame),
+                sim::expert_approach_name(P.expert_approach), sim::drawer_approach_name(P.drawer_approach),
+                action_frame_name(pc.action_frame),
                 sim::state_layout_name(sim::state_layout_for_dim(static_cast<long>(pc.state_dim))),
                 methods_arg.c_str(), seeds.size());
 

@@ -18,7 +18,7 @@ int main(int argc, char** argv) {
   int demos = 20, steps = 3000, batch = 32, eval_episodes = 10, replan = 4;
   double lr = 3e-4, state_noise = 0;
   std::uint64_t seed = 1;
-  std::string layout_arg = "narrow", approach_arg = "fast", frame_arg = "delta", state_arg = "pose";
+  std::string layout_arg = "narrow", approach_arg = "fast", drawer_arg = "gap", frame_arg = "delta", state_arg = "pose";
   bool canonical_only = false, wrist_camera = false;
   int image_size = 0, patch = 0;
   CLI::App app{"Pretrain the policy backbone on the 10 pretraining tasks of the bundled xArm simulator"};
@@ -33,6 +33,7 @@ int main(int argc, char** argv) {
   app.add_option("--replan", replan, "actions executed from each predicted chunk")->check(CLI::PositiveNumber);
   app.add_option("--layout", layout_arg, "initial-state spread of the episodes: narrow (LIBERO-like) or wide");
   app.add_option("--expert-approach", approach_arg, expert_approach_help())->check(CLI::IsMember({"fast", "smooth"}));
+  app.add_option("--drawer-approach", drawer_arg, drawer_approach_help())->check(CLI::IsMember({"gap", "contact"}));
   app.add_option("--action-frame", frame_arg,
                  "what the policy's position actions are: delta (default; the step's displacement, the simulator's "
                  "own action), absolute (the TCP's goal position) or relative (that goal less the TCP position the "
@@ -66,6 +67,7 @@ int main(int argc, char** argv) {
   try {
     const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
     const sim::ExpertApproach approach = sim::expert_approach_from_name(approach_arg);
+    const sim::DrawerApproach drawer = sim::drawer_approach_from_name(drawer_arg);
     PolicyConfig pc = default_policy_config();
     pc.state_dim = sim::state_dim(sim::state_layout_from_name(state_arg));
     if (wrist_camera) pc.cameras = 2;
@@ -90,7 +92,7 @@ int main(int argc, char** argv) {
     std::vector<TaskData<float>> data;
     for (std::size_t k = 0; k < pre.size(); ++k)
       data.push_back(collect_task_data(pre[k], demos, pretrain_demo_seed(seed, k), pc.horizon,
-                                       env_options(pc, layout, approach), static_cast<std::int64_t>(k), true, nullptr,
+                                       env_options(pc, layout, approach, drawer), static_cast<std::int64_t>(k), true, nullptr,
                                        0.0, pc.action_frame));
     // normalisation statistics of the pretraining data, stored with the backbone
     Index n = 0;
@@ -159,6 +161,7 @@ int main(int argc, char** argv) {
     meta["lvla.pretrain.steps"] = std::to_string(steps);
     meta["lvla.pretrain.layout"] = layout_arg;
     meta["lvla.pretrain.expert_approach"] = approach_arg;
+    meta["lvla.pretrain.drawer_approach"] = drawer_arg;
     meta["lvla.pretrain.action_frame"] = frame_arg;
     meta["lvla.pretrain.state"] = state_arg;
     meta["lvla.pretrain.state_noise"] = std::to_string(state_noise);
@@ -175,6 +178,7 @@ int main(int argc, char** argv) {
     rep["seed"] = seed;
     rep["layout"] = layout_arg;
     rep["expert_approach"] = approach_arg;
+    rep["drawer_approach"] = drawer_arg;
     rep["action_frame"] = frame_arg;
     rep["state"] = state_arg;
     rep["state_noise"] = state_noise;

@@ -35,7 +35,7 @@ int main(int argc, char** argv) {
                "action error (with true and with mismatched images), closed-loop success on training and fresh "
                "initial states"};
   std::string task = "put_red_cube_in_basket", method = "joint", backbone, out, frames_dir, replan_arg = "4";
-  std::string layout_arg = "narrow", approach_arg = "fast";
+  std::string layout_arg = "narrow", approach_arg = "fast", drawer_arg = "gap";
   int demos = 10, heldout = 5, steps = 1200, batch = 16, episodes = 10, checkpoints = 3;
   double lr = 0;
   std::uint64_t seed = 0;
@@ -76,6 +76,7 @@ int main(int argc, char** argv) {
   app.add_option("--replan", replan_arg, "comma-separated replanning intervals to evaluate (actions per chunk)");
   app.add_option("--layout", layout_arg, "initial-state spread: narrow or wide");
   app.add_option("--expert-approach", approach_arg, expert_approach_help())->check(CLI::IsMember({"fast", "smooth"}));
+  app.add_option("--drawer-approach", drawer_arg, drawer_approach_help())->check(CLI::IsMember({"gap", "contact"}));
   app.add_option("--frames", frames_dir, "write the agentview frames of the first failed fresh episode per checkpoint here");
   app.add_option("--seed", seed, "seed of data, training and evaluation");
   CLI11_PARSE(app, argc, argv);
@@ -87,7 +88,8 @@ int main(int argc, char** argv) {
     const auto header = VlaPolicy<float>::read_checkpoint_header(backbone);
     PolicyConfig pc = header.first;  // its cameras and image size
     const WordTokenizer& vocab = header.second;
-    const sim::EnvOptions eopt = env_options(pc, layout, sim::expert_approach_from_name(approach_arg));
+    const sim::EnvOptions eopt = env_options(pc, layout, sim::expert_approach_from_name(approach_arg),
+                                               sim::drawer_approach_from_name(drawer_arg));
     std::printf("lvla_probe: %s on %s, %d demos (+%d held out), %d steps of %d, %d episodes per set\n", method.c_str(),
                 task.c_str(), demos, heldout, steps, batch, episodes);
     std::vector<DemoEpisode> train_eps, held_eps;
@@ -202,6 +204,7 @@ int main(int argc, char** argv) {
     report["seed"] = seed;
     report["layout"] = layout_arg;
     report["expert_approach"] = approach_arg;
+    report["drawer_approach"] = drawer_arg;
     report["adapt_prefix"] = adapt_prefix;
     report["blank_images"] = blank_images;
     report["action_noise"] = action_noise;

@@ -42,6 +42,8 @@ struct Preset {
   sim::LayoutSpread layout = sim::LayoutSpread::Narrow;
   /// how the scripted expert of the demonstrations travels (sim::ExpertApproach)
   sim::ExpertApproach expert_approach = sim::ExpertApproach::Fast;
+  /// how that expert gets behind the drawer handle to open the drawer (sim::DrawerApproach)
+  sim::DrawerApproach drawer_approach = sim::DrawerApproach::Gap;
 };
 
 inline Preset preset(const std::string& name) {
@@ -80,6 +82,13 @@ inline const char* expert_approach_help() {
          "sim::ExpertApproach)";
 }
 
+/// Help text of the programs' --drawer-approach option (the values of sim::DrawerApproach).
+inline const char* drawer_approach_help() {
+  return "how the scripted expert of the demonstrations gets behind the drawer handle to open the drawer: gap "
+         "(default; above the gap between handle and front, straight down) or contact (in over the handle at 10 cm "
+         "until the drawer front stops the fingers, then down; tolerates 2.5 cm of error in x; sim::DrawerApproach)";
+}
+
 /// Help text of the programs' --state-noise option (LearnerConfig::state_noise, add_state_noise).
 inline const char* state_noise_help() {
   return "train on states with Gaussian noise of this standard deviation added to every feature, in units of the "
@@ -90,12 +99,14 @@ inline const char* state_noise_help() {
 /// The environment options of the pipeline for a policy: square camera images of the policy's
 /// image_size, the wrist camera when it reads two cameras, the robot state its state_dim stands
 /// for (sim::state_layout_for_dim: 16 pose, 28 pose and velocity, 2 gripper; it throws for any other), the
-/// initial-state spread `layout` and the scripted expert's travel style `approach` (it matters
-/// only where demonstrations are collected).
+/// initial-state spread `layout`, the scripted expert's travel style `approach` and its way of
+/// opening the drawer `drawer` (the last two matter only where demonstrations are collected).
 inline sim::EnvOptions env_options(const PolicyConfig& pc, sim::LayoutSpread layout,
-                                   sim::ExpertApproach approach = sim::ExpertApproach::Fast) {
+                                   sim::ExpertApproach approach = sim::ExpertApproach::Fast,
+                                   sim::DrawerApproach drawer = sim::DrawerApproach::Gap) {
   sim::EnvOptions opt;
   opt.expert_approach = approach;
+  opt.drawer_approach = drawer;
   opt.image_height = static_cast<int>(pc.image_size);
   opt.image_width = static_cast<int>(pc.image_size);
   opt.wrist_camera = pc.cameras == 2;

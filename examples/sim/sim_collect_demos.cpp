@@ -10,16 +10,17 @@
 int main(int argc, char** argv) {
   using namespace lvla::sim;
   try {
-    const auto args = sim_cli::parse(argc, argv, {"task", "num", "out", "size", "seed", "wrist", "keep-failures", "layout", "approach"});
+    const auto args = sim_cli::parse(argc, argv, {"task", "num", "out", "size", "seed", "wrist", "keep-failures", "layout", "approach", "drawer-approach"});
     if (args.help || args.values.empty()) {
       std::cout << "usage: sim_collect_demos --task NAME --out FILE.hdf5 [--num N] [--size PX] [--seed S]\n"
                    "                         [--wrist 0|1] [--keep-failures 0|1] [--layout narrow|wide]\n"
-                   "                         [--approach fast|smooth]\n"
+                   "                         [--approach fast|smooth] [--drawer-approach gap|contact]\n"
                    "Runs the scripted expert of task NAME for N episodes (default 50; seeds S, S+1, ...) and\n"
                    "writes the successful ones to FILE.hdf5 with agentview_rgb (PXxPX, default 64),\n"
                    "optionally eye_in_hand_rgb, and the robot state keys. --layout is the initial-state spread\n"
                    "(default narrow: LIBERO-like jitter around the task's nominal layout); --approach how the expert\n"
-                   "travels to above a cube or a destination (default fast; see sim::ExpertApproach).\nTasks:\n";
+                   "travels to above a cube or a destination (default fast; see sim::ExpertApproach); --drawer-approach how it\n"
+                   "gets behind the drawer handle to open the drawer (default gap; see sim::DrawerApproach).\nTasks:\n";
       for (const Task& t : all_tasks()) std::cout << "  " << t.name << "  \"" << t.instruction << "\"\n";
       return args.help ? 0 : 1;
     }
@@ -33,11 +34,13 @@ int main(int argc, char** argv) {
     const bool keep = sim_cli::get_int(args, "keep-failures", 0, 0, 1) != 0;
     const LayoutSpread spread = layout_spread_from_name(sim_cli::get_str(args, "layout", "narrow"));
     const ExpertApproach approach = expert_approach_from_name(sim_cli::get_str(args, "approach", "fast"));
+    const DrawerApproach drawer = drawer_approach_from_name(sim_cli::get_str(args, "drawer-approach", "gap"));
     EnvOptions o;
     o.image_height = o.image_width = size;
     o.wrist_camera = wrist;
     o.layout = spread;
     o.expert_approach = approach;
+    o.drawer_approach = drawer;
     Env env(task, o);
     DemoDataset ds;
     ds.instruction = env.instruction();
@@ -46,7 +49,8 @@ int main(int argc, char** argv) {
     nlohmann::json env_args = {{"env_name", "lvla_xarm7_tabletop"}, {"task", task}, {"image_size", size},
                                {"wrist_camera", wrist}, {"control_hz", kControlHz},
                                {"layout", layout_spread_name(spread)}, {"layout_jitter", o.layout_jitter},
-                               {"expert_approach", expert_approach_name(approach)}};
+                               {"expert_approach", expert_approach_name(approach)},
+                               {"drawer_approach", drawer_approach_name(drawer)}};
     ds.env_args = env_args.dump();
     int failures = 0;
     for (int i = 0; i < num; ++i) {

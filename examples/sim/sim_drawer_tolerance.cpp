@@ -2,22 +2,24 @@
 //
 // A policy that misjudges where the drawer is (the front camera sees x as depth) repeats the
 // expert's motion around a wrong point. This runs open_drawer's expert with its absolute x aims
-// shifted by a bias b, for a range of biases and seeded episodes, and reports success per bias:
+// shifted by a bias b (sim::plan_open_drawer's x_bias), for a range of biases and seeded
+// episodes, and reports success per bias for both of its ways in (sim::DrawerApproach):
 //
-//  - `gap`: the library's expert (sim::plan_open_drawer): above the gap between the handle bar
-//    and the drawer front, down into it, pull. Every aim is shifted by b. At b = 0 the copy here
-//    is checked, episode by episode, against the library's ScriptedExpert.
-//  - `contact`: a candidate expert. It comes in over the bar at z 0.10, moves along +x aiming
-//    3 cm beyond the gap so that the drawer front stops the fingers wherever the aim lies, then
-//    descends 6 mm back from where they stopped and pulls as `gap` does. Only the first two aims
-//    are shifted by b: the descent is relative to where the front stopped the fingers, and the
-//    pull follows the drawer, as a delta-action policy can copy them.
+//  - `gap`: above the gap between the handle bar and the drawer front, down into it, pull. Every
+//    aim is shifted by b.
+//  - `contact`: in over the bar at z 0.10, along +x aiming 3 cm beyond the gap so that the drawer
+//    front stops the fingers wherever the aim lies, then down 6 mm back from where they stopped
+//    and pull as `gap` does. Only the first two aims are shifted by b: the descent is relative to
+//    where the front stopped the fingers, and the pull follows the drawer, as a delta-action
+//    policy can copy them.
+//
+// At b = 0 each plan is checked, episode by episode, against the task's ScriptedExpert with the
+// same EnvOptions::drawer_approach, so the table measures the experts the demonstrations use.
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
-#include <memory>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -30,61 +32,7 @@
 namespace {
 
 using namespace lvla::sim;
-using detail::make_target;
-
-constexpr double kHandleZ = 0.065;  // the pull's height, as in sim::plan_open_drawer
-
-Plan gap_plan(double b) {
-  const double y = Scene::drawer_y();
-  Plan plan;
-  plan.push_back(detail::phase("approach", [=](const ExpertView& v) {
-    return make_target(Vec3(v.scene.drawer_gap_x(v.d) + b, y, 0.13), 0.0, 1.0);
-  }, 0.01, 60));
-  plan.push_back(detail::phase("descend", [=](const ExpertView& v) {
-    return make_target(Vec3(v.scene.drawer_gap_x(v.d) + b, y, kHandleZ), 0.0, 1.0);
-  }, 0.006, 40, 0.3));
-  plan.push_back(detail::phase("pull", [=](const ExpertView& v) {
-    return make_target(Vec3(v.scene.drawer_gap_x(v.d) + b - 0.04, y, kHandleZ), 0.0, 1.0);
-  }, 0.0, 60, 0.3, 0, [](const ExpertView& v) { return v.scene.drawer_pos(v.d) > 0.135; }));
-  plan.push_back(detail::phase("retreat", [=](const ExpertView& v) {
-    return make_target(Vec3(v.tcp.x(), y, 0.14), 0.0, 1.0);
-  }, 0.02, 30));
-  return plan;
-}
-
-Plan contact_plan(double b) {
-  const double y = Scene::drawer_y();
-  const double z_enter = 0.10;  // pads (1.5 cm below the TCP) between the bar's top (0.072) and the front's (0.101)
-  struct Stop {
-    double x = 0.0, last = -1.0;
-    int still = 0;
-  };
-  auto stop = std::make_shared<Stop>();  // one plan per episode, so it starts fresh
-  Plan plan;
-  plan.push_back(detail::phase("approach", [=](const ExpertView& v) {
-    return make_target(Vec3(v.scene.drawer_handle_front_x(v.d) - 0.03 + b, y, z_enter), 0.0, 1.0);
-  }, 0.01, 60));
-  plan.push_back(detail::phase("enter", [=](const ExpertView& v) {
-    return make_target(Vec3(v.scene.drawer_gap_x(v.d) + 0.03 + b, y, z_enter), 0.0, 1.0);
-  }, 0.0, 40, 0.2, 0, [=](const ExpertView& v) {
-    // done once past the bar and stopped (by the front): under 0.5 mm of travel for two steps
-    const double x = v.tcp.x();
-    stop->still = (x > v.scene.drawer_gap_x(v.d) - 0.01 && std::abs(x - stop->last) < 0.0005) ? stop->still + 1 : 0;
-    stop->last = x;
-    stop->x = x;
-    return stop->still >= 2;
-  }));
-  plan.push_back(detail::phase("descend", [=](const ExpertView&) {
-    return make_target(Vec3(stop->x - 0.006, y, kHandleZ), 0.0, 1.0);
-  }, 0.006, 40, 0.3));
-  plan.push_back(detail::phase("pull", [=](const ExpertView& v) {
-    return make_target(Vec3(v.scene.drawer_gap_x(v.d) - 0.04, y, kHandleZ), 0.0, 1.0);
-  }, 0.0, 60, 0.3, 0, [](const ExpertView& v) { return v.scene.drawer_pos(v.d) > 0.135; }));
-  plan.push_back(detail::phase("retreat", [=](const ExpertView& v) {
-    return make_target(Vec3(v.tcp.x(), y, 0.14), 0.0, 1.0);
-  }, 0.02, 30));
-  return plan;
-}
+Plan biased_plan(DrawerApproach approach, double b) { return plan_open_drawer(approach, b); }
 
 struct Episode {
   bool success = false;
@@ -123,9 +71,9 @@ int main(int argc, char** argv) {
       std::cout << "usage: sim_drawer_tolerance [--episodes N] [--max-bias-mm M] [--points P] [--out FILE.json]\n"
                    "Runs open_drawer's expert with its x aims shifted by a bias b for 2P+1 biases from -M to +M mm\n"
                    "(defaults: 10 episodes, seeds 0..N-1, narrow layout; M = 25, P = 10) and prints success per bias\n"
-                   "for the library's expert ('gap': above the gap between handle bar and front, down, pull) and a\n"
-                   "candidate ('contact': along +x at z 0.10 until the front stops the fingers, then down 6 mm back\n"
-                   "from there and pull). At b = 0 the 'gap' copy is checked against the library's expert episode by\n"
+                   "for both of the expert's drawer approaches (sim::DrawerApproach; 'gap': above the gap between\n"
+                   "handle bar and front, down, pull; 'contact': along +x at z 0.10 until the front stops the fingers,\n"
+                   "then down 6 mm back from there and pull). At b = 0 each is checked against the task's expert, episode by\n"
                    "episode. --out writes the table as JSON (atomically).\n";
       return 0;
     }
@@ -134,18 +82,23 @@ int main(int argc, char** argv) {
     const int points = static_cast<int>(sim_cli::get_int(args, "points", 10, 1, 1000));
     const std::string out = sim_cli::get_str(args, "out", "");
 
+    const DrawerApproach approaches[2] = {DrawerApproach::Gap, DrawerApproach::Contact};
     EnvOptions o;
     o.render = false;
     Env env(find_task("open_drawer"), o);
-
-    // the copy of the library's expert must be the library's expert at b = 0
-    for (int e = 0; e < episodes; ++e) {
-      const Episode lib = run_library_expert(env, static_cast<std::uint64_t>(e));
-      const Episode copy = run_plan(env, static_cast<std::uint64_t>(e), gap_plan(0.0));
-      if (lib.success != copy.success || lib.steps != copy.steps)
-        throw std::runtime_error("the 'gap' plan no longer matches sim::plan_open_drawer (episode " + std::to_string(e) +
-                                 ": " + std::to_string(copy.steps) + " steps against " + std::to_string(lib.steps) +
-                                 "); update gap_plan in sim_drawer_tolerance.cpp");
+    // the plans at b = 0 must be the experts of the demonstrations
+    for (DrawerApproach a : approaches) {
+      EnvOptions oa = o;
+      oa.drawer_approach = a;
+      Env lib_env(find_task("open_drawer"), oa);
+      for (int e = 0; e < episodes; ++e) {
+        const Episode lib = run_library_expert(lib_env, static_cast<std::uint64_t>(e));
+        const Episode plan = run_plan(env, static_cast<std::uint64_t>(e), biased_plan(a, 0.0));
+        if (lib.success != plan.success || lib.steps != plan.steps)
+          throw std::runtime_error(std::string("plan_open_drawer(") + drawer_approach_name(a) + ", 0) is not the task's expert (episode " +
+                                   std::to_string(e) + ": " + std::to_string(plan.steps) + " steps against " +
+                                   std::to_string(lib.steps) + ")");
+      }
     }
 
     std::ostringstream json;
@@ -159,7 +112,7 @@ int main(int argc, char** argv) {
       long steps[2] = {0, 0};
       for (int e = 0; e < episodes; ++e) {
         for (int k = 0; k < 2; ++k) {
-          const Episode r = run_plan(env, static_cast<std::uint64_t>(e), k == 0 ? gap_plan(b) : contact_plan(b));
+          const Episode r = run_plan(env, static_cast<std::uint64_t>(e), biased_plan(approaches[k], b));
           if (r.success) {
             ++ok[k];
             steps[k] += r.steps;

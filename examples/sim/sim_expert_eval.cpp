@@ -19,15 +19,16 @@
 int main(int argc, char** argv) {
   using namespace lvla::sim;
   try {
-    const auto args = sim_cli::parse(argc, argv, {"episodes", "task", "suite", "layout", "approach", "report"});
+    const auto args = sim_cli::parse(argc, argv, {"episodes", "task", "suite", "layout", "approach", "drawer-approach", "report"});
     if (args.help) {
       std::cout << "usage: sim_expert_eval [--episodes N] [--task NAME] [--suite lifelong|pretrain|all] [--layout narrow|wide]\n"
-                   "                       [--approach fast|smooth] [--report success|tracking]\n"
+                   "                       [--approach fast|smooth] [--drawer-approach gap|contact] [--report success|tracking]\n"
                    "Runs the scripted expert of each task for N seeded episodes (seeds 0..N-1, default 100)\n"
                    "and prints success rate, mean / max episode length, the step limit and 1.5x the longest\n"
                    "successful episode (rounded up to a multiple of 10) as Markdown. --layout picks the initial-state\n"
                    "spread (default narrow: LIBERO-like jitter around each task's nominal layout); --approach how the\n"
-                   "expert travels to above a cube or a destination (default fast; see sim::ExpertApproach).\n"
+                   "expert travels to above a cube or a destination (default fast; see sim::ExpertApproach); --drawer-approach\n"
+                   "how it gets behind the drawer handle to open the drawer (default gap; see sim::DrawerApproach).\n"
                    "--report tracking prints, per task and expert phase, the mean goal the expert's delta sets (goal -\n"
                    "TCP), the mean motion of the TCP in the step and the mean of TCP - goal after it, in signed cm per\n"
                    "step along x, y, z, over every step of the N episodes, instead of the success table.\n";
@@ -41,6 +42,7 @@ int main(int argc, char** argv) {
     if (!only.empty()) (void)find_task(only);  // validates the name
     const LayoutSpread spread = layout_spread_from_name(sim_cli::get_str(args, "layout", "narrow"));
     const ExpertApproach approach = expert_approach_from_name(sim_cli::get_str(args, "approach", "fast"));
+    const DrawerApproach drawer = drawer_approach_from_name(sim_cli::get_str(args, "drawer-approach", "gap"));
     const std::string report = sim_cli::get_str(args, "report", "success");
     if (report != "success" && report != "tracking")
       throw std::runtime_error("--report must be success or tracking, got '" + report + "'");
@@ -60,6 +62,7 @@ int main(int argc, char** argv) {
       o.render = false;
       o.layout = spread;
       o.expert_approach = approach;
+      o.drawer_approach = drawer;
       Env env(t, o);
       int ok = 0;
       long steps = 0;

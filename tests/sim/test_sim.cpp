@@ -9,6 +9,7 @@
 #include <limits>
 #include <set>
 #include <string>
+#include <vector>
 
 #include "lvla/sim/sim.hpp"
 
@@ -563,6 +564,76 @@ TEST_CASE("every scripted expert succeeds on fixed seeds", "[sim]") {
       CHECK(res.second <= t.max_steps);
     }
   }
+}
+
+TEST_CASE("the contact drawer approach opens the drawer, replaces only the opening's phases and tolerates x error", "[sim]") {
+  // every phase of every task's plan names the primitive that built it
+  int opening_tasks = 0;
+  for (const Task& t : all_tasks()) {
+    const Plan built = t.expert_plan();
+    bool opens = false;
+    for (const Phase& p : built) {
+      INFO("task " << t.name << " phase " << p.name);
+      CHECK_FALSE(p.primitive.empty());
+      opens = opens || p.primitive == "open_drawer";
+    }
+    // Gap leaves the plan as built; Contact rebuilds the opening and keeps the rest in order
+    const Plan gap = with_drawer_approach(built, DrawerApproach::Gap);
+    const Plan contact = with_drawer_approach(built, DrawerApproach::Contact);
+    REQUIRE(gap.size() == built.size());
+    for (std::size_t i = 0; i < built.size(); ++i) CHECK(gap[i].name == built[i].name);
+    std::vector<std::string> rest_built, rest_contact;
+    for (const Phase& p : built)
+      if (p.primitive != "open_drawer") rest_built.push_back(p.name);
+    bool enters = false;
+    for (const Phase& p : contact) {
+      if (p.primitive != "open_drawer") rest_contact.push_back(p.name);
+      else enters = enters || p.name == "enter";
+    }
+    CHECK(rest_contact == rest_built);
+    CHECK(enters == opens);
+    CHECK(contact.size() == built.size() + (opens ? 1u : 0u));  // the entry phase
+    if (!opens) continue;
+    ++opening_tasks;
+    for (LayoutSpread spread : {LayoutSpread::Narrow, LayoutSpread::Wide}) {
+      EnvOptions o = state_only();
+      o.layout = spread;
+      o.drawer_approach = DrawerApproach::Contact;
+      Env env(t, o);
+      for (std::uint64_t seed : {1000u, 1001u}) {
+        const auto res = run_expert(env, seed);
+        INFO("task " << t.name << " " << layout_spread_name(spread) << ", contact drawer approach, seed " << seed
+                     << " steps " << res.second);
+        CHECK(res.first);
+        CHECK(res.second <= t.max_steps);
+      }
+    }
+  }
+  CHECK(opening_tasks == 2);  // open_drawer and open_drawer_and_put_blue_cube_in
+
+  // with every x aim 2 cm too far, the gap approach comes down on the drawer front; the contact
+  // approach is stopped by the front and comes down behind the bar all the same
+  Env env("open_drawer", state_only());
+  auto run = [&env](Plan plan, std::uint64_t seed) {
+    env.reset(seed);
+    PlanRunner runner(std::move(plan));
+    StepResult r;
+    do {
+      const Scene& sc = env.scene();
+      const Mat3 R = sc.tcp_rot(env.data());
+      r = env.step(runner.act(ExpertView{sc, env.data(), env.task_state(), sc.tcp_pos(env.data()), R, tool_yaw(R)}));
+    } while (!r.done);
+    return r.success;
+  };
+  for (std::uint64_t seed : {0u, 1u}) {
+    INFO("seed " << seed);
+    CHECK(run(plan_open_drawer(DrawerApproach::Gap, 0.0), seed));
+    CHECK_FALSE(run(plan_open_drawer(DrawerApproach::Gap, 0.02), seed));
+    CHECK(run(plan_open_drawer(DrawerApproach::Contact, 0.02), seed));
+    CHECK(run(plan_open_drawer(DrawerApproach::Contact, -0.02), seed));
+  }
+  CHECK(std::string(drawer_approach_name(drawer_approach_from_name("contact"))) == "contact");
+  CHECK_THROWS_AS(drawer_approach_from_name("hook"), lvla::Error);
 }
 
 TEST_CASE("the smooth expert approach slows down over its last steps and ends within 5 mm", "[sim]") {

@@ -119,6 +119,9 @@ struct EnvOptions {
   /// How the scripted expert (ScriptedExpert) travels to above a cube or a destination; only
   /// the demonstrations change, not the task, its success test or its step limit.
   ExpertApproach expert_approach = ExpertApproach::Fast;
+  /// How the scripted expert gets its fingers behind the drawer handle to open the drawer
+  /// (DrawerApproach); as expert_approach, only the demonstrations change.
+  DrawerApproach drawer_approach = DrawerApproach::Gap;
   /// Threshold the gripper command at 0: above it the fingers close fully (+1), otherwise they
   /// open fully (-1), as a binary gripper does. Off (the default), the command a sets each
   /// finger's target opening continuously, kFingerStroke (1 - a) / 2: a command near 0 leaves a
@@ -521,7 +524,8 @@ class ScriptedExpert {
   Eigen::Matrix<double, 7, 1> act(const Env& env) {
     LVLA_CHECK(env.episode() > 0, "ScriptedExpert::act: the env has not been reset");
     if (env.episode() != episode_ || &env != env_) {
-      runner_ = PlanRunner(with_approach(env.task().expert_plan(), env.options().expert_approach));
+      runner_ = PlanRunner(with_drawer_approach(with_approach(env.task().expert_plan(), env.options().expert_approach),
+                                                env.options().drawer_approach));
       episode_ = env.episode();
       env_ = &env;
     }

@@ -12,6 +12,7 @@
 #include <algorithm>
 #include <cmath>
 #include <functional>
+#include <memory>
 #include <string>
 #include <utility>
 #include <vector>
@@ -60,6 +61,9 @@ struct Phase {
   double max_speed = 0.4;   ///< largest position action norm (0.4 = 2 cm per step)
   double gain = 0.8;        ///< position action per unit of remaining error (in action units)
   bool travel = false;      ///< a travel phase at the carry height (pick approach, place carry)
+  /// The primitive that built the phase ("open_drawer", ...; empty for hand-made phases), so
+  /// that a style option (with_drawer_approach) can find and replace that primitive's phases.
+  std::string primitive;
 };
 
 /// A plan: phases run in order; after the last one the expert holds still.
@@ -108,6 +112,11 @@ inline void append(Plan& plan, Plan more) {
   for (auto& p : more) plan.push_back(std::move(p));
 }
 
+inline Plan tagged(Plan plan, const char* primitive) {
+  for (Phase& p : plan) p.primitive = primitive;
+  return plan;
+}
+
 }  // namespace detail
 
 /// \brief Approach a cube from above, descend, close the fingers and lift it.
@@ -134,7 +143,7 @@ inline Plan plan_pick(Object o) {
   plan.push_back(detail::phase("lift", [](const ExpertView& v) {
     return make_target(Vec3(v.anchor.x(), v.anchor.y(), kCarryHeight), v.yaw, 1.0, true);
   }, 0.015, 40, 0.35));
-  return plan;
+  return detail::tagged(std::move(plan), "pick");
 }
 
 /// \brief Carry the held object above `dest(view)` (x, y), lower the TCP to `release_z(view)`,
@@ -158,7 +167,7 @@ inline Plan plan_place(std::function<Eigen::Vector2d(const ExpertView&)> dest,
   plan.push_back(detail::phase("retreat", [](const ExpertView& v) {
     return make_target(Vec3(v.anchor.x(), v.anchor.y(), kCarryHeight), v.yaw, -1.0, true);
   }, 0.02, 30));
-  return plan;
+  return detail::tagged(std::move(plan), "place");
 }
 
 /// \brief Pick cube `o` and place it on cube `base` (stacking).
@@ -214,28 +223,91 @@ inline Plan plan_press_button() {
   plan.push_back(detail::phase("retreat", [b](const ExpertView&) {
     return make_target(Vec3(b.x(), b.y(), 0.12), 0.0, 1.0);
   }, 0.02, 30));
-  return plan;
+  return detail::tagged(std::move(plan), "press_button");
+}
+
+/// \brief How the scripted expert opens the drawer (plan_open_drawer).
+///
+/// - Gap (the default, and every shipped result before this option): above the gap between the
+///   handle bar and the drawer front at z 0.13, straight down into it, pull. Every aim is an
+///   absolute x, so the descent must hit a gap about 2 cm wide: an aim 0.75 cm too far or
+///   1.75 cm too near fails (sim_drawer_tolerance, docs/results.md).
+/// - Contact: in over the bar at z 0.10 (the pads, 1.5 cm below the TCP, pass 1.3 cm over the
+///   bar's top and below the front's), then along +x at under 1 cm per step, aiming 3 cm beyond
+///   the gap, until the drawer front stops the fingers (the TCP past the gap's near edge and
+///   still, under 0.5 mm a step, for two steps); down to z 0.065 6 mm back from where they
+///   stopped, and pull. Where the fingers come down is set by the front they touched, not by
+///   an absolute aim, so an aim off by up to 2.5 cm either way still opens the drawer. It takes
+///   about 12 more steps than Gap.
+enum class DrawerApproach { Gap, Contact };
+
+inline const char* drawer_approach_name(DrawerApproach a) { return a == DrawerApproach::Gap ? "gap" : "contact"; }
+
+/// \throws lvla::Error for anything but "gap" and "contact".
+inline DrawerApproach drawer_approach_from_name(const std::string& name) {
+  if (name == "gap") return DrawerApproach::Gap;
+  if (name == "contact") return DrawerApproach::Contact;
+  throw Error("unknown drawer approach '" + name + "' (gap, contact)");
 }
 
 /// \brief Hook the closed fingers behind the drawer handle and pull the drawer open.
-inline Plan plan_open_drawer() {
+///
+/// `approach` picks how the fingers get behind the handle (DrawerApproach). `x_bias` (m) shifts
+/// the plan's absolute x aims, as a policy that misjudges where the drawer is would (for
+/// tolerance studies; 0 in every task): with Gap every aim, with Contact the approach and the
+/// entry (the descent is relative to where the front stopped the fingers, the pull follows the
+/// drawer). A Contact plan keeps where the fingers stopped between its phases: build one for
+/// each episode.
+inline Plan plan_open_drawer(DrawerApproach approach = DrawerApproach::Gap, double x_bias = 0.0) {
   using detail::make_target;
   const double y = Scene::drawer_y();
   const double z = 0.065;
+  const double b = x_bias;
   Plan plan;
-  plan.push_back(detail::phase("approach", [y](const ExpertView& v) {
-    return make_target(Vec3(v.scene.drawer_gap_x(v.d), y, 0.13), 0.0, 1.0);
-  }, 0.01, 60));
-  plan.push_back(detail::phase("descend", [y, z](const ExpertView& v) {
-    return make_target(Vec3(v.scene.drawer_gap_x(v.d), y, z), 0.0, 1.0);
-  }, 0.006, 40, 0.3));
-  plan.push_back(detail::phase("pull", [y, z](const ExpertView& v) {
-    return make_target(Vec3(v.scene.drawer_gap_x(v.d) - 0.04, y, z), 0.0, 1.0);
-  }, 0.0, 60, 0.3, 0, [](const ExpertView& v) { return v.scene.drawer_pos(v.d) > 0.135; }));
+  if (approach == DrawerApproach::Gap) {
+    plan.push_back(detail::phase("approach", [y, b](const ExpertView& v) {
+      return make_target(Vec3(v.scene.drawer_gap_x(v.d) + b, y, 0.13), 0.0, 1.0);
+    }, 0.01, 60));
+    plan.push_back(detail::phase("descend", [y, z, b](const ExpertView& v) {
+      return make_target(Vec3(v.scene.drawer_gap_x(v.d) + b, y, z), 0.0, 1.0);
+    }, 0.006, 40, 0.3));
+    plan.push_back(detail::phase("pull", [y, z, b](const ExpertView& v) {
+      return make_target(Vec3(v.scene.drawer_gap_x(v.d) + b - 0.04, y, z), 0.0, 1.0);
+    }, 0.0, 60, 0.3, 0, [](const ExpertView& v) { return v.scene.drawer_pos(v.d) > 0.135; }));
+  } else {
+    const double z_enter = 0.10;
+    // where the front stopped the fingers: the entry's done test writes it, the descent reads
+    // it. Copies of the plan share it, so each plan runs one episode (Task::expert_plan and
+    // with_drawer_approach build a fresh one for every episode).
+    struct Stop {
+      double x = 0.0, last = -1.0;
+      int still = 0;
+    };
+    auto stop = std::make_shared<Stop>();
+    plan.push_back(detail::phase("approach", [y, b, z_enter](const ExpertView& v) {
+      return make_target(Vec3(v.scene.drawer_handle_front_x(v.d) - 0.03 + b, y, z_enter), 0.0, 1.0);
+    }, 0.01, 60));
+    plan.push_back(detail::phase("enter", [y, b, z_enter](const ExpertView& v) {
+      return make_target(Vec3(v.scene.drawer_gap_x(v.d) + 0.03 + b, y, z_enter), 0.0, 1.0);
+    }, 0.0, 40, 0.2, 0, [stop](const ExpertView& v) {
+      const double x = v.tcp.x();
+      const bool still = x > v.scene.drawer_gap_x(v.d) - 0.01 && std::abs(x - stop->last) < 0.0005;
+      stop->still = still ? stop->still + 1 : 0;
+      stop->last = x;
+      stop->x = x;
+      return stop->still >= 2;
+    }));
+    plan.push_back(detail::phase("descend", [y, z, stop](const ExpertView&) {
+      return make_target(Vec3(stop->x - 0.006, y, z), 0.0, 1.0);
+    }, 0.006, 40, 0.3));
+    plan.push_back(detail::phase("pull", [y, z](const ExpertView& v) {
+      return make_target(Vec3(v.scene.drawer_gap_x(v.d) - 0.04, y, z), 0.0, 1.0);
+    }, 0.0, 60, 0.3, 0, [](const ExpertView& v) { return v.scene.drawer_pos(v.d) > 0.135; }));
+  }
   plan.push_back(detail::phase("retreat", [y](const ExpertView& v) {
     return make_target(Vec3(v.tcp.x(), y, 0.14), 0.0, 1.0);
   }, 0.02, 30));
-  return plan;
+  return detail::tagged(std::move(plan), "open_drawer");
 }
 
 /// \brief Push the drawer shut by its handle.
@@ -256,7 +328,7 @@ inline Plan plan_close_drawer() {
   plan.push_back(detail::phase("retreat", [y](const ExpertView& v) {
     return make_target(Vec3(v.tcp.x() - 0.02, y, 0.14), 0.0, 1.0);
   }, 0.02, 30));
-  return plan;
+  return detail::tagged(std::move(plan), "close_drawer");
 }
 
 /// \brief Push object `o` (footprint radius `radius`) along the table until it lies in `goal`,
@@ -293,7 +365,7 @@ inline Plan plan_push(Object o, double radius, Region goal, double push_z, doubl
   plan.push_back(detail::phase("retreat", [yaw](const ExpertView& v) {
     return make_target(Vec3(v.anchor.x(), v.anchor.y(), 0.12), yaw, 1.0);
   }, 0.02, 30));
-  return plan;
+  return detail::tagged(std::move(plan), "push");
 }
 
 /// \brief Swing the door open (`open` = true) or shut by pushing its panel along the arc.
@@ -327,7 +399,7 @@ inline Plan plan_door(bool open) {
   plan.push_back(detail::phase("retreat", [](const ExpertView& v) {
     return make_target(Vec3(v.anchor.x(), v.anchor.y(), 0.15), 0.0, 1.0);
   }, 0.02, 30));
-  return plan;
+  return detail::tagged(std::move(plan), "door");
 }
 
 /// \brief How the scripted experts travel at the carry height: the pick's approach to above
@@ -365,6 +437,22 @@ inline Plan with_approach(Plan plan, ExpertApproach approach) {
     p.max_steps += 20;
   }
   return plan;
+}
+
+/// \brief `plan` with every run of phases built by plan_open_drawer rebuilt in the `approach`
+/// style (Gap leaves the plan as built, since every task builds its plan with Gap).
+inline Plan with_drawer_approach(Plan plan, DrawerApproach approach) {
+  if (approach == DrawerApproach::Gap) return plan;
+  Plan out;
+  for (std::size_t i = 0; i < plan.size();) {
+    if (plan[i].primitive != "open_drawer") {
+      out.push_back(std::move(plan[i++]));
+      continue;
+    }
+    while (i < plan.size() && plan[i].primitive == "open_drawer") ++i;
+    detail::append(out, plan_open_drawer(approach));
+  }
+  return out;
 }
 
 /// \brief Runs a plan: one action per control step from the live state.
