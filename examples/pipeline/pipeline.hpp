@@ -407,21 +407,13 @@ inline double evaluate_task(const ChunkPolicy& policy, const std::string& task, 
   return static_cast<double>(std::count(ok.begin(), ok.end(), true)) / episodes;
 }
 
-/// Writes `text` to `path` atomically (temporary file in the same directory, then rename). The
-/// temporary file's name holds the process id, so runs of several seeds into one --out folder
-/// (each rewrites the folder's tables when it finishes) never share a temporary file.
+/// Writes `text` to `path` atomically (lvla::write_file_atomic), creating its directory. The
+/// temporary file's name holds the process id and a counter, so runs of several seeds into one
+/// --out folder (each rewrites the folder's tables when it finishes) never share one.
 inline void write_text_atomic(const std::string& path, const std::string& text) {
   const std::filesystem::path p(path);
   if (p.has_parent_path()) std::filesystem::create_directories(p.parent_path());
-  const std::string tmp = path + ".tmp." + std::to_string(static_cast<long>(::getpid()));
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    LVLA_CHECK(f.good(), "write_text_atomic: cannot open '", tmp, "' for writing");
-    f << text;
-    f.flush();
-    LVLA_CHECK(f.good(), "write_text_atomic: failed writing '", tmp, "'");
-  }
-  std::filesystem::rename(tmp, path);
+  write_file_atomic(path, text, "write_text_atomic");
 }
 
 inline std::string format_duration(double seconds) {

@@ -18,14 +18,12 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <iostream>
 #include <sstream>
 #include <string>
 #include <vector>
 
-#include <unistd.h>
-
+#include "lvla/core/atomic_file.hpp"
 #include "lvla/sim/sim.hpp"
 #include "sim_cli.hpp"
 
@@ -131,15 +129,7 @@ int main(int argc, char** argv) {
     if (!out.empty()) {
       const std::filesystem::path p(out);
       if (p.has_parent_path()) std::filesystem::create_directories(p.parent_path());
-      const std::string tmp = out + ".tmp." + std::to_string(static_cast<long>(::getpid()));
-      {
-        std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-        if (!f.good()) throw std::runtime_error("cannot open '" + tmp + "' for writing");
-        f << json.str();
-        f.flush();
-        if (!f.good()) throw std::runtime_error("failed writing '" + tmp + "'");
-      }
-      std::filesystem::rename(tmp, out);
+      lvla::write_file_atomic(out, json.str(), "--out");
       std::printf("written: %s\n", out.c_str());
     }
   } catch (const std::exception& e) {

@@ -16,6 +16,7 @@
 #include <string>
 #include <vector>
 
+#include "lvla/core/atomic_file.hpp"
 #include "lvla/core/param_store.hpp"
 #include "lvla/core/rng.hpp"
 #include "lvla/core/safetensors.hpp"
@@ -366,6 +367,35 @@ TEST_CASE("safetensors: the writer rejects invalid tensor lists", "[io][bad-inpu
   CHECK_THROWS_AS(lvla::safetensors_to_bytes(reserved), lvla::Error);
   CHECK_THROWS_WITH(lvla::make_tensor<float>("w", {2}, x, Dtype::I32), Contains("I32"));
   CHECK_THROWS_AS(lvla::dtype_from_name("f32"), lvla::Error);
+}
+
+TEST_CASE("write_file_atomic: writes and replaces whole files, names its caller in errors, leaves no temporary", "[io][bad-input]") {
+  TempDir dir;
+  const std::string path = dir.file("table.json");
+  lvla::write_file_atomic(path, std::string("{\"a\": 1}\n"));
+  const std::vector<std::uint8_t> first = read_bytes(path);
+  CHECK(std::string(first.begin(), first.end()) == "{\"a\": 1}\n");
+  // a second write replaces the content whole; an empty text gives an empty file
+  lvla::write_file_atomic(path, std::string("[]"), "results");
+  CHECK(read_bytes(path) == std::vector<std::uint8_t>{'[', ']'});
+  const std::string empty = dir.file("empty.txt");
+  lvla::write_file_atomic(empty, std::string());
+  CHECK(fs::exists(empty));
+  CHECK(fs::file_size(empty) == 0);
+  // bad paths: a missing directory, a directory as the target, an empty path; each error starts
+  // with the caller's name and the existing files stay as they were
+  CHECK_THROWS_WITH(lvla::write_file_atomic(dir.file("no/such/table.json"), std::string("x"), "results"),
+                    Contains("results: cannot create temporary file") && Contains("no/such/table.json"));
+  fs::create_directories(dir.path / "taken");
+  write_bytes(dir.file("taken/keep"), {7});
+  CHECK_THROWS_WITH(lvla::write_file_atomic(dir.file("taken"), std::string("x"), "results"),
+                    Contains("results: cannot rename") && Contains("unchanged"));
+  CHECK(read_bytes(dir.file("taken/keep")) == std::vector<std::uint8_t>{7});
+  CHECK_THROWS_WITH(lvla::write_file_atomic(dir.file("sub/"), std::string("x")), Contains("names a directory"));
+  CHECK_THROWS_AS(lvla::write_file_atomic("", std::string("x")), lvla::Error);
+  CHECK_THROWS_AS(lvla::write_file_atomic(path, nullptr, 3), lvla::Error);
+  CHECK(read_bytes(path) == std::vector<std::uint8_t>{'[', ']'});
+  CHECK(dir.entries() == std::vector<std::string>{"empty.txt", "table.json", "taken"});
 }
 
 TEST_CASE("safetensors: writes are atomic and leave no temporary file", "[io][bad-input]") {

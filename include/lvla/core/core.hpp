@@ -2,6 +2,7 @@
 // zero-allocation GEMM and safetensors I/O.
 #pragma once
 
+#include "lvla/core/atomic_file.hpp"
 #include "lvla/core/error.hpp"
 #include "lvla/core/rng.hpp"
 #include "lvla/core/gemm.hpp"

@@ -29,6 +29,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "lvla/core/atomic_file.hpp"
 #include "lvla/core/error.hpp"
 #include "lvla/core/param_store.hpp"
 #include "lvla/core/tensor.hpp"
@@ -255,56 +256,9 @@ void decode_values(const std::uint8_t* in, std::size_t n, Dtype dtype, S* values
   }
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same directory, flushed and
-/// fsync'ed, then renamed over `path` (and the directory fsync'ed, best effort). On any failure
-/// the temporary is removed and an existing `path` is left as it was.
+/// Writes `bytes` to `path` atomically (lvla::write_file_atomic, errors named "safetensors").
 inline void atomic_write_file(const std::string& path, const std::vector<std::uint8_t>& bytes) {
-  LVLA_CHECK(!path.empty(), "safetensors: output path must not be empty");
-  const std::size_t slash = path.find_last_of('/');
-  const std::string dir = slash == std::string::npos ? std::string(".") : path.substr(0, slash + 1);
-  const std::string base = slash == std::string::npos ? path : path.substr(slash + 1);
-  LVLA_CHECK(!base.empty(), "safetensors: output path '", path, "' names a directory, not a file");
-  static std::atomic<std::uint64_t> counter{0};  // distinct names for concurrent saves
-  const std::string tmp = (slash == std::string::npos ? std::string() : dir) + "." + base +
-                          ".tmp-" + std::to_string(::getpid()) + "-" + std::to_string(++counter);
-  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
-  if (fd < 0)
-    throw Error(detail::cat("safetensors: cannot create temporary file '", tmp, "' for '", path,
-                            "': ", std::strerror(errno)));
-  auto fail = [&](const char* step) {
-    const int err = errno;
-    ::close(fd);
-    ::unlink(tmp.c_str());
-    throw Error(detail::cat("safetensors: writing '", path, "' failed at ", step, ": ",
-                            std::strerror(err), " (the existing file, if any, is unchanged)"));
-  };
-  std::size_t done = 0;
-  while (done < bytes.size()) {
-    const ssize_t w = ::write(fd, bytes.data() + done, bytes.size() - done);
-    if (w < 0) {
-      if (errno == EINTR) continue;
-      fail("write");
-    }
-    done += static_cast<std::size_t>(w);
-  }
-  if (::fsync(fd) != 0) fail("fsync");
-  if (::close(fd) != 0) {
-    const int err = errno;
-    ::unlink(tmp.c_str());
-    throw Error(detail::cat("safetensors: writing '", path, "' failed at close: ",
-                            std::strerror(err), " (the existing file, if any, is unchanged)"));
-  }
-  if (::rename(tmp.c_str(), path.c_str()) != 0) {
-    const int err = errno;
-    ::unlink(tmp.c_str());
-    throw Error(detail::cat("safetensors: cannot rename '", tmp, "' to '", path,
-                            "': ", std::strerror(err), " (the existing file, if any, is unchanged)"));
-  }
-  const int dfd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (dfd >= 0) {
-    ::fsync(dfd);  // makes the rename durable; failure here cannot undo it, so it is not fatal
-    ::close(dfd);
-  }
+  write_file_atomic(path, bytes.data(), bytes.size(), "safetensors");
 }
 
 /// Reads a whole file into memory.

@@ -238,7 +238,10 @@ inline Plan plan_press_button() {
 ///   still, under 0.5 mm a step, for two steps); down to z 0.065 6 mm back from where they
 ///   stopped, and pull. Where the fingers come down is set by the front they touched, not by
 ///   an absolute aim, so an aim off by up to 2.5 cm either way still opens the drawer. It takes
-///   about 12 more steps than Gap.
+///   about 12 more steps than Gap. On its demonstrations the paper-preset offline Joint (gripper
+///   state, TCP target) opens the drawer in 98 % of episodes against 71 and reaches 81.2 % on
+///   the ten tasks against 78.9 (docs/results.md, "The contact drawer expert"); Gap stays the
+///   default because every other figure was made with it.
 enum class DrawerApproach { Gap, Contact };
 
 inline const char* drawer_approach_name(DrawerApproach a) { return a == DrawerApproach::Gap ? "gap" : "contact"; }

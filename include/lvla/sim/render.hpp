@@ -1,8 +1,8 @@
 // Rollout rendering for people to watch: PNG frames (stb_image_write) and, when an ffmpeg
 // executable is on PATH, an mp4 or GIF assembled from them.
 //
-// Frames are written atomically (temporary file, then rename). Nothing here is needed for
-// training; the policy consumes Observation images directly.
+// Frames are written atomically (lvla::write_file_atomic: temporary file, fsync, rename).
+// Nothing here is needed for training; the policy consumes Observation images directly.
 #pragma once
 
 #include <cstdint>
@@ -12,8 +12,8 @@
 #include <vector>
 
 #include <stb/stb_image_write.h>
-#include <unistd.h>
 
+#include "lvla/core/atomic_file.hpp"
 #include "lvla/core/error.hpp"
 #include "lvla/sim/camera.hpp"
 
@@ -25,13 +25,13 @@ namespace sim {
 inline void write_png(const std::string& path, const std::uint8_t* rgb, int height, int width) {
   LVLA_CHECK(rgb != nullptr, "write_png: image data is null");
   LVLA_CHECK(height > 0 && width > 0, "write_png: image size must be positive, got ", height, " x ", width);
-  const std::string tmp = path + ".tmp." + std::to_string(static_cast<long>(::getpid()));
-  LVLA_CHECK(stbi_write_png(tmp.c_str(), width, height, 3, rgb, width * 3) != 0, "write_png: cannot write '", tmp,
-             "' (does the directory exist?)");
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-    std::remove(tmp.c_str());
-    throw Error("write_png: cannot rename '" + tmp + "' to '" + path + "'");
-  }
+  std::string png;
+  const auto sink = [](void* context, void* data, int size) {
+    static_cast<std::string*>(context)->append(static_cast<const char*>(data), static_cast<std::size_t>(size));
+  };
+  LVLA_CHECK(stbi_write_png_to_func(sink, &png, width, height, 3, rgb, width * 3) != 0, "write_png: cannot encode a ",
+             height, " x ", width, " image");
+  write_file_atomic(path, png, "write_png");
 }
 
 /// \brief Writes a CameraFrame's RGB to `path` as PNG.
