@@ -30,8 +30,6 @@
 namespace {
 
 using namespace lvla::sim;
-Plan biased_plan(DrawerApproach approach, double b) { return plan_open_drawer(approach, b); }
-
 struct Episode {
   bool success = false;
   int steps = 0;
@@ -71,8 +69,8 @@ int main(int argc, char** argv) {
                    "(defaults: 10 episodes, seeds 0..N-1, narrow layout; M = 25, P = 10) and prints success per bias\n"
                    "for both of the expert's drawer approaches (sim::DrawerApproach; 'gap': above the gap between\n"
                    "handle bar and front, down, pull; 'contact': along +x at z 0.10 until the front stops the fingers,\n"
-                   "then down 6 mm back from there and pull). At b = 0 each is checked against the task's expert, episode by\n"
-                   "episode. --out writes the table as JSON (atomically).\n";
+                   "then down 6 mm back from there and pull). At b = 0 each is checked against the task's expert,\n"
+                   "episode by episode. --out writes the table as JSON (atomically).\n";
       return 0;
     }
     const int episodes = static_cast<int>(sim_cli::get_int(args, "episodes", 10, 1, 100000));
@@ -91,11 +89,11 @@ int main(int argc, char** argv) {
       Env lib_env(find_task("open_drawer"), oa);
       for (int e = 0; e < episodes; ++e) {
         const Episode lib = run_library_expert(lib_env, static_cast<std::uint64_t>(e));
-        const Episode plan = run_plan(env, static_cast<std::uint64_t>(e), biased_plan(a, 0.0));
+        const Episode plan = run_plan(env, static_cast<std::uint64_t>(e), plan_open_drawer(a, 0.0));
         if (lib.success != plan.success || lib.steps != plan.steps)
-          throw std::runtime_error(std::string("plan_open_drawer(") + drawer_approach_name(a) + ", 0) is not the task's expert (episode " +
-                                   std::to_string(e) + ": " + std::to_string(plan.steps) + " steps against " +
-                                   std::to_string(lib.steps) + ")");
+          throw std::runtime_error(std::string("plan_open_drawer(") + drawer_approach_name(a) +
+                                   ", 0) is not the task's expert (episode " + std::to_string(e) + ": " +
+                                   std::to_string(plan.steps) + " steps against " + std::to_string(lib.steps) + ")");
       }
     }
 
@@ -110,7 +108,7 @@ int main(int argc, char** argv) {
       long steps[2] = {0, 0};
       for (int e = 0; e < episodes; ++e) {
         for (int k = 0; k < 2; ++k) {
-          const Episode r = run_plan(env, static_cast<std::uint64_t>(e), biased_plan(approaches[k], b));
+          const Episode r = run_plan(env, static_cast<std::uint64_t>(e), plan_open_drawer(approaches[k], b));
           if (r.success) {
             ++ok[k];
             steps[k] += r.steps;
