@@ -13,9 +13,9 @@ jobs=${LVLA_JOBS:-2}
 cmake -S . -B build/release -DCMAKE_BUILD_TYPE=Release -DLVLA_BUILD_EXAMPLES=ON "${launcher[@]}" >/dev/null
 cmake --build build/release -j"$jobs" --target lvla_pretrain lvla_lifelong
 if [ ! -f data/backbone.safetensors ]; then
-  echo "== data/backbone.safetensors is missing: pretraining it (see docs/results.md for the command)"
-  ./build/release/examples/pipeline/lvla_pretrain --demos 30 --steps 6000 --batch 32 --lr 3e-4 --eval-episodes 10 \
+  echo "== data/backbone.safetensors is missing: pretraining it (see docs/experiments/backbone.md for the command)"
+  ./build/release/bin/lvla_pretrain --demos 30 --steps 6000 --batch 32 --lr 3e-4 --eval-episodes 10 \
     --seed 3 --out data/backbone.safetensors
 fi
-./build/release/examples/pipeline/lvla_lifelong --preset small --methods lifelong_vla,er,sft \
+./build/release/bin/lvla_lifelong --preset small --methods lifelong_vla,er,sft \
   --backbone data/backbone.safetensors --out results/small --video-task open_drawer --jobs "$jobs" "$@"

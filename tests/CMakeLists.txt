@@ -13,8 +13,13 @@ if(LVLA_SANITIZE)
   target_compile_options(lvla_catch_main PRIVATE -fno-sanitize=all)
 endif()
 
+# Fails to compile when lvla/core pulls in JSON or POSIX headers.
+add_library(lvla_core_purity OBJECT support/core_purity.cpp)
+target_link_libraries(lvla_core_purity PRIVATE lvla::lvla)
+
 file(GLOB LVLA_UNIT_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/unit/test_*.cpp)
 add_executable(lvla_tests ${LVLA_UNIT_TEST_SOURCES} $<TARGET_OBJECTS:lvla_catch_main>)
+add_dependencies(lvla_tests lvla_core_purity)
 target_include_directories(lvla_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(lvla_tests PRIVATE lvla::lvla Catch2::Catch2 lvla_dev_flags)
 target_compile_options(lvla_tests PRIVATE ${LVLA_TEST_EIGEN_CONFIG})
@@ -41,8 +46,17 @@ add_test(NAME unit.every_case_tagged
   COMMAND sh -c "untagged=$($<TARGET_FILE:lvla_tests> '~[${_not_tags}]' --list-test-names-only); \
 if [ -n \"$untagged\" ]; then echo \"cases without a module tag: $untagged\"; exit 1; fi")
 
-if(LVLA_HAVE_SIM AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/sim/CMakeLists.txt)
+if(LVLA_HAVE_SIM)
   add_subdirectory(sim)
+endif()
+if(LVLA_BUILD_EXAMPLES)
+  add_subdirectory(examples)
+endif()
+if(TARGET lvla_lifelong)
+  add_subdirectory(apps)
+endif()
+if(NOT LVLA_SANITIZE)
+  add_subdirectory(docs)
 endif()
 
 # Installs the package into a temporary prefix and builds a consumer project against it.

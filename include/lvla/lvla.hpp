@@ -3,6 +3,7 @@
 #pragma once
 
 #include "lvla/core/core.hpp"
+#include "lvla/io/io.hpp"
 #include "lvla/nn/nn.hpp"
 #include "lvla/diffusion/diffusion.hpp"
 #include "lvla/optim/optim.hpp"

@@ -16,10 +16,10 @@
 #include <string>
 #include <vector>
 
-#include "lvla/core/atomic_file.hpp"
+#include "lvla/io/atomic_file.hpp"
 #include "lvla/core/param_store.hpp"
 #include "lvla/core/rng.hpp"
-#include "lvla/core/safetensors.hpp"
+#include "lvla/io/safetensors.hpp"
 #include "lvla/optim/optim.hpp"
 
 namespace fs = std::filesystem;

@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "lvla/io/adapter_io.hpp"
 #include "lvla/lora/lora.hpp"
 #include "lvla/nn/block.hpp"
 #include "lvla/optim/adamw.hpp"
@@ -784,4 +785,105 @@ TEST_CASE("lora: loading adapters of other shapes, ranks or kinds throws and cha
     CHECK_THROWS_WITH(load_adapters(path, set, store), Catch::Contains("layer.lora_A.weight"));
   }
   std::remove(path.c_str());
+}
+
+// ---- the adapter API's guarantees -------------------------------------------------------------
+
+TEST_CASE("lora: skipping the gate's or router's backward is a clear error, not a frozen gate",
+          "[lora][bad-input]") {
+  for (AdapterKind kind : {AdapterKind::DualLora, AdapterKind::Experts}) {
+    INFO(adapter_kind_name(kind));
+    AdaptedLayer<double> m(lora_config(kind, 2), 6, 5, 2, 3, 131);
+    m.loss();  // forward only (evaluation): nothing is due, so another forward is fine
+    CHECK_NOTHROW(m.loss());
+    m.dx = Mat<double>::Zero(m.x.rows(), m.in);
+    linear_backward(m.lin, m.x, m.wgt, &m.dx, m.cache, m.ctx, m.ws);  // ... but no backward_end()
+    CHECK_THROWS_WITH(m.set->forward_begin(m.ctx), Catch::Contains("never backpropagated") &&
+                                                       Catch::Contains("backward_end"));
+    m.set->backward_end();  // the documented order recovers
+    CHECK_NOTHROW(m.backward());
+    CHECK_NOTHROW(m.loss());
+  }
+}
+
+namespace {
+
+// A toy adapter kind defined entirely here, through the documented adapter concept: a learned
+// per-output offset, y += d (one (out) vector per layer), with dL/dd = sum over rows of dL/dy.
+struct ToyOffsetAdapter final : LinearAdapter<double> {
+  VecMap<double> d{nullptr, 0};             // (out), a view into the store
+  mutable VecMap<double> grad{nullptr, 0};  // (out), its gradient view: backward adds into it
+  void forward_add(const CRef<double>& x, MRef<double> y, const AdapterContext<double>&,
+                   LinearAdapterCache<double>&, GemmWorkspace<double>&) const override {
+    LVLA_CHECK(y.cols() == d.size() && y.rows() == x.rows(), "ToyOffsetAdapter: bad shapes");
+    y.rowwise() += d.transpose();
+  }
+  void backward(const CRef<double>&, const CRef<double>& dy, Mat<double>*, const AdapterContext<double>&,
+                const LinearAdapterCache<double>&, GemmWorkspace<double>&) const override {
+    grad += dy.colwise().sum().transpose();
+  }
+};
+
+CustomAdapterKind<double> toy_offset_kind() {
+  CustomAdapterKind<double> k;
+  k.name = "toy_offset";
+  k.groups = {{"toy", ParamGroupOptions{0.1, 0.0, false}}};
+  k.make = [](Index, Index out, const std::string& module, ParamStore<double>& store) {
+    auto a = std::make_unique<ToyOffsetAdapter>();
+    store.add("toy", module + ".offset", out, &a->d, &a->grad);
+    return std::unique_ptr<LinearAdapter<double>>(std::move(a));
+  };
+  k.init = [](LinearAdapter<double>& a, Rng&) { static_cast<ToyOffsetAdapter&>(a).d.setZero(); };
+  return k;
+}
+
+}  // namespace
+
+TEST_CASE("lora: a new adapter kind plugs into AdapterSet without touching the adapter headers",
+          "[lora]") {
+  AdapterConfig cfg;
+  cfg.kind = AdapterKind::Custom;
+  ParamStore<double> store;
+  store.add_group("backbone", {0.0, 0.0, true});
+  Linear<double> lin;
+  linear_register(store, "backbone", "proj", 4, 3, true, lin);
+  AdapterSet<double> set(cfg, toy_offset_kind());
+  set.attach(lin, "proj", 4, 3);
+  set.register_params(store);
+  store.finalize();
+  Rng rng(5);
+  linear_init(lin.w, rng);
+  set.init(rng);
+  CHECK(set.kind_name() == "toy_offset");
+  CHECK(set.groups() == std::vector<std::string>{"toy"});
+  CHECK(set.param_counts(store).custom == 3);
+  CHECK(set.param_counts(store).total() == 3);
+  CHECK_FALSE(lin.trainable);  // W0 is frozen whatever the kind
+
+  Mat<double> x(2, 4), y(2, 3), y0(2, 3), dx = Mat<double>::Zero(2, 4);
+  rng.fill_normal(x);
+  LinearCache<double> cache;
+  AdapterContext<double> ctx;
+  GemmWorkspace<double> ws;
+  linear_forward(lin.w, x, y0, ws);
+  store.group("toy").value << 1.0, -2.0, 0.5;
+  linear_forward(lin, x, y, cache, ctx, ws);
+  CHECK(max_abs(Mat<double>(y - y0 - Mat<double>::Ones(2, 1) * Vec<double>(store.group("toy").value).transpose())) < 1e-15);
+  store.zero_grad();
+  Mat<double> dy(2, 3);
+  dy << 1, 2, 3, 4, 5, 6;
+  linear_backward(lin, x, dy, &dx, cache, ctx, ws);
+  CHECK(max_abs(Mat<double>(store.group("toy").grad.transpose() - Mat<double>(dy.colwise().sum()))) < 1e-15);
+  const Vec<double> backbone = store.group("backbone").value;
+  AdamW<double>(store).step(store);
+  CHECK(store.group("backbone").value == backbone);  // only the toy group moved
+
+  // a custom kind is refused where it cannot be honoured
+  CHECK_THROWS_WITH(AdapterSet<double>(cfg), Catch::Contains("CustomAdapterKind"));
+  CustomAdapterKind<double> clash = toy_offset_kind();
+  clash.groups = {{"lora", ParamGroupOptions{}}};
+  CHECK_THROWS_WITH(AdapterSet<double>(cfg, clash), Catch::Contains("built-in group name 'lora'"));
+  CustomAdapterKind<double> no_make = toy_offset_kind();
+  no_make.make = nullptr;
+  CHECK_THROWS_WITH(AdapterSet<double>(cfg, no_make), Catch::Contains("make and init"));
 }

@@ -15,7 +15,8 @@
 #include <vector>
 
 #include "lvla/core/rng.hpp"
-#include "lvla/core/safetensors.hpp"
+#include "lvla/io/safetensors.hpp"
+#include "lvla/io/replay_io.hpp"
 #include "lvla/replay/replay.hpp"
 
 namespace fs = std::filesystem;

@@ -28,6 +28,7 @@
 #include "lvla/lifelong/task_data.hpp"
 #include "lvla/optim/optim.hpp"
 #include "lvla/policy/vla_policy.hpp"
+#include "lvla/io/replay_io.hpp"
 #include "lvla/replay/replay.hpp"
 
 namespace lvla {

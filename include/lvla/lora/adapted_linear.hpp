@@ -5,9 +5,14 @@
 // experts "experts" and "experts.<e>"), each with its own learning rate (eta_lg < eta_sh, eq. 4),
 // runs the shared gate or router once per batch and counts trainable parameters per group (the
 // paper's Table 3). It trains nothing itself (see lvla/optim) and never touches W0's gradient.
+//
+// A new adapter kind needs no edit here: describe it as an adapter kind (the concept documented
+// at CustomAdapterKind below) and build the set with AdapterSet(cfg, kind); see docs/lora.md.
 #pragma once
 
+#include <functional>
 #include <memory>
+#include <utility>
 #include <string>
 #include <vector>
 
@@ -19,15 +24,17 @@
 namespace lvla {
 
 /// \brief Which adapter an adapted layer carries.
-enum class AdapterKind { None, Lora, DualLora, Experts };
+/// Custom: a user's own kind, given to AdapterSet as a CustomAdapterKind (no model config names it).
+enum class AdapterKind { None, Lora, DualLora, Experts, Custom };
 
-/// \brief "none", "lora", "dual_lora", "experts".
+/// \brief "none", "lora", "dual_lora", "experts", "custom".
 inline const char* adapter_kind_name(AdapterKind k) {
   switch (k) {
     case AdapterKind::None: return "none";
     case AdapterKind::Lora: return "lora";
     case AdapterKind::DualLora: return "dual_lora";
     case AdapterKind::Experts: return "experts";
+    case AdapterKind::Custom: return "custom";
   }
   throw Error(detail::cat("adapter_kind_name: invalid AdapterKind ", static_cast<int>(k)));
 }
@@ -59,6 +66,33 @@ struct AdapterRates {
   double weight_decay = 0.0;
 };
 
+/// \brief A user's own adapter kind: what AdapterSet needs to put one adapter of it on every
+/// attached Linear. The adapter concept, which the built-in kinds satisfy too:
+///  - the adapter derives LinearAdapter<S>: forward_add(x, y, ctx, cache, ws) adds its
+///    correction delta(x) (N, out) to y, keeping what backward needs in `cache` (never in the
+///    adapter); backward(x, dy, dx, ctx, cache, ws) adds dL/dx into *dx (when not null) and its
+///    parameter gradients into its own gradient views of the store, restricted to the rows the
+///    replay mask ctx.replay gives it if it routes (eq. 4); both are const and allocation-free
+///    once shapes are seen;
+///  - `groups` are the parameter groups its tensors live in, added to the store before any
+///    adapter is made (each with its learning rate, weight decay and frozen flag);
+///  - `make(in, out, module, store)` builds the adapter of the Linear under module path `module`
+///    with `in` inputs and `out` outputs and registers its tensors (and their gradient views) in
+///    those groups, named `<module>.<tensor>`;
+///  - `init(adapter, rng)` initialises one adapter once the store is finalized (an adapter
+///    should start as a no-op, as LoRA's B = 0).
+/// A kind with per-batch state (like the dual LoRA's gate) keeps it outside the adapters and
+/// must make skipping its backward an error (see GateBank).
+template <class S>
+struct CustomAdapterKind {
+  std::string name;  ///< e.g. "ia3"; reported by AdapterSet::kind_name()
+  std::vector<std::pair<std::string, ParamGroupOptions>> groups;
+  std::function<std::unique_ptr<LinearAdapter<S>>(Index in, Index out, const std::string& module,
+                                                  ParamStore<S>& store)>
+      make;
+  std::function<void(LinearAdapter<S>& adapter, Rng& rng)> init;
+};
+
 /// \brief Everything that decides the adapters of a model.
 struct AdapterConfig {
   AdapterKind kind = AdapterKind::None;
@@ -70,7 +104,7 @@ struct AdapterConfig {
   AdapterRates rates{};
 
   void validate(const char* who) const {
-    if (kind == AdapterKind::None) return;
+    if (kind == AdapterKind::None || kind == AdapterKind::Custom) return;
     LVLA_CHECK(lora.rank > 0, who, ": LoRA rank must be > 0, got ", lora.rank);
     if (kind == AdapterKind::DualLora) {
       LVLA_CHECK(context_dim > 0, who, ": dual_lora needs context_dim > 0, got ", context_dim);
@@ -105,6 +139,11 @@ class AdaptedLinear {
   const std::string& name() const { return name_; }
   AdapterKind kind() const { return kind_; }
   Linear<S>& base() { return *base_; }
+  /// \brief The adapter (throws for a layer without one).
+  LinearAdapter<S>& adapter() {
+    LVLA_CHECK(adapter_ != nullptr, "AdaptedLinear::adapter(", name_, "): this layer has no adapter");
+    return *adapter_;
+  }
   /// \brief The adapter as its concrete type, or nullptr when it is another kind.
   LoraAdapter<S>* lora() { return dynamic_cast<LoraAdapter<S>*>(adapter_.get()); }
   DualLoraAdapter<S>* dual() { return dynamic_cast<DualLoraAdapter<S>*>(adapter_.get()); }
@@ -138,7 +177,8 @@ struct AdapterParamCounts {
   Index gate = 0;        ///< dual: the shared gate
   Index experts = 0;     ///< experts: every allocated expert, the shared adapters and the router
   Index experts_trainable = 0;  ///< experts: what is not frozen now (newest expert, shared, router)
-  Index total() const { return lora + short_term + long_term + gate + experts; }
+  Index custom = 0;      ///< a custom kind: all of its groups
+  Index total() const { return lora + short_term + long_term + gate + experts + custom; }
 };
 
 /// \brief The adapters of one model, all of the kind config.kind.
@@ -149,7 +189,28 @@ struct AdapterParamCounts {
 template <class S>
 class AdapterSet {
  public:
-  explicit AdapterSet(const AdapterConfig& cfg) : cfg_(cfg) { cfg_.validate("AdapterSet"); }
+  explicit AdapterSet(const AdapterConfig& cfg) : cfg_(cfg) {
+    LVLA_CHECK(cfg.kind != AdapterKind::Custom, "AdapterSet: kind 'custom' needs its CustomAdapterKind: ",
+               "construct with AdapterSet(cfg, kind)");
+    cfg_.validate("AdapterSet");
+  }
+  /// \brief A set of a user's own adapter kind (cfg.kind must be Custom; cfg.rates and cfg.lora
+  /// are unused, the kind declares its groups).
+  AdapterSet(const AdapterConfig& cfg, CustomAdapterKind<S> kind) : cfg_(cfg), custom_(std::move(kind)) {
+    LVLA_CHECK(cfg.kind == AdapterKind::Custom, "AdapterSet: a CustomAdapterKind needs cfg.kind = Custom, got '",
+               adapter_kind_name(cfg.kind), "'");
+    LVLA_CHECK(!custom_.name.empty(), "AdapterSet: the custom adapter kind needs a name");
+    LVLA_CHECK(static_cast<bool>(custom_.make) && static_cast<bool>(custom_.init), "AdapterSet: custom adapter kind '",
+               custom_.name, "' needs both make and init");
+    LVLA_CHECK(!custom_.groups.empty(), "AdapterSet: custom adapter kind '", custom_.name,
+               "' declares no parameter group");
+    for (const auto& g : custom_.groups)
+      for (const char* builtin : {AdapterGroups::lora, AdapterGroups::short_term, AdapterGroups::long_term,
+                                  AdapterGroups::gate, AdapterGroups::experts})
+        LVLA_CHECK(g.first != builtin && g.first.rfind(AdapterGroups::expert_prefix, 0) != 0,
+                   "AdapterSet: custom adapter kind '", custom_.name, "' uses the built-in group name '", g.first,
+                   "'; give its groups names of their own");
+  }
   AdapterSet(const AdapterSet&) = delete;
   AdapterSet& operator=(const AdapterSet&) = delete;
 
@@ -196,6 +257,8 @@ class AdapterSet {
           GateConfig{cfg_.context_dim, cfg_.gate_projection_dim, n, cfg_.initial_alpha});
       gate_->register_params(store, AdapterGroups::gate);
     }
+    if (cfg_.kind == AdapterKind::Custom && n > 0)
+      for (const auto& g : custom_.groups) store.add_group(g.first, g.second);
     if (cfg_.kind == AdapterKind::Experts && n > 0) {
       store.add_group(AdapterGroups::experts, {r.experts, wd, false});
       for (Index e = 0; e < cfg_.max_experts; ++e)
@@ -229,6 +292,11 @@ class AdapterSet {
           ad = std::move(a);
           break;
         }
+        case AdapterKind::Custom:
+          ad = custom_.make(pend.in, pend.out, name, store);
+          LVLA_CHECK(ad != nullptr, "AdapterSet::register_params: custom adapter kind '", custom_.name,
+                     "' made no adapter for '", name, "'");
+          break;
       }
       layers_.push_back(std::make_unique<AdaptedLinear<S>>(base, name, cfg_.kind, std::move(ad)));
     }
@@ -242,6 +310,7 @@ class AdapterSet {
       if (LoraAdapter<S>* a = l->lora()) a->init(rng);
       if (DualLoraAdapter<S>* a = l->dual()) a->init(rng);
       if (ExpertLoraAdapter<S>* a = l->experts()) a->init(rng);
+      if (cfg_.kind == AdapterKind::Custom) custom_.init(l->adapter(), rng);
     }
     if (gate_) gate_->init(rng);
     if (router_) router_->init();
@@ -257,6 +326,8 @@ class AdapterSet {
     if (router_) router_->forward(*ctx.context);
   }
   /// \brief Backpropagates the dL/dalpha (dL/dpi) the layers collected into the gate (router).
+  /// Required after every backward of a dual-LoRA or experts model: the next forward_begin
+  /// throws if a backward's dL/dalpha was never backpropagated (the gate would silently not learn).
   void backward_end() {
     if (gate_) gate_->backward();
     if (router_) router_->backward();
@@ -291,6 +362,8 @@ class AdapterSet {
         if (!g.options.frozen) c.experts_trainable += g.size();
       }
     }
+    if (cfg_.kind == AdapterKind::Custom)
+      for (const auto& g : custom_.groups) c.custom += store.has_group(g.first) ? store.count(g.first) : Index(0);
     return c;
   }
 
@@ -308,6 +381,9 @@ class AdapterSet {
         g = {AdapterGroups::experts};
         for (Index e = 0; e < cfg_.max_experts; ++e) g.push_back(expert_group(e));
         break;
+      case AdapterKind::Custom:
+        for (const auto& grp : custom_.groups) g.push_back(grp.first);
+        break;
     }
     return g;
   }
@@ -322,6 +398,8 @@ class AdapterSet {
 
   const AdapterConfig& config() const { return cfg_; }
   AdapterKind kind() const { return cfg_.kind; }
+  /// \brief adapter_kind_name(kind()), or the custom kind's own name.
+  std::string kind_name() const { return cfg_.kind == AdapterKind::Custom ? custom_.name : adapter_kind_name(cfg_.kind); }
   Index size() const { return static_cast<Index>(layers_.size()); }
   AdaptedLinear<S>& layer(Index i) { return *layers_.at(static_cast<std::size_t>(i)); }
   /// \brief The layer attached under `name`; throws when there is none.
@@ -346,6 +424,7 @@ class AdapterSet {
   std::vector<std::unique_ptr<AdaptedLinear<S>>> layers_;
   std::unique_ptr<GateBank<S>> gate_;
   std::unique_ptr<ExpertRouter<S>> router_;
+  CustomAdapterKind<S> custom_;  // kind Custom only
   bool registered_ = false;
 };
 

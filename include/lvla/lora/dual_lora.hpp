@@ -84,7 +84,7 @@ class DualLoraAdapter final : public LinearAdapter<S> {
   }
 
   /// Adds dL/dx into *dx, routed pathway gradients into the gradient views and dL/dalpha into
-  /// gate->dalpha().
+  /// the gate (GateBank::add_dalpha; GateBank::backward must follow).
   void backward(const CRef<S>& x, const CRef<S>& dy, Mat<S>* dx, const AdapterContext<S>& ctx,
                 const LinearAdapterCache<S>& cache, GemmWorkspace<S>& ws) const override {
     check_call("DualLoraAdapter::backward", x, ctx);
@@ -95,7 +95,7 @@ class DualLoraAdapter final : public LinearAdapter<S> {
     detail::mixture_backward(paths_, cfg_.rank, scale(), cache.gate, ctx.replay, x, cache.act, dy,
                              dx, dweights_, dv_, ws);
     // w = (1 - alpha, alpha): dL/dalpha = dL/dw_lg - dL/dw_sh
-    gate_->dalpha().col(layer_) += dweights_.col(1) - dweights_.col(0);
+    gate_->add_dalpha(layer_, dweights_.col(1) - dweights_.col(0));
   }
 
  private:

@@ -65,9 +65,12 @@ class ExpertRouter {
     active_ = n;
   }
 
-  /// \brief pi (B, E) for contexts (B, Dc); clears dL/dpi.
+  /// \brief pi (B, E) for contexts (B, Dc); clears dL/dpi. Throws if the previous batch's
+  /// dL/dpi was never backpropagated (backward() skipped: the router would silently not learn).
   void forward(const CRef<S>& context) {
     LVLA_CHECK(weight_.data() != nullptr, "ExpertRouter::forward: parameters are not bound");
+    LVLA_CHECK(!pending_, "ExpertRouter::forward: the previous batch's dL/dpi was never backpropagated into the "
+               "router; call AdapterSet::backward_end() (ExpertRouter::backward()) after every backward of the model");
     LVLA_CHECK(context.rows() > 0, "ExpertRouter::forward: context must have at least one sample");
     check_cols("ExpertRouter::forward: context (B, Dc)", context.cols(), cfg_.context_dim);
     const Index b = context.rows(), e = active_;
@@ -100,12 +103,18 @@ class ExpertRouter {
     }
     gemm(true, false, S(1), dlogit_, context_, S(1), dweight_, ws_);  // dW += dlogit^T c
     dbias_.noalias() += dlogit_.colwise().sum().transpose();
+    pending_ = false;
   }
 
   const RouterConfig& config() const { return cfg_; }
   Index samples() const { return forwarded_ ? pi_.rows() : 0; }
   const Mat<S>& pi() const { return pi_; }  // (B, E)
-  Mat<S>& dpi() { return dpi_; }            // (B, E)
+  /// \brief dL/dpi (B, E) collected since forward; writing through it makes backward() due.
+  Mat<S>& dpi() {
+    pending_ = true;
+    return dpi_;
+  }
+  const Mat<S>& dpi() const { return dpi_; }
   MatMap<S>& weight() { return weight_; }
   VecMap<S>& bias() { return bias_; }
   MatMap<S>& weight_grad() { return dweight_; }
@@ -120,6 +129,7 @@ class ExpertRouter {
   Mat<S> pi_, dpi_, dlogit_;                                  // (B, E)
   GemmWorkspace<S> ws_;
   bool forwarded_ = false;
+  bool pending_ = false;  // a dL/dpi was added since the last backward()
 };
 
 /// \brief E per-task LoRA experts plus a shared LoRA on one frozen Linear.

@@ -139,8 +139,13 @@ class GateBank {
   }
 
   /// \brief Computes alpha (B, L) for a batch of contexts (B, Dc) and clears dL/dalpha.
+  /// Throws if the previous batch's backward added a dL/dalpha that backward() never
+  /// backpropagated: skipping it would leave the gate untrained without any sign.
   void forward(const CRef<S>& context) {
     check_bound("GateBank::forward");
+    LVLA_CHECK(!pending_, "GateBank::forward: the previous batch's dL/dalpha was never backpropagated into the gate; "
+               "call AdapterSet::backward_end() (GateBank::backward()) after every backward of the model, "
+               "otherwise the gate never learns");
     LVLA_CHECK(context.rows() > 0, "GateBank::forward: context must have at least one row (sample)");
     check_cols("GateBank::forward: context (B, Dc)", context.cols(), cfg_.context_dim);
     const Index b = context.rows();
@@ -158,6 +163,20 @@ class GateBank {
     forwarded_ = true;
   }
 
+  /// \brief Adds dL/dalpha of one layer, (B), for the batch of the last forward (what each
+  /// DualLoraAdapter::backward does); backward() must follow before the next forward.
+  template <class Derived>
+  void add_dalpha(Index layer, const Eigen::MatrixBase<Derived>& d) {
+    LVLA_CHECK(forwarded_, "GateBank::add_dalpha: call forward() first");
+    LVLA_CHECK(layer >= 0 && layer < cfg_.layers, "GateBank::add_dalpha: layer must be in [0, ", cfg_.layers,
+               "), got ", layer);
+    check_cols("GateBank::add_dalpha: dL/dalpha rows", d.rows(), alpha_.rows());
+    dalpha_.col(layer) += d;
+    pending_ = true;
+  }
+  /// \brief Whether a dL/dalpha was added since the last backward().
+  bool backward_pending() const { return pending_; }
+
   /// \brief Backpropagates the dL/dalpha collected since forward into the gate's gradients.
   void backward() {
     LVLA_CHECK(forwarded_, "GateBank::backward: call forward() first");
@@ -172,6 +191,7 @@ class GateBank {
     dh_ = (dh_.array() * (S(1) - h_.array().square())).matrix();  // d(pre-tanh)
     gemm(true, false, S(1), dh_, context_, S(1), dp_.phi_weight, ws_);  // dW_phi += dpre^T c
     dp_.phi_bias.noalias() += dh_.colwise().sum().transpose();
+    pending_ = false;
   }
 
   const GateConfig& config() const { return cfg_; }
@@ -180,8 +200,13 @@ class GateBank {
   Index samples() const { return forwarded_ ? alpha_.rows() : 0; }
   /// \brief alpha of the last forward, (B, L).
   const Mat<S>& alpha() const { return alpha_; }
-  /// \brief dL/dalpha collected since the last forward, (B, L); adapters add into it.
-  Mat<S>& dalpha() { return dalpha_; }
+  /// \brief dL/dalpha collected since the last forward, (B, L). Writing through it counts as
+  /// a pending backward, as add_dalpha does.
+  Mat<S>& dalpha() {
+    pending_ = true;
+    return dalpha_;
+  }
+  const Mat<S>& dalpha() const { return dalpha_; }
   GateParams<S>& params() { return p_; }
   GateParams<S>& grads() { return dp_; }
 
@@ -202,6 +227,7 @@ class GateBank {
   Mat<S> dz_, dh_;        // (B, L), (B, d_phi) scratch
   GemmWorkspace<S> ws_;
   bool forwarded_ = false;
+  bool pending_ = false;  // a dL/dalpha was added since the last backward()
 };
 
 }  // namespace lvla

@@ -17,7 +17,7 @@
 
 #include "lvla/core/error.hpp"
 #include "lvla/core/param_store.hpp"
-#include "lvla/core/safetensors.hpp"
+#include "lvla/io/safetensors.hpp"
 #include "lvla/core/tensor.hpp"
 
 namespace lvla {

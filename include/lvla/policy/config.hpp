@@ -138,6 +138,8 @@ struct PolicyConfig {
                "; set action_dim = action_frame_dim(action_frame)");
     block().validate("PolicyConfig");
     scheduler_config_validate(scheduler);
+    LVLA_CHECK(adapter.kind != AdapterKind::Custom, "PolicyConfig: adapter kind 'custom' cannot be named by a ",
+               "policy config (a checkpoint could not rebuild it); use none, lora, dual_lora or experts");
     AdapterConfig a = adapter;
     a.context_dim = width;
     a.validate("PolicyConfig: adapter");

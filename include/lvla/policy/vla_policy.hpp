@@ -20,7 +20,7 @@
 #include <vector>
 
 #include "lvla/core/param_store.hpp"
-#include "lvla/core/safetensors.hpp"
+#include "lvla/io/safetensors.hpp"
 #include "lvla/diffusion/scheduler.hpp"
 #include "lvla/lora/adapted_linear.hpp"
 #include "lvla/nn/nn.hpp"

@@ -14,7 +14,7 @@
 #include <vector>
 
 #include "lvla/core/error.hpp"
-#include "lvla/core/safetensors.hpp"
+#include "lvla/io/safetensors.hpp"
 #include "lvla/core/tensor.hpp"
 
 namespace lvla {

@@ -13,7 +13,7 @@
 
 #include <stb/stb_image_write.h>
 
-#include "lvla/core/atomic_file.hpp"
+#include "lvla/io/atomic_file.hpp"
 #include "lvla/core/error.hpp"
 #include "lvla/sim/camera.hpp"
 

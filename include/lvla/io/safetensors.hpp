@@ -29,7 +29,7 @@
 
 #include <nlohmann/json.hpp>
 
-#include "lvla/core/atomic_file.hpp"
+#include "lvla/io/atomic_file.hpp"
 #include "lvla/core/error.hpp"
 #include "lvla/core/param_store.hpp"
 #include "lvla/core/tensor.hpp"

@@ -23,7 +23,7 @@
 #include <string>
 #include <vector>
 
-#include "lvla/core/atomic_file.hpp"
+#include "lvla/io/atomic_file.hpp"
 #include "lvla/sim/sim.hpp"
 #include "sim_cli.hpp"
 

@@ -1,4 +1,4 @@
-// Replay buffers as safetensors files (core/safetensors.hpp), so a learner can checkpoint its
+// Replay buffers as safetensors files (io/safetensors.hpp), so a learner can checkpoint its
 // cache of eq. 8 and resume the reservoir exactly: entries in slot order plus capacity M and
 // offer count n in the metadata (the Rng state is the caller's to save).
 //
@@ -19,7 +19,7 @@
 #include <string>
 #include <vector>
 
-#include "lvla/core/safetensors.hpp"
+#include "lvla/io/safetensors.hpp"
 #include "lvla/replay/prefix_cache.hpp"
 #include "lvla/replay/raw_sample.hpp"
 #include "lvla/replay/reservoir.hpp"

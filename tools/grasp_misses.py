@@ -6,7 +6,7 @@ For every report (JSON, or gzipped JSON) and every task that picks one cube firs
 put_red_cube_in_drawer_and_close), it splits the episodes into those that lift the task's cube
 above 8 cm and those that never do, and prints the median |dx| and |dy| (cm) between the TCP at
 the first closing of the fingers and that cube (x: away from the robot, the direction of the
-approach; y: across the fingers). Used by docs/results.md ("Why the four tasks fail").
+approach; y: across the fingers). Used by docs/experiments/failure-traces.md ("Why the four tasks fail").
 
 With --tracking it prints, per task instead, how far the TCP at the first closing follows the
 cube: the least-squares slope of the TCP's x (and y) on the cube's x (and y) over the episodes
@@ -21,9 +21,9 @@ for the tasks that put the cube on or in an object (the red cube, the plate, the
 the cube ends relative to that object in the failed episodes that did lift it (median signed
 dx, dy, dz in cm, and how many end beyond it in x). --tracking and --signed are exclusive.
 
-    python3 scripts/grasp_misses.py results/rollouts/*.json
-    python3 scripts/grasp_misses.py --tracking results/rollouts/*.json
-    python3 scripts/grasp_misses.py --signed results/rollouts/*.json
+    python3 tools/grasp_misses.py results/rollouts/*.json
+    python3 tools/grasp_misses.py --tracking results/rollouts/*.json
+    python3 tools/grasp_misses.py --signed results/rollouts/*.json
 """
 import gzip
 import json

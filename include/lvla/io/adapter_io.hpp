@@ -1,4 +1,4 @@
-// Adapter files: the tensors of an AdapterSet's groups as safetensors (core/safetensors.hpp), under
+// Adapter files: the tensors of an AdapterSet's groups as safetensors (io/safetensors.hpp), under
 // the names the adapters register. A single LoRA file holds exactly PEFT's
 // `<module>.lora_A.weight` (r, in) and `<module>.lora_B.weight` (out, r) (plus metadata
 // {"format": "pt"}), so safetensors.torch.load_file reads it as a PEFT state dict. Dual files add
@@ -8,7 +8,7 @@
 
 #include <string>
 
-#include "lvla/core/safetensors.hpp"
+#include "lvla/io/safetensors.hpp"
 #include "lvla/lora/adapted_linear.hpp"
 
 namespace lvla {

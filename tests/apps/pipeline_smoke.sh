@@ -1,0 +1,275 @@
+#!/usr/bin/env bash
+# End-to-end checks of lvla_pretrain, lvla_lifelong and the tools at tiny sizes (a few seconds of training, one evaluation episode per task).
+# Usage: pipeline_smoke.sh BIN_DIR WORK_DIR [CHECK...]  (no CHECK: all, in order; later checks use earlier outputs).
+# Each check is one function; a failure names it. Run from CTest (tests/apps/CMakeLists.txt).
+set -u
+BIN=$1; W=$2; shift 2
+
+# lvla_pretrain writes a backbone
+pretrain_backbone() {
+  "$BIN/lvla_pretrain" --demos 1 --steps 3 --batch 2 --eval-episodes 0 --out "$W/backbone.safetensors"
+}
+
+# a stream of three methods writes its tables, its results and its plot, and leaves no temporary file
+stream_tables() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods lifelong_vla,er,sft --backbone "$W/backbone.safetensors" --out "$W/run" &&
+  test -f "$W/run/tables.md" && test -f "$W/run/results.csv" &&
+  { ! command -v gnuplot > /dev/null || test -s "$W/run/process.png"; } && ! ls -a "$W/run" | grep -q '[.]tmp'
+}
+
+# --jobs 2 gives byte-identical results and final policies
+jobs2_identical() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods lifelong_vla,er,sft --backbone "$W/backbone.safetensors" --out "$W/run_jobs2" --jobs 2 &&
+  cmp "$W/run/results.csv" "$W/run_jobs2/results.csv" &&
+  cmp "$W/run/runs/lifelong_vla_seed0/final_policy.safetensors" "$W/run_jobs2/runs/lifelong_vla_seed0/final_policy.safetensors" &&
+  cmp "$W/run/runs/er_seed0/final_policy.safetensors" "$W/run_jobs2/runs/er_seed0/final_policy.safetensors" &&
+  cmp "$W/run/runs/sft_seed0/final_policy.safetensors" "$W/run_jobs2/runs/sft_seed0/final_policy.safetensors"
+}
+
+# a later seed's call covers the folder's earlier runs with the same settings
+tables_cover_earlier_seeds() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods sft --seeds 1 --backbone "$W/backbone.safetensors" --out "$W/run" > "$W/seed1.log" &&
+  grep -q 'also cover 3 earlier run(s) .* lifelong_vla_seed0, sft_seed0' "$W/seed1.log" && grep -c '^sft,' "$W/run/results.csv" | grep -qx 2
+}
+
+# runs with other settings are left out of the tables, and say why
+tables_leave_out_other_settings() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods sft --seeds 2 --eval-episodes 2 --backbone "$W/backbone.safetensors" --out "$W/run" > "$W/seed2.log" &&
+  grep -q 'left out of the tables: .*sft_seed1 (--eval-episodes 1 (this call: 2))' "$W/seed2.log" && grep -c '^sft,' "$W/run/results.csv" | grep -qx 1
+}
+
+# --resume refuses another --demos
+resume_refuses_other_demos() {
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --demos 3 --backbone "$W/backbone.safetensors" --out "$W/run" --resume > "$W/demos.log" 2>&1; } &&
+  grep -q 'was run with --demos 2 (this call: 3); pass the same or another --out' "$W/demos.log"
+}
+
+# --resume of a finished run (with --paraphrases) resumes after the last task
+resume_finished_run() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods lifelong_vla --backbone "$W/backbone.safetensors" --out "$W/run" --resume --paraphrases | grep -q 'resuming after task 2'
+}
+
+# --resume refuses another --layout
+resume_refuses_other_layout() {
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --layout wide --backbone "$W/backbone.safetensors" --out "$W/run" --resume > "$W/layout.log" 2>&1; } &&
+  grep -q 'was run with --layout narrow' "$W/layout.log"
+}
+
+# --resume refuses another --expert-approach; run.json records it
+resume_refuses_other_expert() {
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --expert-approach smooth --backbone "$W/backbone.safetensors" --out "$W/run" --resume > "$W/approach.log" 2>&1; } &&
+  grep -q 'was run with --expert-approach fast (this call: smooth)' "$W/approach.log" &&
+  grep -q '"expert_approach": "fast"' "$W/run/runs/er_seed0/run.json"
+}
+
+# --resume refuses another --drawer-approach; run.json records it
+resume_refuses_other_drawer() {
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --drawer-approach contact --backbone "$W/backbone.safetensors" --out "$W/run" --resume > "$W/drawer.log" 2>&1; } &&
+  grep -q 'was run with --drawer-approach gap (this call: contact)' "$W/drawer.log" &&
+  grep -q '"drawer_approach": "gap"' "$W/run/runs/er_seed0/run.json"
+}
+
+# --resume refuses another gate context; run.json holds the gate's alpha
+resume_refuses_raw_gate_context() {
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods lifelong_vla --raw-gate-context --backbone "$W/backbone.safetensors" --out "$W/run" --resume > "$W/gate.log" 2>&1; } &&
+  grep -q 'was run with --raw-gate-context false (this call: true)' "$W/gate.log" &&
+  grep -q gate_alpha "$W/run/runs/lifelong_vla_seed0/run.json"
+}
+
+# lvla_probe writes its fit, open-loop and replay readings
+probe() {
+  "$BIN/lvla_probe" --backbone "$W/backbone.safetensors" --demos 1 --heldout 2 --steps 4 --batch 2 --episodes 1 --checkpoints 2 --replan 4,8 --ema 0.9 --ema-warmup --out "$W/probe.json" &&
+  grep -q sr_fresh_states "$W/probe.json" && grep -q open_loop_mismatched_image "$W/probe.json" && grep -q demo_chunk_replay_success "$W/probe.json"
+}
+
+# a wrist-camera backbone; a stream with the weight average, its warm-up and the cosine decay; --final-eval reproduces its last row
+wrist_ema_cosine_stream() {
+  "$BIN/lvla_pretrain" --wrist-camera --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out "$W/wrist.safetensors" &&
+  "$BIN/lvla_lifelong" --preset tiny --tasks 1 --steps 30 --methods er --ema 0.9 --ema-warmup --lr-decay cosine --temperature 0 --backbone "$W/wrist.safetensors" --out "$W/wrist_run" &&
+  "$BIN/lvla_lifelong" --preset tiny --tasks 1 --steps 30 --methods er --ema 0.9 --ema-warmup --lr-decay cosine --temperature 0 --backbone "$W/wrist.safetensors" --out "$W/wrist_run" --final-eval | grep -q 'reproduces its last evaluation' &&
+  grep -q '"lr_decay_steps": 30' "$W/wrist_run/runs/er_seed0/run.json"
+}
+
+# --resume refuses another --lr-decay
+resume_refuses_other_decay() {
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 1 --steps 30 --methods er --ema 0.9 --ema-warmup --temperature 0 --backbone "$W/wrist.safetensors" --out "$W/wrist_run" --resume > "$W/decay.log" 2>&1; } &&
+  grep -q 'was run with --lr-decay cosine --lr-floor 0.1 (this call: none)' "$W/decay.log"
+}
+
+# --resume refuses another --ema
+resume_refuses_other_ema() {
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 1 --steps 30 --methods er --lr-decay cosine --temperature 0 --backbone "$W/wrist.safetensors" --out "$W/wrist_run" --resume > "$W/ema.log" 2>&1; } &&
+  grep -q 'was run with --ema 0.9 (this call: 0)' "$W/ema.log"
+}
+
+# --final-eval of finished runs writes its table and is deterministic
+final_eval_deterministic() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er,sft --backbone "$W/backbone.safetensors" --out "$W/run" --final-eval --temperature 0.5 --replan 8 --eval-episodes 2 &&
+  test -f "$W/run/final_eval_temperature0.5_replan8_episodes2.md" &&
+  grep -v eval_seconds "$W/run/runs/er_seed0/final_eval/temperature0.5_replan8_episodes2.json" > "$W/final_eval_first.json" &&
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --backbone "$W/backbone.safetensors" --out "$W/run" --final-eval --temperature 0.5 --replan 8 --eval-episodes 2 &&
+  grep -v eval_seconds "$W/run/runs/er_seed0/final_eval/temperature0.5_replan8_episodes2.json" > "$W/final_eval_second.json" &&
+  cmp "$W/final_eval_first.json" "$W/final_eval_second.json" &&
+  grep -q '"replan": 8' "$W/final_eval_first.json"
+}
+
+# --resume refuses another --temperature; --final-eval refuses a missing folder and a replan beyond the chunk
+final_eval_refusals() {
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --temperature 0.5 --backbone "$W/backbone.safetensors" --out "$W/run" --resume > "$W/temp.log" 2>&1; } &&
+  grep -q 'or --final-eval to evaluate' "$W/temp.log" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --backbone "$W/backbone.safetensors" --out "$W/none" --final-eval > "$W/none.log" 2>&1; } &&
+  grep -q 'results directory .*none. not found' "$W/none.log" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --replan 9 --backbone "$W/backbone.safetensors" --out "$W/run" --final-eval > "$W/replan.log" 2>&1; } &&
+  grep -q 'chunks of 8 actions' "$W/replan.log"
+}
+
+# lvla_rollouts with temporal ensembling traces how episodes end
+rollouts_ensemble() {
+  "$BIN/lvla_rollouts" --policy "$W/run/runs/er_seed0/final_policy.safetensors" --tasks open_drawer,press_button --episodes 1 --ensemble 0.1 --verbose --out "$W/rollouts.json" &&
+  grep -q grasped_not_lifted "$W/rollouts.json" && grep -q '"ensemble": 0.1' "$W/rollouts.json"
+}
+
+# lvla_rollouts records --first-seed, --binary-gripper and --inference-steps
+rollouts_settings() {
+  "$BIN/lvla_rollouts" --policy "$W/wrist.safetensors" --tasks pick_up_red_cube --first-seed 3 --episodes 1 --replan 8 --binary-gripper --inference-steps 3 --out "$W/rollouts_wrist.json" &&
+  grep -q '"seed": 3' "$W/rollouts_wrist.json" && grep -q '"binary_gripper": true' "$W/rollouts_wrist.json" &&
+  grep -q '"inference_steps": 3' "$W/rollouts_wrist.json"
+}
+
+# lvla_rollouts refuses a backbone without --first-seed
+rollouts_need_first_seed() {
+  { ! "$BIN/lvla_rollouts" --policy "$W/backbone.safetensors" --tasks pick_up_red_cube --out "$W/r.json" > "$W/rollouts_seed.log" 2>&1; } &&
+  grep -q 'pass --first-seed' "$W/rollouts_seed.log"
+}
+
+# joint_offline trains one stage and reports the final row only
+joint_offline() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods joint_offline,joint --backbone "$W/backbone.safetensors" --out "$W/offline" > "$W/offline.log" &&
+  grep -q 'joint_offline seed 0. all 2 tasks .*step   20/20' "$W/offline.log" &&
+  grep -q '"steps_per_stage": 20' "$W/offline/runs/joint_offline_seed0/run.json" &&
+  grep -q '"FOR": null' "$W/offline/runs/joint_offline_seed0/run.json" &&
+  grep -q '^| joint_offline | - | - |' "$W/offline/tables.md"
+}
+
+# joint_offline resumes without collecting again and refuses other steps
+joint_offline_resume() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods joint_offline --backbone "$W/backbone.safetensors" --out "$W/offline" --resume > "$W/offline_resume.log" &&
+  grep -q 'resuming after task 2' "$W/offline_resume.log" && ! grep -q 'collected' "$W/offline_resume.log" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods joint_offline --offline-steps 7 --backbone "$W/backbone.safetensors" --out "$W/offline" --resume > "$W/offline_steps.log" 2>&1; } &&
+  grep -q 'was run with steps per stage 20 (this call: 7)' "$W/offline_steps.log"
+}
+
+# --train-decoder is recorded, checked on --resume and refused where no variant exists
+train_decoder() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods joint_offline --train-decoder --backbone "$W/backbone.safetensors" --out "$W/offline_dec" > "$W/offline_dec.log" &&
+  grep -q '"train_decoder": true' "$W/offline_dec/runs/joint_offline_seed0/run.json" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods joint_offline --backbone "$W/backbone.safetensors" --out "$W/offline_dec" --resume > "$W/offline_dec_resume.log" 2>&1; } &&
+  grep -q 'was run with --train-decoder true (this call: false)' "$W/offline_dec_resume.log" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --methods er --train-decoder --backbone "$W/backbone.safetensors" --out "$W/er_dec" > "$W/er_dec.log" 2>&1; } &&
+  grep -q 'er has no such variant' "$W/er_dec.log"
+}
+
+# --object-loss is recorded, its head saved in the learner state, and checked on --resume
+object_loss() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods joint_offline,er --object-loss 0.5 --backbone "$W/backbone.safetensors" --out "$W/objects" > "$W/objects.log" &&
+  grep -q 'objects [0-9][.][0-9]' "$W/objects.log" && grep -q '"object_loss": 0.5' "$W/objects/runs/joint_offline_seed0/run.json" &&
+  test -f "$W/objects/runs/er_seed0/state/aux_head.safetensors" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --backbone "$W/backbone.safetensors" --out "$W/objects" --resume > "$W/objects_resume.log" 2>&1; } &&
+  grep -q 'was run with --object-loss 0.5 (this call: 0)' "$W/objects_resume.log"
+}
+
+# --object-loss-decay and --lr-lora are recorded, checked on --resume and refused where meaningless
+object_loss_decay_lr_lora() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --steps 30 --methods er --object-loss 0.5 --object-loss-decay --lr-decay cosine --lr-lora 2e-3 --backbone "$W/backbone.safetensors" --out "$W/objects_decay" &&
+  grep -q '"object_loss_decay": true' "$W/objects_decay/runs/er_seed0/run.json" && grep -q '"lr_lora": 0.002' "$W/objects_decay/runs/er_seed0/run.json" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --steps 30 --methods er --object-loss 0.5 --lr-decay cosine --lr-lora 2e-3 --backbone "$W/backbone.safetensors" --out "$W/objects_decay" --resume > "$W/objects_decay_resume.log" 2>&1; } &&
+  grep -q 'was run with --object-loss-decay true (this call: false)' "$W/objects_decay_resume.log" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --steps 30 --methods er --object-loss 0.5 --object-loss-decay --lr-decay cosine --backbone "$W/backbone.safetensors" --out "$W/objects_decay" --resume > "$W/lr_lora_resume.log" 2>&1; } &&
+  grep -q 'was run with --lr-lora 0.002 (this call: 0.001)' "$W/lr_lora_resume.log" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --methods er --object-loss 0.5 --object-loss-decay --backbone "$W/backbone.safetensors" --out "$W/objects_nodecay" > "$W/objects_nodecay.log" 2>&1; } &&
+  grep -q 'pass --lr-decay cosine too' "$W/objects_nodecay.log" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --methods lifelong_vla --lr-lora 2e-3 --backbone "$W/backbone.safetensors" --out "$W/lr_lora_dual" > "$W/lr_lora_dual.log" 2>&1; } &&
+  grep -q 'trains none: the dual pathways' "$W/lr_lora_dual.log"
+}
+
+# --joint-sampling samples is recorded, checked on --resume and refused without Joint
+joint_sampling() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods joint_offline --joint-sampling samples --backbone "$W/backbone.safetensors" --out "$W/union" > "$W/union.log" &&
+  grep -q 'union of the tasks' "$W/union.log" && grep -q '"joint_sampling": "samples"' "$W/union/runs/joint_offline_seed0/run.json" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods joint_offline --backbone "$W/backbone.safetensors" --out "$W/union" --resume > "$W/union_resume.log" 2>&1; } &&
+  grep -q 'was run with --joint-sampling samples (this call: tasks)' "$W/union_resume.log" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --methods er --joint-sampling samples --backbone "$W/backbone.safetensors" --out "$W/union_er" > "$W/union_er.log" 2>&1; } &&
+  grep -q 'has none: add joint or joint_offline' "$W/union_er.log"
+}
+
+# a backbone with another patch size, expert options and absolute actions records them
+patch16_absolute_backbone() {
+  "$BIN/lvla_pretrain" --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 1 --expert-approach smooth --drawer-approach contact --action-frame absolute --out "$W/patch16.safetensors" &&
+  grep -q '"patch": 16' "$W/patch16.safetensors.json" && grep -q '"expert_approach": "smooth"' "$W/patch16.safetensors.json" && grep -q '"drawer_approach": "contact"' "$W/patch16.safetensors.json" &&
+  grep -q '"action_frame": "absolute"' "$W/patch16.safetensors.json"
+}
+
+# a stream on absolute actions with --state-noise records both; --resume refuses another noise
+absolute_stream_state_noise() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods er --state-noise 0.25 --backbone "$W/patch16.safetensors" --out "$W/absolute" > "$W/absolute.log" &&
+  grep -q 'absolute actions' "$W/absolute.log" &&
+  grep -q '"action_frame": "absolute"' "$W/absolute/runs/er_seed0/run.json" &&
+  grep -q '"state_noise": 0.25' "$W/absolute/runs/er_seed0/run.json" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods er --backbone "$W/patch16.safetensors" --out "$W/absolute" --resume > "$W/state_noise.log" 2>&1; } &&
+  grep -q 'was run with --state-noise 0.25 (this call: 0)' "$W/state_noise.log"
+}
+
+# --resume refuses a backbone with another action frame
+resume_refuses_other_frame() {
+  grep -q '"action_frame": "delta"' "$W/run/runs/er_seed0/run.json" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --backbone "$W/patch16.safetensors" --out "$W/run" --resume > "$W/frame.log" 2>&1; } &&
+  grep -q 'action frame delta (this call: absolute)' "$W/frame.log"
+}
+
+# a relative-action backbone's demonstrations replayed as chunks succeed
+relative_replay() {
+  "$BIN/lvla_pretrain" --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --action-frame relative --state-noise 0.1 --out "$W/relative.safetensors" &&
+  grep -q '"state_noise": 0.1' "$W/relative.safetensors.json" &&
+  "$BIN/lvla_probe" --backbone "$W/relative.safetensors" --task stack_green_on_red --demos 2 --heldout 2 --steps 2 --batch 2 --episodes 1 --checkpoints 1 --out "$W/probe_relative.json" &&
+  grep -q '"demo_chunk_replay_success": 1.0' "$W/probe_relative.json"
+}
+
+# waypoint and delta_waypoint backbones: their chunks replayed, a stream on each
+waypoint_frames() {
+  local f
+  for f in waypoint delta_waypoint; do
+    "$BIN/lvla_pretrain" --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --action-frame $f --out "$W/$f.safetensors" &&
+    grep -q '"action_frame": "'$f'"' "$W/$f.safetensors.json" &&
+    "$BIN/lvla_probe" --backbone "$W/$f.safetensors" --task put_red_cube_in_drawer_and_close --demos 2 --heldout 2 --steps 2 --batch 2 --episodes 1 --checkpoints 1 --out "$W/probe_$f.json" &&
+    grep -q '"demo_chunk_replay_success": 1.0' "$W/probe_$f.json" &&
+    "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods er --backbone "$W/$f.safetensors" --out "$W/${f}_run" > "$W/$f.log" &&
+    grep -q "^lvla_lifelong: .* $f actions" "$W/$f.log" && grep -q '"action_frame": "'$f'"' "$W/${f}_run/runs/er_seed0/run.json" || return 1
+  done
+}
+
+# lvla_waypoint_readout on both waypoint frames; a delta policy and bad steps refused
+waypoint_readout() {
+  "$BIN/lvla_waypoint_readout" --policy "$W/delta_waypoint_run/runs/er_seed0/final_policy.safetensors" --demos 2 --steps 0,3 --stream-seed 0 --tasks put_red_cube_in_basket --out "$W/readout.json" &&
+  grep -q '"slope_x"' "$W/readout.json" && grep -q '"first_seed": 0' "$W/readout.json" &&
+  "$BIN/lvla_waypoint_readout" --policy "$W/waypoint.safetensors" --demos 2 --steps 1 --pretrain-seed 3 --tasks pick_up_blue_cube --out "$W/readout_wp.json" &&
+  grep -q '"first_seed": 301000' "$W/readout_wp.json" && grep -q '"label_sd_x_cm"' "$W/readout_wp.json" &&
+  { ! "$BIN/lvla_waypoint_readout" --policy "$W/backbone.safetensors" --out "$W/r.json" > "$W/readout_delta.log" 2>&1; } &&
+  grep -q 'carry no waypoint' "$W/readout_delta.log" &&
+  { ! "$BIN/lvla_waypoint_readout" --policy "$W/waypoint.safetensors" --steps 1,a --out "$W/r.json" > "$W/readout_steps.log" 2>&1; } &&
+  grep -q 'steps: expected comma-separated integers >= 0' "$W/readout_steps.log"
+}
+
+# lvla_position_probe on one and two cameras; a missing backbone refused
+position_probe() {
+  "$BIN/lvla_position_probe" --backbone "$W/patch16.safetensors" --tasks pick_up_red_cube,open_drawer --states 10 --expert-steps 2 --out "$W/position_probe.json" &&
+  grep -q '"mean_cubes_rmse_xy_cm"' "$W/position_probe.json" && grep -q '"random_h_pre_tokens"' "$W/position_probe.json" &&
+  "$BIN/lvla_position_probe" --backbone "$W/wrist.safetensors" --tasks pick_up_red_cube --states 10 --out "$W/position_probe_wrist.json" &&
+  { ! "$BIN/lvla_position_probe" --backbone "$W/missing.safetensors" --out "$W/p.json" > "$W/probe_missing.log" 2>&1; } &&
+  grep -q 'run lvla_pretrain first' "$W/probe_missing.log" &&
+  grep -q '"cameras": 2' "$W/wrist.safetensors.json"
+}
+
+checks=(pretrain_backbone stream_tables jobs2_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_other_expert resume_refuses_other_drawer resume_refuses_raw_gate_context probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss object_loss_decay_lr_lora joint_sampling patch16_absolute_backbone absolute_stream_state_noise resume_refuses_other_frame relative_replay waypoint_frames waypoint_readout position_probe)
+[ $# -gt 0 ] && checks=("$@")
+source "$(dirname "$0")/check_runner.sh"
+run_checks "$W" "${checks[@]}"

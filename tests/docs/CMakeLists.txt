@@ -1,0 +1,20 @@
+# Every ```cpp snippet of the README and docs/*.md compiles (syntax-only) against these headers.
+set(_dirs ${PROJECT_SOURCE_DIR}/include)
+foreach(_t Eigen3::Eigen nlohmann_json::nlohmann_json mujoco::mujoco)
+  if(TARGET ${_t})
+    get_target_property(_d ${_t} INTERFACE_INCLUDE_DIRECTORIES)
+    if(_d)
+      list(APPEND _dirs ${_d})
+    endif()
+  endif()
+endforeach()
+list(APPEND _dirs ${HDF5_C_INCLUDE_DIRS})
+set(_flags "-std=c++17 -w")
+foreach(_d IN LISTS _dirs)
+  string(APPEND _flags " -I${_d}")
+endforeach()
+file(GLOB _docs CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/docs/*.md)
+add_test(NAME docs.snippets
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_snippets.sh ${CMAKE_CURRENT_BINARY_DIR}/snippets
+          "${CMAKE_CXX_COMPILER} ${_flags}" ${PROJECT_SOURCE_DIR}/README.md ${_docs})
+set_tests_properties(docs.snippets PROPERTIES TIMEOUT 600)
