@@ -231,7 +231,8 @@ class AdapterSet {
     for (const Pending& p : pending_)
       LVLA_CHECK(p.name != name && p.base != &base, "AdapterSet::attach(", name,
                  "): this name or Linear is attached twice");
-    if (cfg_.kind != AdapterKind::None) cfg_.lora.validate(("AdapterSet::attach(" + name + ")").c_str(), in, out);
+    if (cfg_.kind != AdapterKind::None && cfg_.kind != AdapterKind::Custom)  // a custom kind has no LoRA rank
+      cfg_.lora.validate(("AdapterSet::attach(" + name + ")").c_str(), in, out);
     pending_.push_back(Pending{&base, name, in, out});
   }
   /// \brief attach() for a Linear whose weight view is already bound (its shape is read from it).
