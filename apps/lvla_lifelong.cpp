@@ -15,6 +15,7 @@
 #include <thread>
 
 #include "pipeline.hpp"
+#include "run_settings.hpp"
 
 using namespace lvla;
 using namespace lvla_pipeline;
@@ -31,35 +32,7 @@ struct RunResult {
   Index trainable = 0;
   std::vector<double> paraphrase_success;  // final, per task (language robustness)
   int completed = 0;
-  std::string layout = "narrow";  // initial-state spread of the run's episodes
-  std::string expert_approach = "fast";  // how the demonstrations' expert travels (older runs: fast)
-  std::string drawer_approach = "gap";   // how it opens the drawer (sim::DrawerApproach; older runs: gap)
-  std::string action_frame = "delta";    // the backbone's PolicyConfig::action_frame (older runs: delta)
-  std::string state = "pose";            // the backbone's robot state (sim::StateLayout; older runs: pose)
-  double lr_short = LearnerConfig{}.lr_short, lr_long = LearnerConfig{}.lr_long;  // dual LoRA rates
-  double lr_gate = LearnerConfig{}.lr_gate;
-  std::string gate_pool = "all";  // tokens of the gate context
-  bool gate_context_norm = LearnerConfig{}.gate_context_norm;  // standardised gate context
-  Index lora_rank = 0;        // adapter rank r of the run (0: not recorded, older runs)
-  bool adapt_prefix = false;  // adapters on the prefix encoder too
-  bool train_decoder = false; // joint / joint_offline: the whole decoder fine-tuned instead of adapters
-  double temperature = 1.0;   // the action sampler's initial-noise scale at evaluation
-  double ema_decay = 0;       // weight average within each task (LearnerConfig::ema_decay)
-  double state_noise = 0;     // training states' noise (LearnerConfig::state_noise; older runs: none)
-  double object_loss = 0;     // the auxiliary loss on the objects' positions (LearnerConfig::aux_weight)
-  bool object_loss_decay = false;  // its weight decayed to 0 over each task (LearnerConfig::aux_decay)
-  std::string object_loss_targets = "objects";  // what it regresses (AuxTargets; older runs: the objects)
-  double lr_lora = LearnerConfig{}.lr_lora;  // single-LoRA / experts adapters' rate (older runs: the default)
-  std::string joint_sampling = "tasks";  // Joint methods: LearnerConfig::joint_sampling (older runs: tasks)
-  bool ema_warmup = false;    // LearnerConfig::ema_warmup
-  bool lr_decay = false;      // cosine decay of the rate over each task's steps
-  double lr_floor = LearnerConfig{}.lr_floor;  // its final factor
-  int lr_decay_steps = 0;     // its length T: the steps of each task (0: no decay)
-  int replan = 4;             // actions executed from each predicted chunk at evaluation
-  int eval_episodes = 0;      // closed-loop episodes per task and evaluation (0: not recorded)
-  int steps_per_stage = 0;    // training steps of each stage (joint_offline: its one stage; 0: not recorded)
-  int demos = 0;              // demonstrations per task (0: not recorded, older runs)
-  int batch = 0;              // current (and replay) samples per step (0: not recorded)
+  RunSettings settings;  // what it was made with (run_settings.hpp)
   // Dual LoRA only (empty otherwise): after task t, the gate's mean alpha on each seen task's
   // cached contexts (row t has t + 1 entries), and the mean alpha of the current and of the
   // replay rows over task t's training steps.
@@ -78,36 +51,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["seed"] = r.seed;
   j["order"] = r.order;
   j["completed_tasks"] = r.completed;
-  j["layout"] = r.layout;
-  j["expert_approach"] = r.expert_approach;
-  j["drawer_approach"] = r.drawer_approach;
-  j["action_frame"] = r.action_frame;
-  j["state"] = r.state;
-  j["lr_short"] = r.lr_short;
-  j["lr_long"] = r.lr_long;
-  j["lr_gate"] = r.lr_gate;
-  j["gate_pool"] = r.gate_pool;
-  j["gate_context"] = r.gate_context_norm ? "standardised" : "raw";
-  j["lora_rank"] = r.lora_rank;
-  j["adapt_prefix"] = r.adapt_prefix;
-  j["train_decoder"] = r.train_decoder;
-  j["temperature"] = r.temperature;
-  j["ema_decay"] = r.ema_decay;
-  j["state_noise"] = r.state_noise;
-  j["object_loss"] = r.object_loss;
-  j["object_loss_decay"] = r.object_loss_decay;
-  j["object_loss_targets"] = r.object_loss_targets;
-  j["lr_lora"] = r.lr_lora;
-  j["joint_sampling"] = r.joint_sampling;
-  j["ema_warmup"] = r.ema_warmup;
-  j["lr_decay"] = r.lr_decay ? "cosine" : "none";
-  j["lr_floor"] = r.lr_floor;
-  j["lr_decay_steps"] = r.lr_decay_steps;
-  j["replan"] = r.replan;
-  j["eval_episodes"] = r.eval_episodes;
-  j["steps_per_stage"] = r.steps_per_stage;
-  j["demos"] = r.demos;
-  j["batch"] = r.batch;
+  write_run_settings(r.settings, j);
   nlohmann::json a = nlohmann::json::array();
   for (Index t = 0; t < r.acc.num_tasks(); ++t) {
     nlohmann::json row = nlohmann::json::array();
@@ -147,36 +91,7 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.seed = j.at("seed").get<std::uint64_t>();
   r.order = j.at("order").get<std::vector<std::string>>();
   r.completed = j.at("completed_tasks").get<int>();
-  r.layout = j.value("layout", std::string("wide"));  // runs before the narrow spread existed were wide
-  r.expert_approach = j.value("expert_approach", std::string("fast"));  // the only style before the option
-  r.drawer_approach = j.value("drawer_approach", std::string("gap"));    // the only way before the option
-  r.action_frame = j.value("action_frame", std::string("delta"));       // the only frame before the option
-  r.state = j.value("state", std::string("pose"));                     // the only state before the option
-  r.lr_short = j.value("lr_short", r.lr_short);
-  r.lr_long = j.value("lr_long", r.lr_long);
-  r.lr_gate = j.value("lr_gate", r.lr_gate);
-  r.gate_pool = j.value("gate_pool", r.gate_pool);
-  r.gate_context_norm = j.value("gate_context", std::string("raw")) == "standardised";  // older runs: raw
-  r.lora_rank = j.value("lora_rank", Index(0));
-  r.adapt_prefix = j.value("adapt_prefix", false);
-  r.train_decoder = j.value("train_decoder", false);
-  r.temperature = j.value("temperature", 1.0);  // older runs: the default
-  r.ema_decay = j.value("ema_decay", 0.0);       // older runs: no average
-  r.state_noise = j.value("state_noise", 0.0);   // older runs: none
-  r.object_loss = j.value("object_loss", 0.0);   // older runs: none
-  r.object_loss_decay = j.value("object_loss_decay", false);
-  r.object_loss_targets = j.value("object_loss_targets", std::string("objects"));
-  r.lr_lora = j.value("lr_lora", r.lr_lora);      // older runs: the default rate
-  r.joint_sampling = j.value("joint_sampling", std::string("tasks"));  // older runs: the only way
-  r.ema_warmup = j.value("ema_warmup", false);
-  r.lr_decay = j.value("lr_decay", std::string("none")) == "cosine";  // older runs: constant rate
-  r.lr_floor = j.value("lr_floor", r.lr_floor);
-  r.lr_decay_steps = j.value("lr_decay_steps", 0);  // 0: not recorded (the first cosine runs)
-  r.replan = j.value("replan", 4);                  // older runs: every preset's 4
-  r.eval_episodes = j.value("eval_episodes", 0);
-  r.steps_per_stage = j.value("steps_per_stage", 0);
-  r.demos = j.value("demos", 0);
-  r.batch = j.value("batch", 0);
+  r.settings = read_run_settings(j);
   r.acc = AccuracyMatrix(tasks);
   const auto& a = j.at("accuracy");
   for (Index t = 0; t < tasks; ++t)
@@ -422,11 +337,10 @@ class SeedData {
   const TaskData<float>& task(Index t) {
     const std::size_t k = static_cast<std::size_t>(t);
     std::call_once(once_[k], [&] {
-      const sim::EnvOptions eo = env_options(pc_, preset_.layout, preset_.expert_approach, preset_.drawer_approach);
+      const sim::EnvOptions eo = env_options(pc_, preset_.layout, preset_.drawer_approach);
       data_[k] = std::make_unique<TaskData<float>>(collect_task_data(order[k], preset_.demos_per_task,
                                                                      stream_demo_seed(seed, static_cast<std::uint64_t>(t)),
-                                                                     pc_.horizon, eo, t, true, nullptr, 0.0,
-                                                                     pc_.action_frame, aux_));
+                                                                     pc_.horizon, eo, t, true, nullptr, aux_));
     });
     return *data_[k];
   }
@@ -448,24 +362,10 @@ struct RunOptions {
   std::string backbone, out;
   bool resume = false, paraphrases = false;
   bool parallel = false;  // several runs print at once: whole progress lines instead of '\r' updates
-  double lr_short = 0, lr_long = 0, lr_gate = 0;  // dual-LoRA rates; 0 keeps LearnerConfig's defaults
-  GatePool gate_pool = GatePool::All;
-  bool gate_context_norm = true;
-  double temperature = 1.0;
-  double ema_decay = 0;
-  bool ema_warmup = false;
-  bool lr_decay = false;  // cosine decay of the rate over each task's steps, to lr_floor
-  double lr_floor = LearnerConfig{}.lr_floor;
   // evaluate finished runs' final policies again (temperature, replan and episodes of this call)
   // instead of training; written to <run>/final_eval/<final_eval_label>.json
   bool final_eval = false;
-  bool train_decoder = false;  // joint / joint_offline: fine-tune the decoder instead of adapters
-  double state_noise = 0;      // LearnerConfig::state_noise
-  double object_loss = 0;      // LearnerConfig::aux_weight on the objects' positions
-  JointSampling joint_sampling = JointSampling::Tasks;  // Joint methods only (LearnerConfig::joint_sampling)
-  bool object_loss_decay = false;  // LearnerConfig::aux_decay
-  double lr_lora = 0;              // LearnerConfig::lr_lora; 0 keeps its default
-  AuxTargets object_loss_targets = AuxTargets::Objects;  // what the object loss regresses
+  RunSettings want;  // the settings this call asks for (its options; run_settings.hpp)
 };
 
 // The name of a final evaluation's settings, e.g. "temperature1_replan8_episodes50".
@@ -489,24 +389,21 @@ struct StreamSetup {
 };
 StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T) {
   const Preset& P = o.preset;
+  const RunSettings& w = o.want;
   StreamSetup st;
   LearnerConfig& lc = st.lc;
   lc.batch_current = P.batch;
   lc.batch_replay = P.batch;
-  if (o.lr_short > 0) lc.lr_short = o.lr_short;
-  if (o.lr_long > 0) lc.lr_long = o.lr_long;
-  if (o.lr_gate > 0) lc.lr_gate = o.lr_gate;
-  lc.gate_context_norm = o.gate_context_norm;
-  lc.ema_decay = o.ema_decay;
-  lc.ema_warmup = o.ema_warmup;
-  lc.state_noise = o.state_noise;
-  lc.aux_weight = o.object_loss;
-  lc.aux_decay = o.object_loss_decay;
-  if (o.lr_lora > 0) lc.lr_lora = o.lr_lora;
+  lc.lr_short = w.lr_short;
+  lc.lr_long = w.lr_long;
+  lc.lr_gate = w.lr_gate;
+  lc.ema_decay = w.ema_decay;
+  lc.ema_warmup = w.ema_warmup;
+  lc.aux_weight = w.object_loss;
+  lc.lr_lora = w.lr_lora;
   MethodSpec& spec = st.spec;
   spec = method_spec(method);
-  lc.joint_sampling = spec.joint ? o.joint_sampling : JointSampling::Tasks;  // the others train on one task
-  if (o.train_decoder) {
+  if (w.train_decoder) {
     spec.adapter = AdapterKind::None;
     spec.train_decoder = true;
   }
@@ -515,102 +412,41 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
                                                                    : P.steps_per_task * P.joint_offline_factor * static_cast<int>(T))
                          : spec.joint ? P.steps_per_task * P.joint_steps_factor : P.steps_per_task;
   st.steps_task = steps_task;
-  lc.lr_floor = o.lr_floor;
-  LVLA_CHECK(!o.lr_decay || steps_task > lc.warmup_steps, "--lr-decay cosine: ", method, " trains ", steps_task,
+  const bool decay = w.lr_decay == "cosine";
+  LVLA_CHECK(!decay || steps_task > lc.warmup_steps, "--lr-decay cosine: ", method, " trains ", steps_task,
              " steps per task, no more than the ", lc.warmup_steps, " warm-up steps, so there is nothing to decay; "
              "pass more --steps or leave --lr-decay out");
-  if (o.lr_decay) lc.lr_decay_steps = steps_task;
+  if (decay) lc.lr_decay_steps = steps_task;
   PolicyConfig& mpc = st.mpc;
   mpc = o.pc;  // atomic_vla opens one LoRA expert per task: one for every task of the stream
   if (spec.adapter == AdapterKind::Experts) mpc.adapter.max_experts = std::max(mpc.adapter.max_experts, T);
-  mpc.gate_pool = o.gate_pool;
+  mpc.gate_pool = gate_pool_from_name(w.gate_pool);
   RunResult& r = st.record;
   r.method = method;
-  r.layout = sim::layout_spread_name(P.layout);
-  r.expert_approach = sim::expert_approach_name(P.expert_approach);
-  r.drawer_approach = sim::drawer_approach_name(P.drawer_approach);
-  r.action_frame = action_frame_name(mpc.action_frame);
-  r.state = sim::state_layout_name(sim::state_layout_for_dim(static_cast<long>(mpc.state_dim)));
-  r.lr_short = lc.lr_short;
-  r.lr_long = lc.lr_long;
-  r.lr_gate = lc.lr_gate;
-  r.gate_pool = gate_pool_name(o.gate_pool);
-  r.gate_context_norm = lc.gate_context_norm;
-  r.lora_rank = mpc.adapter.lora.rank;
-  r.adapt_prefix = mpc.adapt_prefix;
-  r.train_decoder = spec.train_decoder;
-  r.temperature = o.temperature;
-  r.ema_decay = lc.ema_decay;
-  r.state_noise = lc.state_noise;
-  r.object_loss = lc.aux_weight;
-  r.object_loss_decay = lc.aux_decay;
-  r.object_loss_targets = aux_targets_name(o.object_loss_targets);
-  r.lr_lora = lc.lr_lora;
-  r.joint_sampling = joint_sampling_name(lc.joint_sampling);
-  r.ema_warmup = lc.ema_warmup;
-  r.lr_decay = o.lr_decay;
-  r.lr_floor = lc.lr_floor;
-  r.lr_decay_steps = lc.lr_decay_steps;
-  r.replan = P.replan;
-  r.eval_episodes = P.eval_episodes;
-  r.steps_per_stage = steps_task;
-  r.demos = P.demos_per_task;
-  r.batch = P.batch;
+  RunSettings& rs = r.settings;
+  rs = w;  // what the options asked for, then what the preset, the backbone and the method make of it
+  rs.layout = sim::layout_spread_name(P.layout);
+  rs.drawer_approach = sim::drawer_approach_name(P.drawer_approach);
+  rs.state = sim::state_layout_name(sim::state_layout_for_dim(static_cast<long>(mpc.state_dim)));
+  rs.lora_rank = mpc.adapter.lora.rank;
+  rs.adapt_prefix = mpc.adapt_prefix;
+  rs.train_decoder = spec.train_decoder;
+  rs.lr_decay_steps = lc.lr_decay_steps;
+  rs.replan = P.replan;
+  rs.eval_episodes = P.eval_episodes;
+  rs.steps_per_stage = steps_task;
+  rs.demos = P.demos_per_task;
+  rs.batch = P.batch;
   r.acc = AccuracyMatrix(T);
   return st;
 }
 
 // The first setting in which a run differs from what this call would run for its method (empty:
-// none; a setting an older run did not record counts as the same). `sampler` false leaves out
-// the evaluation's settings (--temperature, --replan, --eval-episodes), which --final-eval may
-// change. The one list of settings behind both --resume's refusals and the folder's tables.
+// none; see run_settings.hpp). `sampler` false leaves out the evaluation's settings
+// (--temperature, --replan, --eval-episodes), which --final-eval may change. Behind both
+// --resume's refusals and the folder's tables.
 std::string settings_difference(const RunResult& r, const RunResult& want, bool sampler = true) {
-  std::ostringstream d;
-  d << std::boolalpha;
-  auto differs = [&](bool same, const char* name, const auto& have, const auto& would) {
-    if (same || d.tellp() > 0) return;
-    d << name << " " << have << " (this call: " << would << ")";
-  };
-  differs(r.layout == want.layout, "--layout", r.layout, want.layout);
-  differs(r.expert_approach == want.expert_approach, "--expert-approach", r.expert_approach, want.expert_approach);
-  differs(r.drawer_approach == want.drawer_approach, "--drawer-approach", r.drawer_approach, want.drawer_approach);
-  differs(r.action_frame == want.action_frame, "the backbone's action frame", r.action_frame, want.action_frame);
-  differs(r.state == want.state, "the backbone's robot state", r.state, want.state);
-  differs(r.demos == 0 || r.demos == want.demos, "--demos", r.demos, want.demos);
-  differs(r.batch == 0 || r.batch == want.batch, "batch", r.batch, want.batch);
-  differs(r.steps_per_stage == 0 || r.steps_per_stage == want.steps_per_stage, "steps per stage", r.steps_per_stage,
-          want.steps_per_stage);
-  differs(r.lora_rank == 0 || r.lora_rank == want.lora_rank, "--lora-rank", r.lora_rank, want.lora_rank);
-  differs(r.adapt_prefix == want.adapt_prefix, "--adapt-prefix", r.adapt_prefix, want.adapt_prefix);
-  differs(r.train_decoder == want.train_decoder, "--train-decoder", r.train_decoder, want.train_decoder);
-  differs(r.ema_decay == want.ema_decay, "--ema", r.ema_decay, want.ema_decay);
-  differs(r.state_noise == want.state_noise, "--state-noise", r.state_noise, want.state_noise);
-  differs(r.object_loss == want.object_loss, "--object-loss", r.object_loss, want.object_loss);
-  differs(r.object_loss_decay == want.object_loss_decay, "--object-loss-decay", r.object_loss_decay,
-          want.object_loss_decay);
-  differs(r.object_loss_targets == want.object_loss_targets, "--object-loss-targets", r.object_loss_targets,
-          want.object_loss_targets);
-  differs(r.lr_lora == want.lr_lora, "--lr-lora", r.lr_lora, want.lr_lora);
-  differs(r.joint_sampling == want.joint_sampling, "--joint-sampling", r.joint_sampling, want.joint_sampling);
-  differs(r.ema_warmup == want.ema_warmup, "--ema-warmup", r.ema_warmup, want.ema_warmup);
-  auto decay = [](const RunResult& x) { return x.lr_decay ? detail::cat("cosine --lr-floor ", x.lr_floor) : std::string("none"); };
-  differs(r.lr_decay == want.lr_decay && (!r.lr_decay || r.lr_floor == want.lr_floor), "--lr-decay", decay(r), decay(want));
-  differs(!want.lr_decay || r.lr_decay_steps == 0 || r.lr_decay_steps == want.lr_decay_steps,
-          "a rate decay over steps per task", r.lr_decay_steps, want.lr_decay_steps);
-  if (sampler) {
-    differs(r.temperature == want.temperature, "--temperature", r.temperature, want.temperature);
-    differs(r.replan == want.replan, "--replan", r.replan, want.replan);
-    differs(r.eval_episodes == 0 || r.eval_episodes == want.eval_episodes, "--eval-episodes", r.eval_episodes,
-            want.eval_episodes);
-  }
-  if (method_spec(r.method).adapter == AdapterKind::DualLora) {  // settings only dual-LoRA runs use
-    differs(r.lr_short == want.lr_short && r.lr_long == want.lr_long && r.lr_gate == want.lr_gate,
-            "--lr-short / --lr-long / --lr-gate", r.lr_short, want.lr_short);
-    differs(r.gate_pool == want.gate_pool, "--gate-pool", r.gate_pool, want.gate_pool);
-    differs(r.gate_context_norm == want.gate_context_norm, "--raw-gate-context", !r.gate_context_norm,
-            !want.gate_context_norm);
-  }
-  return d.str();
+  return first_difference(r.settings, want.settings, sampler, method_spec(r.method).adapter == AdapterKind::DualLora);
 }
 
 // Adds to `finished` (this call's runs, per method) every other finished run in <out>/runs that
@@ -742,15 +578,14 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   }
   const int every = o.parallel ? std::clamp(steps_task / 4, 50, 2000) : 50;
   PolicyLearner<float>& L = *learner;
-  L.policy().set_sampling_temperature(o.temperature);  // an inference setting: checkpoints do not hold it
+  L.policy().set_sampling_temperature(o.want.temperature);  // an inference setting: checkpoints do not hold it
   ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
     return L.predict(img, text, st);
   };
   // success on task i of the order: the same seeded episodes at every evaluation of the stream
   auto evaluate_seen = [&](Index i) {
     return evaluate_task(act, order[static_cast<std::size_t>(i)], P.eval_episodes,
-                         500000 + 1000 * static_cast<std::uint64_t>(i), P.replan, pc.action_frame,
-                         env_options(pc, P.layout));
+                         500000 + 1000 * static_cast<std::uint64_t>(i), P.replan, env_options(pc, P.layout));
   };
   if (o.final_eval) {
     // The same episodes (seeds) as the stream's evaluations, so the two rows are paired. The
@@ -773,17 +608,17 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     }
     fe.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     if (!o.parallel) std::printf("\n");
-    const std::string label = final_eval_label(o.temperature, P.replan, P.eval_episodes);
+    const std::string label = final_eval_label(o.want.temperature, P.replan, P.eval_episodes);
     nlohmann::json j;
     j["method"] = method;
     j["seed"] = seed;
     j["order"] = order;
-    j["temperature"] = o.temperature;
+    j["temperature"] = o.want.temperature;
     j["replan"] = P.replan;
     j["episodes"] = P.eval_episodes;
     j["success"] = fe.success;
     j["sr"] = std::accumulate(fe.success.begin(), fe.success.end(), 0.0) / static_cast<double>(T);
-    j["stream"] = {{"temperature", r.temperature}, {"replan", r.replan}, {"final_success", fe.stream_success},
+    j["stream"] = {{"temperature", r.settings.temperature}, {"replan", r.settings.replan}, {"final_success", fe.stream_success},
                    {"sr", run_metrics(r).sr}};
     j["eval_seconds"] = fe.seconds;
     std::filesystem::create_directories(run_dir + "/final_eval");
@@ -793,11 +628,11 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     for (double v : fe.success) line += " " + pct(v);
     line += "  SR " + pct(j["sr"].get<double>()) + "%, the stream's " + pct(j["stream"]["sr"].get<double>()) + "% (" + file + ")\n";
     std::fputs(line.c_str(), stdout);
-    if (o.temperature == 0 && r.temperature == 0 && P.replan == r.replan) {
+    if (o.want.temperature == 0 && r.settings.temperature == 0 && P.replan == r.settings.replan) {
       // deterministic sampling at the stream's settings: a check of the checkpoint and the simulator
       // (older runs did not record their episodes: only a match says anything there)
       if (fe.success == fe.stream_success) std::printf("%s at the stream's own settings: reproduces its last evaluation\n", tag.c_str());
-      else if (P.eval_episodes == r.eval_episodes) std::printf("%s note: at the stream's own deterministic settings the success differs from its last evaluation "
+      else if (P.eval_episodes == r.settings.eval_episodes) std::printf("%s note: at the stream's own deterministic settings the success differs from its last evaluation "
                        "(the simulator or the checkpoint changed)\n", tag.c_str());
     }
     std::fflush(stdout);
@@ -843,7 +678,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
         a_wn[0] = a_wn[1] = 0;
         if (setup.lc.aux_weight > 0) {
           char b[40];
-          std::snprintf(b, sizeof b, "  %s %.3f", aux_targets_name(o.object_loss_targets), aux_avg);  // e.g. "objects"
+          std::snprintf(b, sizeof b, "  %s %.3f", o.want.object_loss_targets.c_str(), aux_avg);  // e.g. "objects"
           gate += b;
         }
         std::printf("%s%s %-53s step %4d/%d loss %.4f%s  ETA %s %s%s", o.parallel ? "" : "\r", tag.c_str(),
@@ -901,7 +736,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
         sim::EnvOptions eo = env_options(pc, P.layout);
         eo.instruction_variant = v;
         sr += evaluate_task(act, task.name, P.eval_episodes, 700000 + 1000 * static_cast<std::uint64_t>(i), P.replan,
-                            pc.action_frame, eo) / variants;
+                            eo) / variants;
       }
       r.paraphrase_success.push_back(sr);
     }
@@ -922,19 +757,9 @@ int main(int argc, char** argv) {
   std::string out = "results/small";
   std::vector<std::uint64_t> seeds{0};
   std::string order_arg = "canonical";
-  std::string layout_arg = "narrow", approach_arg = "fast", drawer_arg = "gap";
-  double lr_short = 0, lr_long = 0, lr_gate = 0;
-  std::string gate_pool_arg = "all";
   int demos = 0, steps = 0, offline_steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1, replan = 0;
-  bool final_eval = false;
-  bool resume = false, paraphrases = false, raw_gate_context = false, adapt_prefix = false, ema_warmup = false;
-  bool train_decoder = false;
-  double temperature = 1.0, ema_decay = 0, lr_floor = LearnerConfig{}.lr_floor, state_noise = 0;
-  double object_loss = 0, lr_lora = 0;
-  bool object_loss_decay = false;
-  std::string object_loss_targets_arg = "objects";
-  std::string lr_decay_arg = "none", joint_sampling_arg = "tasks";
-  int lora_rank = 0;
+  bool final_eval = false, resume = false, paraphrases = false;
+  RunSettings want;  // every setting that changes results: its options come from run_settings.hpp
   std::string video_task, video_method;
   CLI::App app{"Run the LifelongVLA 10-task stream on the bundled xArm simulator for a set of methods"};
   std::string all;
@@ -946,62 +771,9 @@ int main(int argc, char** argv) {
   app.add_option("--backbone", backbone, "pretrained backbone checkpoint (from lvla_pretrain)")->multi_option_policy(last);
   app.add_option("--out", out, "results directory")->multi_option_policy(last);
   app.add_option("--seeds", seeds, "seeds (several give mean and standard deviation)");
-  app.add_option("--order", order_arg, "task order: canonical, reverse, or shuffle (per seed)");
-  app.add_option("--layout", layout_arg, "initial-state spread: narrow (LIBERO-like, each object within 2.5 cm of the "
-                 "task's nominal layout) or wide (anywhere in the task's regions)")->multi_option_policy(last);
-  app.add_option("--expert-approach", approach_arg, expert_approach_help())
-      ->check(CLI::IsMember({"fast", "smooth"}))->multi_option_policy(last);
-  app.add_option("--drawer-approach", drawer_arg, drawer_approach_help())
-      ->check(CLI::IsMember({"gap", "contact"}))->multi_option_policy(last);
-  app.add_option("--lr-short", lr_short, "dual LoRA: short-term pathway rate eta_sh (default 1e-3)")->check(CLI::PositiveNumber);
-  app.add_option("--lr-long", lr_long, "dual LoRA: long-term pathway rate eta_lg, < eta_sh (default 3e-4)")->check(CLI::PositiveNumber);
-  app.add_option("--lr-gate", lr_gate, "dual LoRA: rate of the shared gate (default 1e-2)")->check(CLI::PositiveNumber);
-  app.add_option("--gate-pool", gate_pool_arg, "dual LoRA: prefix tokens averaged into the gate context, all "
-                 "(default) or text (the instruction's only)")->multi_option_policy(last);
-  app.add_flag("--raw-gate-context", raw_gate_context, "dual LoRA: feed the gate raw pooled features instead of "
-               "standardising them with the first task's statistics (how runs before the standardisation behaved)");
-  app.add_option("--lora-rank", lora_rank, "adapter rank r of every LoRA pathway (default 16; the scale alpha / r "
-                 "is kept)")->check(CLI::PositiveNumber);
-  app.add_option("--temperature", temperature, "scale of the action sampler's initial noise at evaluation (1, the "
-                 "default: the learned distribution; 0: every chunk from the prior's mean, deterministic)")
-      ->check(CLI::Range(0.0, 10.0));
-  app.add_option("--state-noise", state_noise, state_noise_help())->check(CLI::Range(0.0, 10.0));
-  app.add_option("--object-loss", object_loss, "weight of an auxiliary loss (0, the default: off; e.g. 0.1): a linear "
-                 "head on the decoder's pooled action features regresses the five objects' (x, y) table positions at "
-                 "each training sample's step, standardised per task, so the trained weights must carry where the "
-                 "objects are from the image (LearnerConfig::aux_weight)")->check(CLI::Range(0.0, 100.0));
-  app.add_flag("--object-loss-decay", object_loss_decay, "decay --object-loss's weight with a cosine to 0 over each "
-               "task's steps, so it shapes the early fit and the end is left to the action loss (needs "
-               "--lr-decay cosine, whose length it shares; LearnerConfig::aux_decay)");
-  app.add_option("--object-loss-targets", object_loss_targets_arg, "what --object-loss regresses: objects (the "
-                 "default: the five objects' (x, y)), objects_tcp (those, then the TCP's (x, y, z)) or tcp (the TCP's "
-                 "position alone); with --state gripper backbones the TCP targets make the trained weights carry where "
-                 "the arm is from the image, as the state does not")
-      ->check(CLI::IsMember({"objects", "objects_tcp", "tcp"}));
-  app.add_option("--lr-lora", lr_lora, "learning rate of the single-LoRA and expert adapters (joint, joint_offline, "
-                 "er, lwf_lora, ewc, info_vla, atomic_vla, lifelong_vla_single_lora, and the --object-loss head; default 1e-3; the dual pathways' are "
-                 "--lr-short / --lr-long)")->check(CLI::PositiveNumber);
-  app.add_option("--joint-sampling", joint_sampling_arg, "joint and joint_offline: how each training sample is drawn "
-                 "from the tasks' demonstrations: tasks (the default: a uniformly chosen task, then one of its samples, "
-                 "so every task weighs the same) or samples (uniformly from the union of every task's samples, one "
-                 "dataset as in the paper's Joint, so each task weighs as its number of steps; "
-                 "LearnerConfig::joint_sampling)")
-      ->check(CLI::IsMember({"tasks", "samples"}))->multi_option_policy(last);
-  app.add_option("--ema", ema_decay, "average the trained weights within each task with this decay (0, the "
-                 "default: off; 0.99 averages over about 100 steps); the average is what is evaluated, "
-                 "distilled from and trained on from the next task")
-      ->check(CLI::Range(0.0, 0.999999));
-  app.add_flag("--ema-warmup", ema_warmup, "warm the average's decay up over each task, min(D, (1 + n) / (10 + n)) "
-               "at step n, so the task's starting weights are forgotten within tens of steps");
-  app.add_option("--lr-decay", lr_decay_arg, "learning-rate schedule within each task after the warm-up: none (the "
-                 "default: constant) or cosine (to --lr-floor times the rate at the task's last step)")
-      ->check(CLI::IsMember({"none", "cosine"}))->multi_option_policy(last);
-  CLI::Option* lr_floor_opt = app.add_option("--lr-floor", lr_floor, "final factor of --lr-decay cosine (default 0.1)")->check(CLI::Range(0.0, 1.0));
-  app.add_flag("--adapt-prefix", adapt_prefix, "put the adapters on the prefix encoder too (slower: the prefix is "
-               "then re-encoded at every step)");
-  app.add_flag("--train-decoder", train_decoder, "joint and joint_offline only: fine-tune the whole action expert "
-               "(decoder, state / action projections, action-time MLP; at the backbone rate 1e-4) instead of LoRA "
-               "adapters on it, the prefix encoder frozen as before (a check of the adapters' capacity)");
+  app.add_option("--order", order_arg, "task order: canonical, reverse, or shuffle (per seed)")
+      ->check(CLI::IsMember({"canonical", "reverse", "shuffle"}));
+  add_run_setting_options(app, want);
   app.add_option("--demos", demos, "override: demonstrations per task")->check(CLI::NonNegativeNumber);
   app.add_option("--steps", steps, "override: training steps per task")->check(CLI::NonNegativeNumber);
   app.add_option("--offline-steps", offline_steps, "override: joint_offline's training steps (default: 2 x tasks x the "
@@ -1028,9 +800,8 @@ int main(int argc, char** argv) {
     if (offline_steps) P.joint_offline_steps = offline_steps;
     if (eval_episodes) P.eval_episodes = eval_episodes;
     if (replan) P.replan = replan;
-    P.layout = sim::layout_spread_from_name(layout_arg);
-    P.expert_approach = sim::expert_approach_from_name(approach_arg);
-    P.drawer_approach = sim::drawer_approach_from_name(drawer_arg);
+    P.layout = sim::layout_spread_from_name(want.layout);
+    P.drawer_approach = sim::drawer_approach_from_name(want.drawer_approach);
     std::vector<std::string> methods;
     if (methods_arg == "all") methods = method_names();
     else {
@@ -1041,62 +812,48 @@ int main(int argc, char** argv) {
     LVLA_CHECK(!methods.empty(), "--methods: no method given");
     LVLA_CHECK(offline_steps == 0 || std::find(methods.begin(), methods.end(), "joint_offline") != methods.end(),
                "--offline-steps sets joint_offline's training: add joint_offline to --methods, or leave it out");
-    LVLA_CHECK(lr_floor_opt->count() == 0 || lr_decay_arg == "cosine", "--lr-floor sets the end of the cosine decay: "
-               "pass --lr-decay cosine too");
-    LVLA_CHECK(!object_loss_decay || object_loss > 0, "--object-loss-decay decays the object loss's weight: pass "
-               "--object-loss W (e.g. 0.1) too");
-    LVLA_CHECK(object_loss_targets_arg == "objects" || object_loss > 0, "--object-loss-targets sets what the object "
-               "loss regresses: pass --object-loss W (e.g. 0.1) too");
-    LVLA_CHECK(!object_loss_decay || lr_decay_arg == "cosine", "--object-loss-decay decays over the rate decay's "
-               "steps: pass --lr-decay cosine too");
+    LVLA_CHECK(want.object_loss_targets == "objects" || want.object_loss > 0, "--object-loss-targets sets what the "
+               "object loss regresses: pass --object-loss W (e.g. 0.1) too");
     LVLA_CHECK(!final_eval || !paraphrases, "--final-eval evaluates the canonical instructions: leave --paraphrases out");
     if (final_eval) resume = true;  // it reads the finished runs
     for (const std::string& m : methods)
-      LVLA_CHECK(!train_decoder || m == "joint" || m == "joint_offline", "--train-decoder replaces Joint's adapters by "
-                 "the whole decoder; ", m, " has no such variant: run it without --train-decoder");
-    LVLA_CHECK(joint_sampling_arg == "tasks" || std::any_of(methods.begin(), methods.end(), [](const std::string& m) {
-                 return method_spec(m).joint;
-               }), "--joint-sampling samples sets how Joint methods draw from every task's data; --methods ", methods_arg,
-               " has none: add joint or joint_offline, or leave it out");
-    LVLA_CHECK(!train_decoder || lora_rank == 0, "--train-decoder trains no adapters: leave --lora-rank out");
+      LVLA_CHECK(!want.train_decoder || m == "joint" || m == "joint_offline", "--train-decoder replaces Joint's "
+                 "adapters by the whole decoder; ", m, " has no such variant: run it without --train-decoder");
+    LVLA_CHECK(!want.train_decoder || want.lora_rank == 0, "--train-decoder trains no adapters: leave --lora-rank out");
     // --lr-lora is the single-LoRA / expert adapters' rate and the object-loss head's; with only
     // dual-LoRA, SFT or whole-decoder runs and no object loss it would change nothing
-    LVLA_CHECK(lr_lora == 0 || object_loss > 0 || (!train_decoder && std::any_of(methods.begin(), methods.end(),
-                   [](const std::string& m) {
+    LVLA_CHECK(app.get_option("--lr-lora")->count() == 0 || want.object_loss > 0 ||
+                   (!want.train_decoder && std::any_of(methods.begin(), methods.end(), [](const std::string& m) {
                      const AdapterKind k = method_spec(m).adapter;
                      return k == AdapterKind::Lora || k == AdapterKind::Experts;
                    })),
                "--lr-lora sets the single-LoRA and expert adapters' rate (and the --object-loss head's); --methods ",
-               methods_arg, train_decoder ? " with --train-decoder" : "", " trains none: the dual pathways' rates are "
-               "--lr-short / --lr-long, SFT's and the decoder's the backbone rate; leave --lr-lora out");
-    LVLA_CHECK(!ema_warmup || ema_decay > 0, "--ema-warmup warms up the weight average: pass --ema D (e.g. 0.99) too");
-    LVLA_CHECK(order_arg == "canonical" || order_arg == "reverse" || order_arg == "shuffle",
-               "--order must be canonical, reverse or shuffle, got '", order_arg, "'");
+               methods_arg, want.train_decoder ? " with --train-decoder" : "", " trains none: the dual pathways' rates "
+               "are --lr-short / --lr-long, SFT's and the decoder's the backbone rate; leave --lr-lora out");
+    LVLA_CHECK(!want.ema_warmup || want.ema_decay > 0, "--ema-warmup warms up the weight average: pass --ema D (e.g. 0.99) too");
+    LVLA_CHECK(want.lr_long < want.lr_short, "--lr-long (eta_lg = ", want.lr_long, ") must be below --lr-short (eta_sh = ",
+               want.lr_short, ")");
     LVLA_CHECK(std::filesystem::exists(backbone), "backbone checkpoint '", backbone,
                "' not found: run lvla_pretrain first (or pass --backbone)");
     const auto header = VlaPolicy<float>::read_checkpoint_header(backbone);
     PolicyConfig pc = header.first;
-    if (lora_rank > 0) {
-      pc.adapter.lora.alpha *= static_cast<double>(lora_rank) / static_cast<double>(pc.adapter.lora.rank);
-      pc.adapter.lora.rank = lora_rank;
+    if (want.lora_rank > 0) {
+      pc.adapter.lora.alpha *= static_cast<double>(want.lora_rank) / static_cast<double>(pc.adapter.lora.rank);
+      pc.adapter.lora.rank = want.lora_rank;
     }
-    if (adapt_prefix) pc.adapt_prefix = true;
+    if (want.adapt_prefix) pc.adapt_prefix = true;
     LVLA_CHECK(P.replan <= pc.horizon, "--replan ", P.replan, ": the policy predicts chunks of ", pc.horizon,
                " actions, so at most ", pc.horizon, " can be executed before it is queried again");
     const WordTokenizer& vocab = header.second;
     LVLA_CHECK(!final_eval || std::filesystem::is_directory(out), "--final-eval: results directory '", out,
                "' not found: run the stream first, or pass its --out");
     std::filesystem::create_directories(out);
-    std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task, %s layouts, %s expert "
-                "approach, %s drawer approach, %s actions, %s state), methods %s, %zu seed(s)\n",
+    std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task, %s layouts, %s drawer "
+                "approach, %s state), methods %s, %zu seed(s)\n",
                 P.name.c_str(), P.demos_per_task, P.steps_per_task, P.eval_episodes, sim::layout_spread_name(P.layout),
-                sim::expert_approach_name(P.expert_approach), sim::drawer_approach_name(P.drawer_approach),
-                action_frame_name(pc.action_frame),
+                sim::drawer_approach_name(P.drawer_approach),
                 sim::state_layout_name(sim::state_layout_for_dim(static_cast<long>(pc.state_dim))),
                 methods_arg.c_str(), seeds.size());
-
-    if (joint_sampling_arg == "samples")
-      std::printf("lvla_lifelong: Joint methods draw each training sample from the union of the tasks' samples\n");
     // Every (seed, method) run is independent (own learner, own seeded RNGs, seeded episodes), so
     // runs go to `jobs` worker threads and the results do not depend on how many there are.
     const auto t_all = std::chrono::steady_clock::now();
@@ -1109,7 +866,7 @@ int main(int argc, char** argv) {
         orng.shuffle(order);
       }
       if (tasks_limit > 0 && tasks_limit < static_cast<int>(order.size())) order.resize(static_cast<std::size_t>(tasks_limit));
-      seed_data.push_back(std::make_unique<SeedData>(seed, order, P, pc, aux_targets_from_name(object_loss_targets_arg)));
+      seed_data.push_back(std::make_unique<SeedData>(seed, order, P, pc, aux_targets_from_name(want.object_loss_targets)));
     }
     struct Job {
       SeedData* sd;
@@ -1124,11 +881,7 @@ int main(int argc, char** argv) {
                             (video_method.empty() ? m == methods.front() : m == video_method)});
     const int workers = std::max(1, std::min<int>(jobs, static_cast<int>(work.size())));
     if (workers > 1) std::printf("lvla_lifelong: %zu runs on %d worker threads\n", work.size(), workers);
-    RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, lr_short, lr_long, lr_gate,
-                  gate_pool_from_name(gate_pool_arg), !raw_gate_context, temperature, ema_decay,
-                  ema_warmup, lr_decay_arg == "cosine", lr_floor, final_eval, train_decoder, state_noise,
-                  object_loss, joint_sampling_from_name(joint_sampling_arg), object_loss_decay, lr_lora,
-                  aux_targets_from_name(object_loss_targets_arg)};
+    const RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, final_eval, want};
     std::vector<RunResult> results(work.size());
     std::vector<FinalEval> final_evals(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;
@@ -1168,7 +921,7 @@ int main(int argc, char** argv) {
     for (RunResult& r : results) finished[r.method].push_back(std::move(r));
     std::string tables;
     if (final_eval) {
-      const std::string label = final_eval_label(temperature, P.replan, P.eval_episodes);
+      const std::string label = final_eval_label(want.temperature, P.replan, P.eval_episodes);
       tables = render_final_eval(final_evals, label);
       write_text_atomic(out + "/final_eval_" + label + ".md", tables);
     } else {
@@ -1225,7 +978,7 @@ int main(int argc, char** argv) {
         std::snprintf(name, sizeof name, "/frame_%05d.png", frame++);
         sim::write_png(vdir + name, f.rgb.data(), 256, 256);
       };
-      const double sr = evaluate_task(act, video_task, 1, 123, P.replan, pc.action_frame, env_options(pc, P.layout), hook);
+      const double sr = evaluate_task(act, video_task, 1, 123, P.replan, env_options(pc, P.layout), hook);
       const bool mp4 = sim::encode_video(vdir, vdir + ".mp4");
       std::printf("video: %d frames in %s%s (episode %s)\n", frame, vdir.c_str(), mp4 ? (" and " + vdir + ".mp4").c_str() : "",
                   sr > 0 ? "succeeded" : "failed");
@@ -1234,7 +987,7 @@ int main(int argc, char** argv) {
     const std::string took = format_duration(std::chrono::duration<double>(std::chrono::steady_clock::now() - t_all).count());
     if (final_eval)
       std::printf("lvla_lifelong: final evaluation done in %s. Results in %s/final_eval_%s.md and <run>/final_eval/\n",
-                  took.c_str(), out.c_str(), final_eval_label(temperature, P.replan, P.eval_episodes).c_str());
+                  took.c_str(), out.c_str(), final_eval_label(want.temperature, P.replan, P.eval_episodes).c_str());
     else
       std::printf("lvla_lifelong: done in %s. Results in %s/ (tables.md, results.csv, summary.json, runs.json, process.png)\n",
                   took.c_str(), out.c_str());

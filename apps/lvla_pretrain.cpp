@@ -16,9 +16,9 @@ int main(int argc, char** argv) {
   std::string report = "";
   std::string init = "";
   int demos = 20, steps = 3000, batch = 32, eval_episodes = 10, replan = 4;
-  double lr = 3e-4, state_noise = 0;
+  double lr = 3e-4;
   std::uint64_t seed = 1;
-  std::string layout_arg = "narrow", approach_arg = "fast", drawer_arg = "gap", frame_arg = "delta", state_arg = "pose";
+  std::string layout_arg = "narrow", drawer_arg = "gap", state_arg = "pose";
   bool canonical_only = false, wrist_camera = false;
   int image_size = 0, patch = 0;
   CLI::App app{"Pretrain the policy backbone on the 10 pretraining tasks of the bundled xArm simulator"};
@@ -32,25 +32,13 @@ int main(int argc, char** argv) {
   app.add_option("--eval-episodes", eval_episodes, "closed-loop episodes per task (0: skip)")->check(CLI::NonNegativeNumber);
   app.add_option("--replan", replan, "actions executed from each predicted chunk")->check(CLI::PositiveNumber);
   app.add_option("--layout", layout_arg, "initial-state spread of the episodes: narrow (LIBERO-like) or wide");
-  app.add_option("--expert-approach", approach_arg, expert_approach_help())->check(CLI::IsMember({"fast", "smooth"}));
   app.add_option("--drawer-approach", drawer_arg, drawer_approach_help())->check(CLI::IsMember({"gap", "contact"}));
-  app.add_option("--action-frame", frame_arg,
-                 "what the policy's position actions are: delta (default; the step's displacement, the simulator's "
-                 "own action), absolute (the TCP's goal position) or relative (that goal less the TCP position the "
-                 "chunk is predicted at); goals are turned into the delta toward them as each action runs; or "
-                 "waypoint (where the expert's running phase steers: above the cube, the cube, the handle; "
-                 "executed, in the demonstrations too, as a proportional step of at most 1.5 cm toward it); or "
-                 "delta_waypoint (the delta, executed, and the waypoint as three more entries that only the loss "
-                 "sees). Stored in the checkpoint, so the lifelong stream on this backbone uses it too "
-                 "(PolicyConfig::action_frame)")
-      ->check(CLI::IsMember({"delta", "absolute", "relative", "waypoint", "delta_waypoint"}));
   app.add_option("--state", state_arg,
                  "what the policy's robot state holds: pose (default; joint positions, finger openings, the TCP's "
-                 "position and orientation: 16 features) or velocity (the same and the joint, finger and TCP "
-                 "velocities: 28) or gripper (the finger openings alone: 2, so where the arm is must come from the "
-                 "image) or gripper_height (the finger openings and the TCP's height: 3; sim::StateLayout). Stored in the checkpoint as its state size, so the lifelong stream and "
-                 "the rollouts on this backbone use it too")
-      ->check(CLI::IsMember({"pose", "velocity", "gripper", "gripper_height"}));
+                 "position and orientation: 16 features) or gripper (the finger openings alone: 2, so where the arm "
+                 "is must come from the image; sim::StateLayout). Stored in the checkpoint as its state size, so the "
+                 "lifelong stream and the rollouts on this backbone use it too")
+      ->check(CLI::IsMember({"pose", "gripper"}));
   app.add_flag("--canonical-only", canonical_only, "train on the canonical instructions only (default: each sample's "
                "instruction drawn from the task's canonical one and its paraphrases)");
   app.add_flag("--wrist-camera", wrist_camera, "give the policy the wrist (eye-in-hand) camera besides the agentview "
@@ -60,21 +48,17 @@ int main(int argc, char** argv) {
   app.add_option("--patch", patch, "side of the image patches in pixels, one prefix token each (default 8; e.g. "
                  "--image-size 128 --patch 16 keeps the 64 tokens of 64 / 8 with four times the pixels)")
       ->check(CLI::PositiveNumber);
-  app.add_option("--state-noise", state_noise, state_noise_help())->check(CLI::Range(0.0, 10.0));
   app.add_option("--seed", seed, "seed of initialisation, data and training");
   CLI11_PARSE(app, argc, argv);
   if (report.empty()) report = out + ".json";
   try {
     const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
-    const sim::ExpertApproach approach = sim::expert_approach_from_name(approach_arg);
     const sim::DrawerApproach drawer = sim::drawer_approach_from_name(drawer_arg);
     PolicyConfig pc = default_policy_config();
     pc.state_dim = sim::state_dim(sim::state_layout_from_name(state_arg));
     if (wrist_camera) pc.cameras = 2;
     if (image_size > 0) pc.image_size = image_size;
     if (patch > 0) pc.patch = patch;
-    pc.action_frame = action_frame_from_name(frame_arg);
-    pc.action_dim = action_frame_dim(pc.action_frame);
     pc.validate();
     const WordTokenizer vocab = task_vocabulary();
     VlaPolicy<float> policy(pc, vocab, seed);
@@ -92,8 +76,7 @@ int main(int argc, char** argv) {
     std::vector<TaskData<float>> data;
     for (std::size_t k = 0; k < pre.size(); ++k)
       data.push_back(collect_task_data(pre[k], demos, pretrain_demo_seed(seed, k), pc.horizon,
-                                       env_options(pc, layout, approach, drawer), static_cast<std::int64_t>(k), true, nullptr,
-                                       0.0, pc.action_frame));
+                                       env_options(pc, layout, drawer), static_cast<std::int64_t>(k), true));
     // normalisation statistics of the pretraining data, stored with the backbone
     Index n = 0;
     for (const auto& d : data) n += static_cast<Index>(d.samples.size());
@@ -138,7 +121,6 @@ int main(int argc, char** argv) {
         p.actions = s.actions;
         b.push_back(std::move(p));
       }
-      if (state_noise > 0) add_state_noise(b, policy.state_normalizer(), state_noise, rng);
       policy.params().zero_grad();
       const float loss = policy.train_step(b, w, rng, ws);
       clip_grad_norm(policy.params(), 1.0);
@@ -160,11 +142,8 @@ int main(int argc, char** argv) {
     meta["lvla.pretrain.demos_per_task"] = std::to_string(demos);
     meta["lvla.pretrain.steps"] = std::to_string(steps);
     meta["lvla.pretrain.layout"] = layout_arg;
-    meta["lvla.pretrain.expert_approach"] = approach_arg;
     meta["lvla.pretrain.drawer_approach"] = drawer_arg;
-    meta["lvla.pretrain.action_frame"] = frame_arg;
     meta["lvla.pretrain.state"] = state_arg;
-    meta["lvla.pretrain.state_noise"] = std::to_string(state_noise);
     meta["lvla.pretrain.paraphrases"] = canonical_only ? "no" : "yes";
     meta["lvla.pretrain.cameras"] = pc.cameras == 2 ? "agentview+wrist" : "agentview";
     if (!init.empty()) meta["lvla.pretrain.init"] = init;
@@ -177,11 +156,8 @@ int main(int argc, char** argv) {
     rep["command"] = cmd;
     rep["seed"] = seed;
     rep["layout"] = layout_arg;
-    rep["expert_approach"] = approach_arg;
     rep["drawer_approach"] = drawer_arg;
-    rep["action_frame"] = frame_arg;
     rep["state"] = state_arg;
-    rep["state_noise"] = state_noise;
     rep["final_loss"] = avg;
     rep["cameras"] = pc.cameras;
     rep["image_size"] = pc.image_size;
@@ -195,7 +171,7 @@ int main(int argc, char** argv) {
       for (auto suite : {std::make_pair("pretrain", pre), std::make_pair("lifelong", life)}) {
         double mean = 0;
         for (const std::string& t : suite.second) {
-          const double sr = evaluate_task(act, t, eval_episodes, 900000, replan, pc.action_frame, env_options(pc, layout));
+          const double sr = evaluate_task(act, t, eval_episodes, 900000, replan, env_options(pc, layout));
           rep["success"][suite.first][t] = sr;
           mean += sr / static_cast<double>(suite.second.size());
           std::printf("  %-9s %-45s success %5.1f%%\n", suite.first, t.c_str(), 100 * sr);

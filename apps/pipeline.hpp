@@ -40,8 +40,6 @@ struct Preset {
   int replan = 4;               ///< actions executed from each predicted chunk
   /// initial-state spread of the tasks' episodes (demonstrations and evaluation alike)
   sim::LayoutSpread layout = sim::LayoutSpread::Narrow;
-  /// how the scripted expert of the demonstrations travels (sim::ExpertApproach)
-  sim::ExpertApproach expert_approach = sim::ExpertApproach::Fast;
   /// how that expert gets behind the drawer handle to open the drawer (sim::DrawerApproach)
   sim::DrawerApproach drawer_approach = sim::DrawerApproach::Gap;
 };
@@ -75,13 +73,6 @@ inline PolicyConfig default_policy_config() {
   return c;
 }
 
-/// Help text of the programs' --expert-approach option (the values of sim::ExpertApproach).
-inline const char* expert_approach_help() {
-  return "how the scripted expert of the demonstrations travels to above a cube or a destination: fast (default; "
-         "2 cm per step up to 1.2 cm from it) or smooth (slowing down over its last 7 cm, done within 5 mm; "
-         "sim::ExpertApproach)";
-}
-
 /// Help text of the programs' --drawer-approach option (the values of sim::DrawerApproach).
 inline const char* drawer_approach_help() {
   return "how the scripted expert of the demonstrations gets behind the drawer handle to open the drawer: gap "
@@ -89,23 +80,14 @@ inline const char* drawer_approach_help() {
          "until the drawer front stops the fingers, then down; tolerates 2.5 cm of error in x; sim::DrawerApproach)";
 }
 
-/// Help text of the programs' --state-noise option (LearnerConfig::state_noise, add_state_noise).
-inline const char* state_noise_help() {
-  return "train on states with Gaussian noise of this standard deviation added to every feature, in units of the "
-         "state normaliser's scale (0, the default: off; e.g. 0.3), so the policy cannot read the demonstration's "
-         "path from its own proprioception and has to find where to go in the image";
-}
-
 /// The environment options of the pipeline for a policy: square camera images of the policy's
 /// image_size, the wrist camera when it reads two cameras, the robot state its state_dim stands
-/// for (sim::state_layout_for_dim: 16 pose, 28 pose and velocity, 2 gripper; it throws for any other), the
-/// initial-state spread `layout`, the scripted expert's travel style `approach` and its way of
-/// opening the drawer `drawer` (the last two matter only where demonstrations are collected).
+/// for (sim::state_layout_for_dim: 16 pose, 2 gripper; it throws for any other), the
+/// initial-state spread `layout` and the scripted expert's way of opening the drawer `drawer`
+/// (which matters only where demonstrations are collected).
 inline sim::EnvOptions env_options(const PolicyConfig& pc, sim::LayoutSpread layout,
-                                   sim::ExpertApproach approach = sim::ExpertApproach::Fast,
                                    sim::DrawerApproach drawer = sim::DrawerApproach::Gap) {
   sim::EnvOptions opt;
-  opt.expert_approach = approach;
   opt.drawer_approach = drawer;
   opt.image_height = static_cast<int>(pc.image_size);
   opt.image_width = static_cast<int>(pc.image_size);
@@ -234,28 +216,13 @@ struct DemoEpisode {
 /// every step into a sample: the camera images (observation_images), the instruction, the state
 /// and the chunk of the next H actions (the last action repeated past the end of the episode).
 /// `episodes`, when given, receives each kept demonstration's episode seed and sample range.
-/// `action_noise` > 0 executes each expert action with Gaussian noise of that standard deviation
-/// added to its position entries (not rotation, whose pretraining range is narrow, nor the
-/// gripper) while the samples keep the expert's own actions as labels: the demonstrations then
-/// show how the expert, which re-plans from the state every step, recovers from small
-/// deviations (DART, Laskey et al. 2017). The noise is drawn from the episode's seed.
-/// `frame` Absolute labels each action's position entries with the goal position the expert's
-/// delta set (sim::position_goal of the TCP position it was taken at) instead of the delta, and
-/// Relative with that goal less the TCP position of the sample's own state (the chunk's first
-/// step); evaluate_episodes turns them back (PolicyConfig::action_frame). Waypoint labels them
-/// with the expert's waypoint (sim::ScriptedExpert::waypoint) and executes the demonstration as
-/// the policy's chunks will be, the position entries replaced by sim::delta_to_waypoint.
-/// DeltaWaypoint keeps the delta labels and the expert's own execution, and appends the
-/// waypoint to every action (action_frame_dim columns). Every sample's `aux` holds the target of
-/// the learner's auxiliary loss (LearnerConfig::aux_weight) at its step: `aux` (AuxTargets), by
-/// default the (x, y) of the five objects (sim::Object order).
+/// Every sample's `aux` holds the target of the learner's auxiliary loss
+/// (LearnerConfig::aux_weight) at its step: `aux` (AuxTargets), by default the (x, y) of the five
+/// objects (sim::Object order).
 inline TaskData<float> collect_task_data(const std::string& task, int demos, std::uint64_t seed, Index horizon,
                                          const sim::EnvOptions& env_opt, std::int64_t task_id, bool verbose = true,
-                                         std::vector<DemoEpisode>* episodes = nullptr, double action_noise = 0.0,
-                                         ActionFrame frame = ActionFrame::Delta,
+                                         std::vector<DemoEpisode>* episodes = nullptr,
                                          AuxTargets aux = AuxTargets::Objects) {
-  LVLA_CHECK(action_noise >= 0.0 && std::isfinite(action_noise), "collect_task_data: action_noise must be >= 0, got ",
-             action_noise);
   sim::Env env(task, env_opt);
   TaskData<float> data;
   data.task_id = task_id;
@@ -268,38 +235,22 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
     sim::ScriptedExpert expert;
     const std::uint64_t episode_seed = seed + static_cast<std::uint64_t>(tried);
     sim::Observation obs = env.reset(episode_seed);
-    Rng noise = Rng(episode_seed).fork(77);  // the executed actions' noise (action_noise > 0)
     ++tried;
     std::vector<sim::Observation> observations;
     std::vector<Eigen::Matrix<double, 7, 1>> actions;
-    std::vector<sim::Vec3> waypoints;  // DeltaWaypoint's extra entries
     std::vector<Eigen::VectorXf> objects;  // the samples' auxiliary targets
     sim::StepResult r;
     do {
       objects.push_back(aux_target(env, obs, aux).cast<float>());
-      Eigen::Matrix<double, 7, 1> a = expert.act(env);
-      if (frame == ActionFrame::Waypoint) a.head<3>() = sim::delta_to_waypoint(obs.ee_pos, expert.waypoint());
-      if (action_noise > 0) {
-        Eigen::Matrix<double, 7, 1> executed = a;
-        for (int i = 0; i < 3; ++i) executed[i] += action_noise * noise.normal();
-        r = env.step(executed);
-      } else {
-        r = env.step(a);
-      }
+      const Eigen::Matrix<double, 7, 1> a = expert.act(env);
+      r = env.step(a);
       observations.push_back(std::move(obs));
-      if (frame == ActionFrame::Waypoint) a.head<3>() = expert.waypoint();
-      if (frame == ActionFrame::DeltaWaypoint) waypoints.push_back(expert.waypoint());
       actions.push_back(a);
       obs = std::move(r.obs);
     } while (!r.done);
     if (!r.success) continue;
     ++kept;
     const Index n = static_cast<Index>(actions.size());
-    if (frame == ActionFrame::Absolute || frame == ActionFrame::Relative)
-      for (Index t = 0; t < n; ++t) {
-        Eigen::Matrix<double, 7, 1>& a = actions[static_cast<std::size_t>(t)];
-        a.head<3>() = sim::position_goal(observations[static_cast<std::size_t>(t)].ee_pos, a.head<3>());
-      }
     if (episodes) episodes->push_back({episode_seed, data.samples.size(), static_cast<std::size_t>(n)});
     for (Index t = 0; t < n; ++t) {
       LifelongSample<float> s;
@@ -311,14 +262,9 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
       s.instruction = env.instruction();
       s.state = o.state_vector();
       s.aux = objects[static_cast<std::size_t>(t)];
-      s.actions.resize(horizon, action_frame_dim(frame));
-      for (Index k = 0; k < horizon; ++k) {
-        const std::size_t src = static_cast<std::size_t>(std::min(t + k, n - 1));
-        Eigen::Matrix<double, 7, 1> a = actions[src];
-        if (frame == ActionFrame::Relative) a.head<3>() -= o.ee_pos;
-        s.actions.row(k).head<7>() = a.cast<float>().transpose();
-        if (frame == ActionFrame::DeltaWaypoint) s.actions.row(k).tail<3>() = waypoints[src].cast<float>().transpose();
-      }
+      s.actions.resize(horizon, 7);
+      for (Index k = 0; k < horizon; ++k)
+        s.actions.row(k) = actions[static_cast<std::size_t>(std::min(t + k, n - 1))].cast<float>().transpose();
       data.samples.push_back(std::move(s));
     }
   }
@@ -330,7 +276,7 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
   return data;
 }
 
-/// Predicts an action chunk (H, action_frame_dim) from (image, instruction, state).
+/// Predicts an action chunk (H, 7) from (image, instruction, state).
 using ChunkPolicy = std::function<Mat<float>(const std::uint8_t*, const std::string&, const Vec<float>&)>;
 
 /// Optional per-frame hook (for videos): called with the env after every control step.
@@ -341,17 +287,11 @@ using FrameHook = std::function<void(const sim::Env&, int step)>;
 /// cameras, the layout spread and the instruction variant. A finite `ensemble` m instead queries
 /// the policy at every step and executes the temporal ensemble of the chunks that cover it
 /// (lvla::TemporalEnsemble with decay m; `replan` is then unused); NaN (the default) is off.
-/// `frame` is what the chunks' position entries are (the policy's PolicyConfig::action_frame):
-/// goal positions (Absolute, or Relative ones plus the TCP position the chunk was predicted at,
-/// before any ensembling) become, at each step, the delta toward them from where the TCP is
-/// then (sim::delta_toward); waypoints the executor's step toward them (sim::delta_to_waypoint).
-/// Entries past the seventh (DeltaWaypoint's waypoint) are not executed.
 inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std::string& task,
-                                           const std::vector<std::uint64_t>& seeds, int replan, ActionFrame frame,
+                                           const std::vector<std::uint64_t>& seeds, int replan,
                                            const sim::EnvOptions& env_opt, const FrameHook& hook = {},
                                            double ensemble = std::nan("")) {
   LVLA_CHECK(replan > 0, "evaluate_episodes: replan must be > 0, got ", replan);
-  const Index want_cols = action_frame_dim(frame);
   const bool ensembled = !std::isnan(ensemble);
   TemporalEnsemble<float> te(ensembled ? ensemble : 0.0);
   sim::Env env(task, env_opt);
@@ -366,21 +306,14 @@ inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std:
       const Vec<float> state = obs.state_vector();
       Mat<float> chunk = obs.wrist_rgb.empty() ? policy(obs.agentview_rgb.data(), env.instruction(), state)
                                                : policy(observation_images(obs).data(), env.instruction(), state);
-      LVLA_CHECK(chunk.cols() == want_cols && chunk.rows() > 0, "evaluate_episodes: the policy returned a (",
-                 chunk.rows(), ", ", chunk.cols(), ") chunk, the ", action_frame_name(frame), " frame has ", want_cols,
-                 " entries per action");
-      if (frame == ActionFrame::Relative)
-        for (Index k = 0; k < chunk.rows(); ++k)
-          for (int i = 0; i < 3; ++i) chunk(k, i) += static_cast<float>(obs.ee_pos[i]);
+      LVLA_CHECK(chunk.cols() == 7 && chunk.rows() > 0, "evaluate_episodes: the policy returned a (", chunk.rows(),
+                 ", ", chunk.cols(), ") chunk, the simulator's actions have 7 entries");
       if (ensembled) {
         te.add(chunk);
         chunk = te.next();  // one action, then query again
       }
       for (Index k = 0; k < std::min<Index>(replan, chunk.rows()) && !done; ++k) {
-        Eigen::Matrix<double, 7, 1> a = chunk.row(k).head<7>().transpose().cast<double>();
-        if (frame == ActionFrame::Waypoint) a.head<3>() = sim::delta_to_waypoint(obs.ee_pos, a.head<3>());
-        else if (frame == ActionFrame::Absolute || frame == ActionFrame::Relative)
-          a.head<3>() = sim::delta_toward(obs.ee_pos, a.head<3>());
+        Eigen::Matrix<double, 7, 1> a = chunk.row(k).transpose().cast<double>();
         for (int i = 0; i < 7; ++i) a[i] = std::clamp(a[i], -1.0, 1.0);
         sim::StepResult r = env.step(a);
         if (hook) hook(env, step);
@@ -398,12 +331,12 @@ inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std:
 /// Closed-loop success rate over `episodes` seeded episodes (seeds from `seed` upwards); see
 /// evaluate_episodes.
 inline double evaluate_task(const ChunkPolicy& policy, const std::string& task, int episodes, std::uint64_t seed,
-                            int replan, ActionFrame frame, const sim::EnvOptions& env_opt, const FrameHook& hook = {},
+                            int replan, const sim::EnvOptions& env_opt, const FrameHook& hook = {},
                             double ensemble = std::nan("")) {
   LVLA_CHECK(episodes > 0, "evaluate_task: episodes must be > 0, got ", episodes);
   std::vector<std::uint64_t> seeds;
   for (int e = 0; e < episodes; ++e) seeds.push_back(seed + static_cast<std::uint64_t>(e));
-  const std::vector<bool> ok = evaluate_episodes(policy, task, seeds, replan, frame, env_opt, hook, ensemble);
+  const std::vector<bool> ok = evaluate_episodes(policy, task, seeds, replan, env_opt, hook, ensemble);
   return static_cast<double>(std::count(ok.begin(), ok.end(), true)) / episodes;
 }
 

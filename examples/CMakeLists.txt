@@ -11,7 +11,7 @@ if(LVLA_HAVE_SIM)
   # The simulator alone.
   foreach(name sim_collect_demos sim_render_rollout)
     add_executable(${name} ${name}.cpp)
-    target_link_libraries(${name} PRIVATE lvla::sim lvla_dev_flags)
+    target_link_libraries(${name} PRIVATE lvla::sim CLI11::CLI11 lvla_dev_flags)
   endforeach()
   # The policy in the simulator; LVLA_DATA_DIR finds the shipped backbone by default.
   foreach(name policy_inference lifelong_two_tasks)

@@ -35,15 +35,14 @@ int main(int argc, char** argv) {
                "action error (with true and with mismatched images), closed-loop success on training and fresh "
                "initial states"};
   std::string task = "put_red_cube_in_basket", method = "joint", backbone, out, frames_dir, replan_arg = "4";
-  std::string layout_arg = "narrow", approach_arg = "fast", drawer_arg = "gap";
+  std::string layout_arg = "narrow", drawer_arg = "gap";
   int demos = 10, heldout = 5, steps = 1200, batch = 16, episodes = 10, checkpoints = 3;
   double lr = 0;
   std::uint64_t seed = 0;
   bool adapt_prefix = false, blank_images = false;
-  double action_noise = 0, temperature = 1.0, ema_decay = 0, state_noise = 0;
+  double temperature = 1.0, ema_decay = 0;
   bool ema_warmup = false;
   std::string lr_decay_arg = "none";
-  app.add_option("--state-noise", state_noise, state_noise_help())->check(CLI::Range(0.0, 10.0));
   app.add_option("--ema", ema_decay, "evaluate an exponential moving average of the trained weights with this "
                  "decay per step (e.g. 0.99; 0: the weights themselves)")
       ->check(CLI::Range(0.0, 0.9999));
@@ -54,9 +53,6 @@ int main(int argc, char** argv) {
   app.add_option("--temperature", temperature, "scale of the initial noise of the action sampler at evaluation "
                  "(1: the learned distribution, 0: from the prior's mean)")
       ->check(CLI::Range(0.0, 10.0));
-  app.add_option("--action-noise", action_noise, "training demonstrations executed with this Gaussian noise on the "
-                 "position actions, labelled with the expert's own (recovery data; held-out ones stay clean)")
-      ->check(CLI::NonNegativeNumber);
   app.add_flag("--blank-images", blank_images, "the no-vision control: train and evaluate on black images");
   app.add_flag("--adapt-prefix", adapt_prefix, "put the adapters on the prefix encoder too");
   app.add_option("--task", task, "lifelong (or pretraining) task name");
@@ -75,7 +71,6 @@ int main(int argc, char** argv) {
   app.add_option("--checkpoints", checkpoints, "evaluation points, evenly spaced over training")->check(CLI::PositiveNumber);
   app.add_option("--replan", replan_arg, "comma-separated replanning intervals to evaluate (actions per chunk)");
   app.add_option("--layout", layout_arg, "initial-state spread: narrow or wide");
-  app.add_option("--expert-approach", approach_arg, expert_approach_help())->check(CLI::IsMember({"fast", "smooth"}));
   app.add_option("--drawer-approach", drawer_arg, drawer_approach_help())->check(CLI::IsMember({"gap", "contact"}));
   app.add_option("--frames", frames_dir, "write the agentview frames of the first failed fresh episode per checkpoint here");
   app.add_option("--seed", seed, "seed of data, training and evaluation");
@@ -88,17 +83,14 @@ int main(int argc, char** argv) {
     const auto header = VlaPolicy<float>::read_checkpoint_header(backbone);
     PolicyConfig pc = header.first;  // its cameras and image size
     const WordTokenizer& vocab = header.second;
-    const sim::EnvOptions eopt = env_options(pc, layout, sim::expert_approach_from_name(approach_arg),
-                                               sim::drawer_approach_from_name(drawer_arg));
+    const sim::EnvOptions eopt = env_options(pc, layout, sim::drawer_approach_from_name(drawer_arg));
     std::printf("lvla_probe: %s on %s, %d demos (+%d held out), %d steps of %d, %d episodes per set\n", method.c_str(),
                 task.c_str(), demos, heldout, steps, batch, episodes);
     std::vector<DemoEpisode> train_eps, held_eps;
     TaskData<float> train =
-        collect_task_data(task, demos, seed * 1000003 + 17, pc.horizon, eopt, 0, true, &train_eps, action_noise,
-                          pc.action_frame);
+        collect_task_data(task, demos, seed * 1000003 + 17, pc.horizon, eopt, 0, true, &train_eps);
     TaskData<float> held =
-        collect_task_data(task, heldout, seed * 1000003 + 400017, pc.horizon, eopt, 0, true, &held_eps, 0.0,
-                          pc.action_frame);
+        collect_task_data(task, heldout, seed * 1000003 + 400017, pc.horizon, eopt, 0, true, &held_eps);
 
     // --blank-images: the control without vision (black images in training and evaluation)
     const std::vector<std::uint8_t> black(static_cast<std::size_t>(pc.cameras * pc.image_size * pc.image_size * 3), 0);
@@ -117,7 +109,6 @@ int main(int argc, char** argv) {
       else lc.lr_lora = lr;
     }
     lc.ema_decay = ema_decay;
-    lc.state_noise = state_noise;
     lc.ema_warmup = ema_warmup;
     if (lr_decay_arg == "cosine") lc.lr_decay_steps = steps;
     pc.adapt_prefix = adapt_prefix;
@@ -203,14 +194,11 @@ int main(int argc, char** argv) {
     report["episodes"] = episodes;
     report["seed"] = seed;
     report["layout"] = layout_arg;
-    report["expert_approach"] = approach_arg;
     report["drawer_approach"] = drawer_arg;
     report["adapt_prefix"] = adapt_prefix;
     report["blank_images"] = blank_images;
-    report["action_noise"] = action_noise;
     report["temperature"] = temperature;
     report["ema"] = ema_decay;
-    report["state_noise"] = state_noise;
     report["ema_warmup"] = ema_warmup;
     report["lr_decay"] = lr_decay_arg;
     report["cameras"] = pc.cameras;
@@ -221,8 +209,8 @@ int main(int argc, char** argv) {
     // Harness check: the training demonstrations' own action chunks, fed back through the
     // evaluation loop from their initial states (queried every replan steps, as the policy is),
     // must reproduce the demonstrations; a policy cannot do better than this. Only with clean
-    // demonstrations (with --action-noise the executed actions differ from the labels).
-    if (action_noise == 0) {
+    // demonstrations.
+    {
       const int rp = static_cast<int>(replans.front());
       int ok = 0;
       for (const DemoEpisode& ep : train_eps) {
@@ -232,7 +220,7 @@ int main(int argc, char** argv) {
           t += static_cast<std::size_t>(rp);
           return c;
         };
-        ok += evaluate_episodes(demo_chunks, task, {ep.seed}, rp, pc.action_frame, eopt)[0] ? 1 : 0;
+        ok += evaluate_episodes(demo_chunks, task, {ep.seed}, rp, eopt)[0] ? 1 : 0;
       }
       report["demo_chunk_replay_success"] = static_cast<double>(ok) / static_cast<double>(train_eps.size());
       std::printf("  harness check: the demonstrations' own chunks (replan %d) succeed in %d of %zu episodes\n", rp, ok,
@@ -282,12 +270,12 @@ int main(int argc, char** argv) {
             sim::write_png(fdir + "/tmp/" + sim::frame_file_name(frame++), f.rgb.data(), 128, 128);
           };
         }
-        const std::vector<bool> tr = evaluate_episodes(act, task, train_seeds, static_cast<int>(rp), pc.action_frame, eopt);
+        const std::vector<bool> tr = evaluate_episodes(act, task, train_seeds, static_cast<int>(rp), eopt);
         std::vector<bool> fr;
         for (std::uint64_t fs : fresh_seeds) {  // episode by episode: keep the frames of the first failure
           frame = 0;
           if (!fdir.empty()) std::filesystem::remove_all(fdir + "/tmp");
-          const bool ok = evaluate_episodes(act, task, {fs}, static_cast<int>(rp), pc.action_frame, eopt, frames_written ? FrameHook{} : hook)[0];
+          const bool ok = evaluate_episodes(act, task, {fs}, static_cast<int>(rp), eopt, frames_written ? FrameHook{} : hook)[0];
           fr.push_back(ok);
           if (!ok && !fdir.empty() && !frames_written) {
             std::filesystem::rename(fdir + "/tmp", fdir + "/seed" + std::to_string(fs));

@@ -58,7 +58,7 @@ int main(int argc, char** argv) {
   int episodes = 50, replan = 4, inference_steps = 0;
   double temperature = 1.0, ensemble = std::nan("");
   std::uint64_t seed = 0, first_seed = 0;
-  bool verbose = false, binary_gripper = false;
+  bool verbose = false;
   app.add_option("--policy", policy_path, "policy checkpoint: a run's final_policy.safetensors (or a backbone)")->required();
   app.add_option("--out", out, "JSON report to write (atomically)")->required();
   app.add_option("--tasks", tasks_arg, "comma-separated task names, or 'lifelong' (the 10 lifelong tasks) or 'pretrain'");
@@ -75,8 +75,6 @@ int main(int argc, char** argv) {
   CLI::Option* first_seed_opt = app.add_option("--first-seed", first_seed, "episode seeds from this one upwards for every task (default: the "
                  "stream's, 500000 + 1000 i for task i of the canonical lifelong order)");
   app.add_option("--layout", layout_arg, "initial-state spread: narrow (the default of every run) or wide");
-  app.add_flag("--binary-gripper", binary_gripper, "threshold the gripper command at 0: close fully above it, open "
-               "fully otherwise (sim::EnvOptions::binary_gripper; default: the command sets the fingers' opening)");
   app.add_option("--inference-steps", inference_steps, "network evaluations per sampled chunk (default: the "
                  "policy's config, 10): the same learned flow integrated on a finer or coarser grid")
       ->check(CLI::PositiveNumber);
@@ -103,13 +101,12 @@ int main(int argc, char** argv) {
     ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
       return policy.act(img, policy.encode_text(text), st, rng, ws);
     };
-    sim::EnvOptions eopt = env_options(pc, layout);
-    eopt.binary_gripper = binary_gripper;
+    const sim::EnvOptions eopt = env_options(pc, layout);
     char settings[128];
     if (std::isnan(ensemble)) std::snprintf(settings, sizeof settings, "temperature %g, replan %d", temperature, replan);
     else std::snprintf(settings, sizeof settings, "temperature %g, temporal ensemble m = %g", temperature, ensemble);
-    std::printf("lvla_rollouts: %s, %zu task(s) x %d episodes, %s, %d inference steps%s\n", policy_path.c_str(),
-                tasks.size(), episodes, settings, policy.inference_steps(), binary_gripper ? ", binary gripper" : "");
+    std::printf("lvla_rollouts: %s, %zu task(s) x %d episodes, %s, %d inference steps\n", policy_path.c_str(),
+                tasks.size(), episodes, settings, policy.inference_steps());
 
     nlohmann::json report;
     report["policy"] = policy_path;
@@ -119,7 +116,6 @@ int main(int argc, char** argv) {
     report["ensemble"] = std::isnan(ensemble) ? nlohmann::json(nullptr) : nlohmann::json(ensemble);
     report["seed"] = seed;
     report["layout"] = layout_arg;
-    report["binary_gripper"] = binary_gripper;
     report["inference_steps"] = policy.inference_steps();
     report["tasks"] = nlohmann::json::array();
     double sr_sum = 0;
@@ -164,7 +160,7 @@ int main(int argc, char** argv) {
       std::vector<std::uint64_t> seeds;
       for (int e = 0; e < episodes; ++e) seeds.push_back(base + static_cast<std::uint64_t>(e));
       const auto t0 = std::chrono::steady_clock::now();
-      const std::vector<bool> success = evaluate_episodes(act, task, seeds, replan, pc.action_frame, eopt, hook, ensemble);
+      const std::vector<bool> success = evaluate_episodes(act, task, seeds, replan, eopt, hook, ensemble);
       LVLA_CHECK(traces.size() == seeds.size(), "lvla_rollouts: ", traces.size(), " traces for ", seeds.size(), " episodes");
       nlohmann::json jt;
       jt["task"] = task;

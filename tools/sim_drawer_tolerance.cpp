@@ -15,6 +15,8 @@
 //
 // At b = 0 each plan is checked, episode by episode, against the task's ScriptedExpert with the
 // same EnvOptions::drawer_approach, so the table measures the experts the demonstrations use.
+#include <CLI/CLI.hpp>
+
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -25,7 +27,6 @@
 
 #include "lvla/io/atomic_file.hpp"
 #include "lvla/sim/sim.hpp"
-#include "sim_cli.hpp"
 
 namespace {
 
@@ -61,23 +62,20 @@ Episode run_library_expert(Env& env, std::uint64_t seed) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  int episodes = 10, points = 10;
+  long max_mm = 25;
+  std::string out;
+  CLI::App app{"Runs open_drawer's expert with its x aims shifted by a bias b for 2P+1 biases from -M to +M mm "
+               "(narrow layout, seeds 0..N-1) and prints success per bias for both of the expert's drawer approaches "
+               "(sim::DrawerApproach; gap: above the gap between handle bar and front, down, pull; contact: along +x "
+               "at z 0.10 until the front stops the fingers, then down 6 mm back from there and pull). At b = 0 each "
+               "is checked against the task's expert, episode by episode"};
+  app.add_option("--episodes", episodes, "episodes per bias")->check(CLI::Range(1, 100000));
+  app.add_option("--max-bias-mm", max_mm, "largest bias M in mm")->check(CLI::Range(0L, 100L));
+  app.add_option("--points", points, "biases on each side of 0: P")->check(CLI::Range(1, 1000));
+  app.add_option("--out", out, "also write the table as JSON (atomically)");
+  CLI11_PARSE(app, argc, argv);
   try {
-    const auto args = sim_cli::parse(argc, argv, {"episodes", "max-bias-mm", "points", "out"});
-    if (args.help) {
-      std::cout << "usage: sim_drawer_tolerance [--episodes N] [--max-bias-mm M] [--points P] [--out FILE.json]\n"
-                   "Runs open_drawer's expert with its x aims shifted by a bias b for 2P+1 biases from -M to +M mm\n"
-                   "(defaults: 10 episodes, seeds 0..N-1, narrow layout; M = 25, P = 10) and prints success per bias\n"
-                   "for both of the expert's drawer approaches (sim::DrawerApproach; 'gap': above the gap between\n"
-                   "handle bar and front, down, pull; 'contact': along +x at z 0.10 until the front stops the fingers,\n"
-                   "then down 6 mm back from there and pull). At b = 0 each is checked against the task's expert,\n"
-                   "episode by episode. --out writes the table as JSON (atomically).\n";
-      return 0;
-    }
-    const int episodes = static_cast<int>(sim_cli::get_int(args, "episodes", 10, 1, 100000));
-    const long max_mm = sim_cli::get_int(args, "max-bias-mm", 25, 0, 100);
-    const int points = static_cast<int>(sim_cli::get_int(args, "points", 10, 1, 1000));
-    const std::string out = sim_cli::get_str(args, "out", "");
-
     const DrawerApproach approaches[2] = {DrawerApproach::Gap, DrawerApproach::Contact};
     EnvOptions o;
     o.render = false;

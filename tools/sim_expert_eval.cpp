@@ -5,6 +5,8 @@
 // goal of each step lies from the TCP (what the delta action commands) and how far the TCP moves
 // in that step, both as mean signed cm per step along x, y and z, and where the TCP ends against
 // the step's goal (docs/sim.md, "How the arm follows its goals").
+#include <CLI/CLI.hpp>
+
 #include <algorithm>
 #include <array>
 #include <chrono>
@@ -14,38 +16,30 @@
 #include <vector>
 
 #include "lvla/sim/sim.hpp"
-#include "sim_cli.hpp"
 
 int main(int argc, char** argv) {
   using namespace lvla::sim;
+  int episodes = 100;
+  std::string only, suite = "all", layout_arg = "narrow", drawer_arg = "gap", report = "success";
+  CLI::App app{"Runs the scripted expert of each task for N seeded episodes (seeds 0..N-1) and prints success rate, "
+               "mean / max episode length, the step limit and 1.5x the longest successful episode (rounded up to a "
+               "multiple of 10) as Markdown"};
+  app.add_option("--episodes", episodes, "episodes per task")->check(CLI::Range(1, 100000));
+  app.add_option("--task", only, "one task only (default: every task of --suite)");
+  app.add_option("--suite", suite, "lifelong, pretrain or all")->check(CLI::IsMember({"lifelong", "pretrain", "all"}));
+  app.add_option("--layout", layout_arg, "initial-state spread: narrow (default, LIBERO-like) or wide")
+      ->check(CLI::IsMember({"narrow", "wide"}));
+  app.add_option("--drawer-approach", drawer_arg, "how the expert gets behind the drawer handle: gap (default) or "
+                 "contact (sim::DrawerApproach)")->check(CLI::IsMember({"gap", "contact"}));
+  app.add_option("--report", report, "success (the table) or tracking: per task and expert phase, the mean goal the "
+                 "expert's delta sets (goal - TCP), the TCP's motion in the step and TCP - goal after it, in signed cm "
+                 "per step along x, y, z")
+      ->check(CLI::IsMember({"success", "tracking"}));
+  CLI11_PARSE(app, argc, argv);
   try {
-    const auto args = sim_cli::parse(argc, argv, {"episodes", "task", "suite", "layout", "approach", "drawer-approach", "report"});
-    if (args.help) {
-      std::cout << "usage: sim_expert_eval [--episodes N] [--task NAME] [--suite lifelong|pretrain|all] [--layout narrow|wide]\n"
-                   "                       [--approach fast|smooth] [--drawer-approach gap|contact] [--report success|tracking]\n"
-                   "Runs the scripted expert of each task for N seeded episodes (seeds 0..N-1, default 100)\n"
-                   "and prints success rate, mean / max episode length, the step limit and 1.5x the longest\n"
-                   "successful episode (rounded up to a multiple of 10) as Markdown. --layout picks the initial-state\n"
-                   "spread (default narrow: LIBERO-like jitter around each task's nominal layout); --approach how the\n"
-                   "expert travels to above a cube or a destination (default fast; see sim::ExpertApproach); --drawer-approach\n"
-                   "how it gets behind the drawer handle to open the drawer (default gap; see sim::DrawerApproach).\n"
-                   "--report tracking prints, per task and expert phase, the mean goal the expert's delta sets (goal -\n"
-                   "TCP), the mean motion of the TCP in the step and the mean of TCP - goal after it, in signed cm per\n"
-                   "step along x, y, z, over every step of the N episodes, instead of the success table.\n";
-      return 0;
-    }
-    const int episodes = static_cast<int>(sim_cli::get_int(args, "episodes", 100, 1, 100000));
-    const std::string only = sim_cli::get_str(args, "task", "");
-    const std::string suite = sim_cli::get_str(args, "suite", "all");
-    if (suite != "all" && suite != "lifelong" && suite != "pretrain")
-      throw std::runtime_error("--suite must be lifelong, pretrain or all, got '" + suite + "'");
     if (!only.empty()) (void)find_task(only);  // validates the name
-    const LayoutSpread spread = layout_spread_from_name(sim_cli::get_str(args, "layout", "narrow"));
-    const ExpertApproach approach = expert_approach_from_name(sim_cli::get_str(args, "approach", "fast"));
-    const DrawerApproach drawer = drawer_approach_from_name(sim_cli::get_str(args, "drawer-approach", "gap"));
-    const std::string report = sim_cli::get_str(args, "report", "success");
-    if (report != "success" && report != "tracking")
-      throw std::runtime_error("--report must be success or tracking, got '" + report + "'");
+    const LayoutSpread spread = layout_spread_from_name(layout_arg);
+    const DrawerApproach drawer = drawer_approach_from_name(drawer_arg);
     const bool tracking = report == "tracking";
     if (tracking) {
       std::printf("| task | phase | steps | goal - TCP x / y / z (cm) | TCP motion x / y / z (cm) | TCP - goal after x / y / z (cm) |\n");
@@ -61,7 +55,6 @@ int main(int argc, char** argv) {
       EnvOptions o;
       o.render = false;
       o.layout = spread;
-      o.expert_approach = approach;
       o.drawer_approach = drawer;
       Env env(t, o);
       int ok = 0;

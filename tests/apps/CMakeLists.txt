@@ -2,7 +2,6 @@
 # sizes. Each script runs named check functions in order and names the one that fails
 # (`pipeline_smoke.sh BIN WORK CHECK...` runs chosen checks only).
 set(_bin ${PROJECT_BINARY_DIR}/bin)
-set(_programs lvla_pretrain lvla_lifelong lvla_probe lvla_rollouts lvla_position_probe lvla_waypoint_readout)
 add_test(NAME pipeline.smoke
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/pipeline_smoke.sh ${_bin} ${CMAKE_CURRENT_BINARY_DIR}/smoke)
 set_tests_properties(pipeline.smoke PROPERTIES TIMEOUT 600)
@@ -15,7 +14,7 @@ set_tests_properties(pipeline.state_layouts PROPERTIES TIMEOUT 300)
 add_test(NAME tools.expert_tracking
   COMMAND sh -c "${_bin}/sim_expert_eval --report tracking --episodes 1 --task open_drawer > tracking.md && \
 grep -q '^| open_drawer | approach | [0-9]* | ' tracking.md && grep -q '^| open_drawer | pull | [0-9]* | -' tracking.md && \
-{ ! ${_bin}/sim_expert_eval --report bogus > bogus.log 2>&1; } && grep -q 'report must be success or tracking' bogus.log"
+{ ! ${_bin}/sim_expert_eval --report bogus > bogus.log 2>&1; } && grep -q 'bogus not in' bogus.log"
   WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR})
 # sim_drawer_tolerance at biases -2, 0 and +2 cm, one episode: the library's expert matches the
 # task's at 0 (checked by the program), fails 2 cm beyond the gap where the contact expert does
@@ -24,5 +23,5 @@ add_test(NAME tools.drawer_tolerance
   COMMAND sh -c "rm -f tolerance.json && ${_bin}/sim_drawer_tolerance --episodes 1 --max-bias-mm 20 --points 1 --out tolerance.json > tolerance.md && \
 grep -q '^| +0.0 | 1/1 | [0-9.]* | 1/1 |' tolerance.md && grep -q '^| +20.0 | 0/1 | [0-9.]* | 1/1 |' tolerance.md && \
 grep -q '\"contact_success\": 1' tolerance.json && \
-{ ! ${_bin}/sim_drawer_tolerance --points 0 > points.log 2>&1; } && grep -q 'points must be in' points.log"
+{ ! ${_bin}/sim_drawer_tolerance --points 0 > points.log 2>&1; } && grep -q 'not in range' points.log"
   WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR})

@@ -55,11 +55,13 @@ resume_refuses_other_layout() {
   grep -q 'was run with --layout narrow' "$W/layout.log"
 }
 
-# --resume refuses another --expert-approach; run.json records it
-resume_refuses_other_expert() {
-  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --expert-approach smooth --backbone "$W/backbone.safetensors" --out "$W/run" --resume > "$W/approach.log" 2>&1; } &&
-  grep -q 'was run with --expert-approach fast (this call: smooth)' "$W/approach.log" &&
-  grep -q '"expert_approach": "fast"' "$W/run/runs/er_seed0/run.json"
+# a retired setting still tells runs apart: a run.json that recorded another value of one is refused
+resume_refuses_retired_setting() {
+  grep -q '"state_noise": 0.0' "$W/run/runs/er_seed0/run.json" && grep -q '"action_frame": "delta"' "$W/run/runs/er_seed0/run.json" &&
+  cp -r "$W/run" "$W/retired" &&
+  sed -i 's/"state_noise": 0.0/"state_noise": 0.25/' "$W/retired/runs/er_seed0/run.json" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --backbone "$W/backbone.safetensors" --out "$W/retired" --resume > "$W/retired.log" 2>&1; } &&
+  grep -q 'was run with --state-noise 0.25 (this call: 0) (retired' "$W/retired.log"
 }
 
 # --resume refuses another --drawer-approach; run.json records it
@@ -69,11 +71,10 @@ resume_refuses_other_drawer() {
   grep -q '"drawer_approach": "gap"' "$W/run/runs/er_seed0/run.json"
 }
 
-# --resume refuses another gate context; run.json holds the gate's alpha
-resume_refuses_raw_gate_context() {
-  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods lifelong_vla --raw-gate-context --backbone "$W/backbone.safetensors" --out "$W/run" --resume > "$W/gate.log" 2>&1; } &&
-  grep -q 'was run with --raw-gate-context false (this call: true)' "$W/gate.log" &&
-  grep -q gate_alpha "$W/run/runs/lifelong_vla_seed0/run.json"
+# a dual-LoRA run records the gate's alpha per task and its standardised context
+gate_record() {
+  grep -q gate_alpha "$W/run/runs/lifelong_vla_seed0/run.json" &&
+  grep -q '"gate_context": "standardised"' "$W/run/runs/lifelong_vla_seed0/run.json"
 }
 
 # lvla_probe writes its fit, open-loop and replay readings
@@ -93,7 +94,7 @@ wrist_ema_cosine_stream() {
 # --resume refuses another --lr-decay
 resume_refuses_other_decay() {
   { ! "$BIN/lvla_lifelong" --preset tiny --tasks 1 --steps 30 --methods er --ema 0.9 --ema-warmup --temperature 0 --backbone "$W/wrist.safetensors" --out "$W/wrist_run" --resume > "$W/decay.log" 2>&1; } &&
-  grep -q 'was run with --lr-decay cosine --lr-floor 0.1 (this call: none)' "$W/decay.log"
+  grep -q 'was run with --lr-decay cosine (this call: none)' "$W/decay.log"
 }
 
 # --resume refuses another --ema
@@ -129,11 +130,10 @@ rollouts_ensemble() {
   grep -q grasped_not_lifted "$W/rollouts.json" && grep -q '"ensemble": 0.1' "$W/rollouts.json"
 }
 
-# lvla_rollouts records --first-seed, --binary-gripper and --inference-steps
+# lvla_rollouts records --first-seed and --inference-steps
 rollouts_settings() {
-  "$BIN/lvla_rollouts" --policy "$W/wrist.safetensors" --tasks pick_up_red_cube --first-seed 3 --episodes 1 --replan 8 --binary-gripper --inference-steps 3 --out "$W/rollouts_wrist.json" &&
-  grep -q '"seed": 3' "$W/rollouts_wrist.json" && grep -q '"binary_gripper": true' "$W/rollouts_wrist.json" &&
-  grep -q '"inference_steps": 3' "$W/rollouts_wrist.json"
+  "$BIN/lvla_rollouts" --policy "$W/wrist.safetensors" --tasks pick_up_red_cube --first-seed 3 --episodes 1 --replan 8 --inference-steps 3 --out "$W/rollouts_wrist.json" &&
+  grep -q '"seed": 3' "$W/rollouts_wrist.json" && grep -q '"inference_steps": 3' "$W/rollouts_wrist.json"
 }
 
 # lvla_rollouts refuses a backbone without --first-seed
@@ -178,85 +178,33 @@ object_loss() {
   grep -q 'was run with --object-loss 0.5 (this call: 0)' "$W/objects_resume.log"
 }
 
-# --object-loss-decay and --lr-lora are recorded, checked on --resume and refused where meaningless
-object_loss_decay_lr_lora() {
-  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --steps 30 --methods er --object-loss 0.5 --object-loss-decay --lr-decay cosine --lr-lora 2e-3 --backbone "$W/backbone.safetensors" --out "$W/objects_decay" &&
-  grep -q '"object_loss_decay": true' "$W/objects_decay/runs/er_seed0/run.json" && grep -q '"lr_lora": 0.002' "$W/objects_decay/runs/er_seed0/run.json" &&
-  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --steps 30 --methods er --object-loss 0.5 --lr-decay cosine --lr-lora 2e-3 --backbone "$W/backbone.safetensors" --out "$W/objects_decay" --resume > "$W/objects_decay_resume.log" 2>&1; } &&
-  grep -q 'was run with --object-loss-decay true (this call: false)' "$W/objects_decay_resume.log" &&
-  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --steps 30 --methods er --object-loss 0.5 --object-loss-decay --lr-decay cosine --backbone "$W/backbone.safetensors" --out "$W/objects_decay" --resume > "$W/lr_lora_resume.log" 2>&1; } &&
+# --lr-lora is recorded, checked on --resume and refused where no method uses it
+lr_lora() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --steps 30 --methods er --lr-decay cosine --lr-lora 2e-3 --backbone "$W/backbone.safetensors" --out "$W/lr_lora" &&
+  grep -q '"lr_lora": 0.002' "$W/lr_lora/runs/er_seed0/run.json" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --steps 30 --methods er --lr-decay cosine --backbone "$W/backbone.safetensors" --out "$W/lr_lora" --resume > "$W/lr_lora_resume.log" 2>&1; } &&
   grep -q 'was run with --lr-lora 0.002 (this call: 0.001)' "$W/lr_lora_resume.log" &&
-  { ! "$BIN/lvla_lifelong" --preset tiny --methods er --object-loss 0.5 --object-loss-decay --backbone "$W/backbone.safetensors" --out "$W/objects_nodecay" > "$W/objects_nodecay.log" 2>&1; } &&
-  grep -q 'pass --lr-decay cosine too' "$W/objects_nodecay.log" &&
   { ! "$BIN/lvla_lifelong" --preset tiny --methods lifelong_vla --lr-lora 2e-3 --backbone "$W/backbone.safetensors" --out "$W/lr_lora_dual" > "$W/lr_lora_dual.log" 2>&1; } &&
   grep -q 'trains none: the dual pathways' "$W/lr_lora_dual.log"
 }
 
-# --joint-sampling samples is recorded, checked on --resume and refused without Joint
-joint_sampling() {
-  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods joint_offline --joint-sampling samples --backbone "$W/backbone.safetensors" --out "$W/union" > "$W/union.log" &&
-  grep -q 'union of the tasks' "$W/union.log" && grep -q '"joint_sampling": "samples"' "$W/union/runs/joint_offline_seed0/run.json" &&
-  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods joint_offline --backbone "$W/backbone.safetensors" --out "$W/union" --resume > "$W/union_resume.log" 2>&1; } &&
-  grep -q 'was run with --joint-sampling samples (this call: tasks)' "$W/union_resume.log" &&
-  { ! "$BIN/lvla_lifelong" --preset tiny --methods er --joint-sampling samples --backbone "$W/backbone.safetensors" --out "$W/union_er" > "$W/union_er.log" 2>&1; } &&
-  grep -q 'has none: add joint or joint_offline' "$W/union_er.log"
+# a backbone with another patch size and the contact drawer expert records both
+patch16_backbone() {
+  "$BIN/lvla_pretrain" --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 1 --drawer-approach contact --out "$W/patch16.safetensors" &&
+  grep -q '"patch": 16' "$W/patch16.safetensors.json" && grep -q '"drawer_approach": "contact"' "$W/patch16.safetensors.json"
 }
 
-# a backbone with another patch size, expert options and absolute actions records them
-patch16_absolute_backbone() {
-  "$BIN/lvla_pretrain" --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 1 --expert-approach smooth --drawer-approach contact --action-frame absolute --out "$W/patch16.safetensors" &&
-  grep -q '"patch": 16' "$W/patch16.safetensors.json" && grep -q '"expert_approach": "smooth"' "$W/patch16.safetensors.json" && grep -q '"drawer_approach": "contact"' "$W/patch16.safetensors.json" &&
-  grep -q '"action_frame": "absolute"' "$W/patch16.safetensors.json"
+# a stream on that backbone runs with its image size and records its drawer approach
+patch16_stream() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods er --drawer-approach contact --backbone "$W/patch16.safetensors" --out "$W/patch16_run" > "$W/patch16_run.log" &&
+  grep -q 'contact drawer approach' "$W/patch16_run.log" &&
+  grep -q '"drawer_approach": "contact"' "$W/patch16_run/runs/er_seed0/run.json"
 }
 
-# a stream on absolute actions with --state-noise records both; --resume refuses another noise
-absolute_stream_state_noise() {
-  "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods er --state-noise 0.25 --backbone "$W/patch16.safetensors" --out "$W/absolute" > "$W/absolute.log" &&
-  grep -q 'absolute actions' "$W/absolute.log" &&
-  grep -q '"action_frame": "absolute"' "$W/absolute/runs/er_seed0/run.json" &&
-  grep -q '"state_noise": 0.25' "$W/absolute/runs/er_seed0/run.json" &&
-  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods er --backbone "$W/patch16.safetensors" --out "$W/absolute" --resume > "$W/state_noise.log" 2>&1; } &&
-  grep -q 'was run with --state-noise 0.25 (this call: 0)' "$W/state_noise.log"
-}
-
-# --resume refuses a backbone with another action frame
-resume_refuses_other_frame() {
-  grep -q '"action_frame": "delta"' "$W/run/runs/er_seed0/run.json" &&
-  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --backbone "$W/patch16.safetensors" --out "$W/run" --resume > "$W/frame.log" 2>&1; } &&
-  grep -q 'action frame delta (this call: absolute)' "$W/frame.log"
-}
-
-# a relative-action backbone's demonstrations replayed as chunks succeed
-relative_replay() {
-  "$BIN/lvla_pretrain" --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --action-frame relative --state-noise 0.1 --out "$W/relative.safetensors" &&
-  grep -q '"state_noise": 0.1' "$W/relative.safetensors.json" &&
-  "$BIN/lvla_probe" --backbone "$W/relative.safetensors" --task stack_green_on_red --demos 2 --heldout 2 --steps 2 --batch 2 --episodes 1 --checkpoints 1 --out "$W/probe_relative.json" &&
-  grep -q '"demo_chunk_replay_success": 1.0' "$W/probe_relative.json"
-}
-
-# waypoint and delta_waypoint backbones: their chunks replayed, a stream on each
-waypoint_frames() {
-  local f
-  for f in waypoint delta_waypoint; do
-    "$BIN/lvla_pretrain" --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 0 --action-frame $f --out "$W/$f.safetensors" &&
-    grep -q '"action_frame": "'$f'"' "$W/$f.safetensors.json" &&
-    "$BIN/lvla_probe" --backbone "$W/$f.safetensors" --task put_red_cube_in_drawer_and_close --demos 2 --heldout 2 --steps 2 --batch 2 --episodes 1 --checkpoints 1 --out "$W/probe_$f.json" &&
-    grep -q '"demo_chunk_replay_success": 1.0' "$W/probe_$f.json" &&
-    "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods er --backbone "$W/$f.safetensors" --out "$W/${f}_run" > "$W/$f.log" &&
-    grep -q "^lvla_lifelong: .* $f actions" "$W/$f.log" && grep -q '"action_frame": "'$f'"' "$W/${f}_run/runs/er_seed0/run.json" || return 1
-  done
-}
-
-# lvla_waypoint_readout on both waypoint frames; a delta policy and bad steps refused
-waypoint_readout() {
-  "$BIN/lvla_waypoint_readout" --policy "$W/delta_waypoint_run/runs/er_seed0/final_policy.safetensors" --demos 2 --steps 0,3 --stream-seed 0 --tasks put_red_cube_in_basket --out "$W/readout.json" &&
-  grep -q '"slope_x"' "$W/readout.json" && grep -q '"first_seed": 0' "$W/readout.json" &&
-  "$BIN/lvla_waypoint_readout" --policy "$W/waypoint.safetensors" --demos 2 --steps 1 --pretrain-seed 3 --tasks pick_up_blue_cube --out "$W/readout_wp.json" &&
-  grep -q '"first_seed": 301000' "$W/readout_wp.json" && grep -q '"label_sd_x_cm"' "$W/readout_wp.json" &&
-  { ! "$BIN/lvla_waypoint_readout" --policy "$W/backbone.safetensors" --out "$W/r.json" > "$W/readout_delta.log" 2>&1; } &&
-  grep -q 'carry no waypoint' "$W/readout_delta.log" &&
-  { ! "$BIN/lvla_waypoint_readout" --policy "$W/waypoint.safetensors" --steps 1,a --out "$W/r.json" > "$W/readout_steps.log" 2>&1; } &&
-  grep -q 'steps: expected comma-separated integers >= 0' "$W/readout_steps.log"
+# the harness check: a backbone's demonstrations, replayed as their own chunks, succeed
+demo_chunk_replay() {
+  "$BIN/lvla_probe" --backbone "$W/patch16.safetensors" --task stack_green_on_red --demos 2 --heldout 2 --steps 2 --batch 2 --episodes 1 --checkpoints 1 --out "$W/probe_patch16.json" &&
+  grep -q '"demo_chunk_replay_success": 1.0' "$W/probe_patch16.json"
 }
 
 # lvla_position_probe on one and two cameras; a missing backbone refused
@@ -269,7 +217,7 @@ position_probe() {
   grep -q '"cameras": 2' "$W/wrist.safetensors.json"
 }
 
-checks=(pretrain_backbone stream_tables jobs2_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_other_expert resume_refuses_other_drawer resume_refuses_raw_gate_context probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss object_loss_decay_lr_lora joint_sampling patch16_absolute_backbone absolute_stream_state_noise resume_refuses_other_frame relative_replay waypoint_frames waypoint_readout position_probe)
+checks=(pretrain_backbone stream_tables jobs2_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_retired_setting resume_refuses_other_drawer gate_record probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss lr_lora patch16_backbone patch16_stream demo_chunk_replay position_probe)
 [ $# -gt 0 ] && checks=("$@")
 source "$(dirname "$0")/check_runner.sh"
 run_checks "$W" "${checks[@]}"

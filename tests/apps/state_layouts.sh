@@ -1,17 +1,17 @@
 #!/usr/bin/env bash
-# Backbones with the velocity, gripper-only and gripper-and-height robot states, end to end, and the object loss's TCP targets.
+# Backbones with the gripper-only robot state, end to end, and the object loss's TCP targets.
 # Usage: state_layouts.sh BIN_DIR WORK_DIR [CHECK...]  (no CHECK: all, in order; later checks use earlier outputs).
 # Each check is one function; a failure names it. Run from CTest (tests/apps/CMakeLists.txt).
 set -u
 BIN=$1; W=$2; shift 2
 
-# a velocity-state backbone, a stream on it (recorded) and its policy rolled out
-velocity_state() {
-  "$BIN/lvla_pretrain" --state velocity --demos 1 --steps 3 --batch 2 --eval-episodes 1 --out "$W/velocity.safetensors" &&
-  grep -q '"state": "velocity"' "$W/velocity.safetensors.json" &&
-  "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods er --backbone "$W/velocity.safetensors" --out "$W/run" > "$W/run.log" &&
-  grep -q '^lvla_lifelong: .* velocity state' "$W/run.log" && grep -q '"state": "velocity"' "$W/run/runs/er_seed0/run.json" &&
-  "$BIN/lvla_rollouts" --policy "$W/run/runs/er_seed0/final_policy.safetensors" --tasks pick_up_red_cube --first-seed 3 --episodes 1 --out "$W/rollouts.json" &&
+# a gripper-only backbone records its state; a stream on it records it and its policy rolls out
+gripper_state() {
+  "$BIN/lvla_pretrain" --state gripper --demos 1 --steps 2 --batch 2 --eval-episodes 1 --out "$W/gripper.safetensors" &&
+  grep -q '"state": "gripper"' "$W/gripper.safetensors.json" &&
+  "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods joint_offline --backbone "$W/gripper.safetensors" --out "$W/gripper_run" > "$W/gripper_run.log" &&
+  grep -q '^lvla_lifelong: .* gripper state' "$W/gripper_run.log" && grep -q '"state": "gripper"' "$W/gripper_run/runs/joint_offline_seed0/run.json" &&
+  "$BIN/lvla_rollouts" --policy "$W/gripper_run/runs/joint_offline_seed0/final_policy.safetensors" --tasks pick_up_red_cube --first-seed 3 --episodes 1 --out "$W/rollouts.json" &&
   grep -q '"seed": 3' "$W/rollouts.json"
 }
 
@@ -19,15 +19,8 @@ velocity_state() {
 resume_refuses_other_state() {
   "$BIN/lvla_pretrain" --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out "$W/pose.safetensors" &&
   grep -q '"state": "pose"' "$W/pose.safetensors.json" &&
-  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods er --backbone "$W/pose.safetensors" --out "$W/run" --resume > "$W/resume.log" 2>&1; } &&
-  grep -q 'robot state velocity (this call: pose)' "$W/resume.log"
-}
-
-# a gripper-only backbone and a stream on it
-gripper_state() {
-  "$BIN/lvla_pretrain" --state gripper --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out "$W/gripper.safetensors" &&
-  "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods joint_offline --backbone "$W/gripper.safetensors" --out "$W/gripper_run" > "$W/gripper_run.log" &&
-  grep -q '^lvla_lifelong: .* gripper state' "$W/gripper_run.log" && grep -q '"state": "gripper"' "$W/gripper_run/runs/joint_offline_seed0/run.json"
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods joint_offline --backbone "$W/pose.safetensors" --out "$W/gripper_run" --resume > "$W/resume.log" 2>&1; } &&
+  grep -q 'robot state gripper (this call: pose)' "$W/resume.log"
 }
 
 # --object-loss-targets objects_tcp: a 13-row head, recorded, checked on --resume
@@ -48,15 +41,7 @@ object_loss_targets_tcp() {
   grep -q 'object-loss-targets sets what the object loss regresses: pass --object-loss W' "$W/tcp_noweight.log"
 }
 
-# a gripper-and-height backbone and a stream on it
-gripper_height_state() {
-  "$BIN/lvla_pretrain" --state gripper_height --demos 1 --steps 2 --batch 2 --eval-episodes 1 --out "$W/gripper_height.safetensors" &&
-  grep -q '"state": "gripper_height"' "$W/gripper_height.safetensors.json" &&
-  "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods er --backbone "$W/gripper_height.safetensors" --out "$W/gripper_height_run" > "$W/gripper_height_run.log" &&
-  grep -q '^lvla_lifelong: .* gripper_height state' "$W/gripper_height_run.log" && grep -q '"state": "gripper_height"' "$W/gripper_height_run/runs/er_seed0/run.json"
-}
-
-checks=(velocity_state resume_refuses_other_state gripper_state object_loss_targets_objects_tcp object_loss_targets_tcp gripper_height_state)
+checks=(gripper_state resume_refuses_other_state object_loss_targets_objects_tcp object_loss_targets_tcp)
 [ $# -gt 0 ] && checks=("$@")
 source "$(dirname "$0")/check_runner.sh"
 run_checks "$W" "${checks[@]}"

@@ -267,69 +267,37 @@ TEST_CASE("the wrist camera renders an image of the requested size", "[sim]") {
   CHECK(obs.ee_quat.norm() == Approx(1.0));
 }
 
-TEST_CASE("the state layouts: the velocity one appends the joint, finger and TCP velocities, the gripper ones keep the fingers (and the TCP height)", "[sim]") {
+TEST_CASE("the state layouts: the pose one holds the arm's pose and the fingers, the gripper one the fingers alone", "[sim]") {
   CHECK(state_dim(StateLayout::Pose) == kStateDim);
-  CHECK(state_dim(StateLayout::PoseVelocity) == kStateDimVelocity);
+  CHECK(state_dim(StateLayout::Gripper) == kStateDimGripper);
   CHECK(state_layout_for_dim(16) == StateLayout::Pose);
-  CHECK(state_layout_for_dim(28) == StateLayout::PoseVelocity);
   CHECK(state_layout_for_dim(2) == StateLayout::Gripper);
-  CHECK(state_layout_for_dim(3) == StateLayout::GripperHeight);
-  CHECK(state_dim(StateLayout::GripperHeight) == kStateDimGripperHeight);
   CHECK_THROWS_AS(state_layout_for_dim(17), lvla::Error);
-  for (StateLayout l : {StateLayout::Pose, StateLayout::PoseVelocity, StateLayout::Gripper, StateLayout::GripperHeight})
+  // no other length names a layout, and the message names the two that do
+  for (long dim : {3L, 28L})
+    CHECK_THROWS_WITH(state_layout_for_dim(dim), Catch::Contains("16 (pose) or 2 (gripper)"));
+  for (StateLayout l : {StateLayout::Pose, StateLayout::Gripper})
     CHECK(state_layout_from_name(state_layout_name(l)) == l);
   CHECK_THROWS_AS(state_layout_from_name("joint_velocity"), lvla::Error);
+  for (const char* name : {"velocity", "gripper_height"})
+    CHECK_THROWS_WITH(state_layout_from_name(name), Catch::Contains("(pose, gripper)"));
 
-  EnvOptions pose = state_only(), vel = state_only();
-  vel.state_layout = StateLayout::PoseVelocity;
-  Env ep("pick_up_red_cube", pose), ev("pick_up_red_cube", vel);
-  Observation op = ep.reset(5), ov = ev.reset(5);
+  EnvOptions pose = state_only();
+  Env ep("pick_up_red_cube", pose);
+  Observation op = ep.reset(5);
   REQUIRE(op.state_vector().size() == kStateDim);
-  REQUIRE(ov.state_vector().size() == kStateDimVelocity);
-  // at rest after the reset's settling: the velocity entries are (near) zero
-  CHECK(ov.state_vector().tail(12).cwiseAbs().maxCoeff() < 0.05f);
   Eigen::Matrix<double, 7, 1> a = Eigen::Matrix<double, 7, 1>::Zero();
   a[0] = 0.6;   // 3 cm per step away from the robot
   a[6] = 1.0;   // and close the fingers
-  op = ep.step(a).obs;
-  ov = ev.step(a).obs;
-  // the fingers are closing during the first step (opening is positive)
-  CHECK(ov.gripper_vel.maxCoeff() < -0.01);
-  for (int k = 0; k < 2; ++k) {
-    op = ep.step(a).obs;
-    ov = ev.step(a).obs;
-  }
-  const Eigen::VectorXf sp = op.state_vector(), sv = ov.state_vector();
-  // the layout changes what is reported, not the simulation: the pose entries are the same bits
-  CHECK((sv.head(kStateDim) - sp).cwiseAbs().maxCoeff() == 0.0f);
-  for (int i = 0; i < 7; ++i) CHECK(sv[16 + i] == static_cast<float>(ov.joint_vel[i]));
-  CHECK(sv[23] == static_cast<float>(ov.gripper_vel[0]));
-  for (int i = 0; i < 3; ++i) CHECK(sv[25 + i] == static_cast<float>(ov.ee_vel[i]));
-  // the arm is still travelling in +x: it lags its goals
-  CHECK(ov.ee_vel.x() > 0.05);
-  CHECK(std::abs(ov.ee_vel.y()) < ov.ee_vel.x());
-  // the TCP velocity (site Jacobian times qvel) against MuJoCo's own site velocity
-  const mjModel* m = ev.model();
-  mjData* d = mj_copyData(nullptr, m, ev.data());
-  mj_forward(m, d);
-  mjtNum res[6];
-  mj_objectVelocity(m, d, mjOBJ_SITE, mj_name2id(m, mjOBJ_SITE, "tcp"), res, 0);
-  for (int i = 0; i < 3; ++i) CHECK(ov.ee_vel[i] == Approx(res[3 + i]).margin(1e-9));
-  mj_deleteData(d);
+  for (int k = 0; k < 3; ++k) op = ep.step(a).obs;
+  const Eigen::VectorXf sp = op.state_vector();
   // the gripper layout: the finger openings alone
-  Observation og = ov;
+  Observation og = op;
   og.state_layout = StateLayout::Gripper;
   const Eigen::VectorXf sg = og.state_vector();
   REQUIRE(sg.size() == kStateDimGripper);
   CHECK(sg[0] == sp[7]);
   CHECK(sg[1] == sp[8]);
-  // the gripper-and-height layout: the same, then the TCP's z (the pose layout's entry 11)
-  og.state_layout = StateLayout::GripperHeight;
-  const Eigen::VectorXf sh = og.state_vector();
-  REQUIRE(sh.size() == kStateDimGripperHeight);
-  CHECK(sh.head(2) == sg);
-  CHECK(sh[2] == sp[11]);
-  CHECK(sh[2] > 0.0f);
 }
 
 TEST_CASE("goal positions and the deltas toward them invert each other", "[sim]") {
@@ -550,16 +518,13 @@ TEST_CASE("success predicates are true and false where they must be", "[sim]") {
 
 TEST_CASE("every scripted expert succeeds on fixed seeds", "[sim]") {
   for (const Task& t : all_tasks())
-  for (LayoutSpread spread : {LayoutSpread::Narrow, LayoutSpread::Wide})
-  for (ExpertApproach approach : {ExpertApproach::Fast, ExpertApproach::Smooth}) {
+  for (LayoutSpread spread : {LayoutSpread::Narrow, LayoutSpread::Wide}) {
     EnvOptions o = state_only();
     o.layout = spread;
-    o.expert_approach = approach;
     Env env(t, o);
     for (std::uint64_t seed : {1000u, 1001u}) {
       const auto res = run_expert(env, seed);
-      INFO("task " << t.name << " " << layout_spread_name(spread) << " " << expert_approach_name(approach)
-                   << " approach, seed " << seed << " steps " << res.second);
+      INFO("task " << t.name << " " << layout_spread_name(spread) << ", seed " << seed << " steps " << res.second);
       CHECK(res.first);
       CHECK(res.second <= t.max_steps);
     }
@@ -636,18 +601,16 @@ TEST_CASE("the contact drawer approach opens the drawer, replaces only the openi
   CHECK_THROWS_AS(drawer_approach_from_name("hook"), lvla::Error);
 }
 
-TEST_CASE("the smooth expert approach slows down over its last steps and ends within 5 mm", "[sim]") {
-  // Per approach style, over the travel phases of a pick-and-place: how many steps move the TCP
-  // by less than 1.5 cm (the saturated step is 2 cm), and the largest distance to the target
-  // where a travel phase hands over to the next (the cube's top centre at the carry height).
+TEST_CASE("the expert's travel arrives at full speed and hands over within 1.2 cm", "[sim]") {
+  // Over the pick's approach of a pick-and-place: how many steps move the TCP by less than
+  // 1.5 cm (the saturated step is 2 cm), and the largest distance to the target where the
+  // approach hands over to the descent (the cube's top centre at the carry height).
   struct Travel {
     int slow_steps = 0;
     double end_miss = 0;
   };
-  auto measure = [](ExpertApproach approach, std::uint64_t seed) {
-    EnvOptions o = state_only();
-    o.expert_approach = approach;
-    Env env("put_red_cube_in_basket", o);
+  auto measure = [](std::uint64_t seed) {
+    Env env("put_red_cube_in_basket", state_only());
     env.reset(seed);
     ScriptedExpert expert;
     Travel tr;
@@ -668,32 +631,17 @@ TEST_CASE("the smooth expert approach slows down over its last steps and ends wi
     return tr;
   };
   for (std::uint64_t seed : {3u, 4u, 5u}) {
-    const Travel fast = measure(ExpertApproach::Fast, seed), smooth = measure(ExpertApproach::Smooth, seed);
-    INFO("seed " << seed << ": slow approach steps fast " << fast.slow_steps << " smooth " << smooth.slow_steps
-                 << ", miss at the hand-over fast " << fast.end_miss << " smooth " << smooth.end_miss);
+    const Travel fast = measure(seed);
+    INFO("seed " << seed << ": slow approach steps " << fast.slow_steps << ", miss at the hand-over " << fast.end_miss);
     CHECK(fast.slow_steps <= 2);
-    CHECK(smooth.slow_steps >= 5);
     CHECK(fast.end_miss > 0.005);
     CHECK(fast.end_miss < 0.012);
-    CHECK(smooth.end_miss > 0);
-    CHECK(smooth.end_miss < 0.005);
   }
-  // Fast leaves a plan as it was built; Smooth changes only the travel phases
+  // a pick-and-place marks two travel phases at the carry height
   const Plan built = find_task("stack_green_on_red").expert_plan();
-  const Plan fast = with_approach(built, ExpertApproach::Fast), smooth = with_approach(built, ExpertApproach::Smooth);
-  REQUIRE(fast.size() == built.size());
-  REQUIRE(smooth.size() == built.size());
   int travel = 0;
-  for (std::size_t i = 0; i < built.size(); ++i) {
-    CHECK(fast[i].gain == built[i].gain);
-    CHECK(fast[i].tolerance == built[i].tolerance);
-    travel += built[i].travel;
-    CHECK((smooth[i].gain < built[i].gain) == built[i].travel);
-    CHECK((smooth[i].max_steps > built[i].max_steps) == built[i].travel);
-  }
+  for (std::size_t i = 0; i < built.size(); ++i) travel += built[i].travel;
   CHECK(travel == 2);  // the pick's approach and the place's carry
-  CHECK(std::string(expert_approach_name(expert_approach_from_name("smooth"))) == "smooth");
-  CHECK_THROWS_AS(expert_approach_from_name("slow"), lvla::Error);
 }
 
 TEST_CASE("narrow layouts jitter each object around the task's fixed nominal layout", "[sim]") {
@@ -745,24 +693,20 @@ TEST_CASE("narrow layouts jitter each object around the task's fixed nominal lay
   CHECK_THROWS_WITH(layout_spread_from_name("tight"), Catch::Contains("narrow, wide"));
 }
 
-TEST_CASE("the binary gripper thresholds the command at 0; off, the command sets the opening", "[sim]") {
+TEST_CASE("the gripper command sets the finger opening continuously", "[sim]") {
   // press_button: no object between the fingers, so each finger settles at its target opening,
   // kFingerStroke (1 - command) / 2 = 0.021 (1 - command) m, within the servo's error
   for (const double cmd : {0.3, 0.0, -0.5}) {
-    for (const bool binary : {false, true}) {
-      EnvOptions opt = state_only();
-      opt.binary_gripper = binary;
-      Env env("press_button", opt);
-      env.reset(4);
-      Eigen::Matrix<double, 7, 1> a = Eigen::Matrix<double, 7, 1>::Zero();
-      a[6] = cmd;
-      StepResult r;
-      for (int i = 0; i < 20; ++i) r = env.step(a);
-      const double want = binary ? (cmd > 0 ? 0.0 : 0.042) : 0.021 * (1.0 - cmd);
-      INFO("command " << cmd << ", binary " << binary);
-      CHECK(std::abs(r.obs.gripper[0] - want) < 0.002);
-      CHECK(std::abs(r.obs.gripper[1] - want) < 0.002);
-    }
+    Env env("press_button", state_only());
+    env.reset(4);
+    Eigen::Matrix<double, 7, 1> a = Eigen::Matrix<double, 7, 1>::Zero();
+    a[6] = cmd;
+    StepResult r;
+    for (int i = 0; i < 20; ++i) r = env.step(a);
+    const double want = 0.021 * (1.0 - cmd);
+    INFO("command " << cmd);
+    CHECK(std::abs(r.obs.gripper[0] - want) < 0.002);
+    CHECK(std::abs(r.obs.gripper[1] - want) < 0.002);
   }
 }
 

@@ -299,9 +299,8 @@ TEST_CASE("lifelong: LifelongVLA standardises the gate context on the first task
   const std::vector<TaskData<float>> tasks = make_stream(rng, 6);
   WordTokenizer tok = WordTokenizer::build({"do the task"});
   LearnerConfig cfg = small_batches(3);
-  for (bool norm : {true, false}) {
-    INFO("gate_context_norm " << norm);
-    cfg.gate_context_norm = norm;
+  {
+    const bool norm = true;  // always, since the raw context was retired (docs/experiments/gate-variants.md)
     PolicyLearner<float> l(method_spec("lifelong_vla"), stream_policy(), tok, cfg);
     REQUIRE(l.policy().gate() != nullptr);
     l.begin_task(tasks[0]);
@@ -426,30 +425,7 @@ TEST_CASE("lifelong: the weight average (ema_decay) against a slow reference; en
   }
 }
 
-TEST_CASE("lifelong: state noise changes the training steps, reproducibly, and is validated", "[lifelong]") {
-  Rng rng(23);
-  const std::vector<TaskData<float>> tasks = make_stream(rng, 4);
-  WordTokenizer tok = WordTokenizer::build({"do the task"});
-  const LearnerConfig cfg = small_batches(3);
-  LearnerConfig noisy = cfg;
-  noisy.state_noise = 0.5;
-  PolicyLearner<float> a(method_spec("er"), stream_policy(), tok, noisy);
-  PolicyLearner<float> b(method_spec("er"), stream_policy(), tok, noisy);
-  PolicyLearner<float> c(method_spec("er"), stream_policy(), tok, cfg);
-  for (PolicyLearner<float>* l : {&a, &b, &c}) l->begin_task(tasks[0]);
-  for (int s = 0; s < 3; ++s) {
-    const double la = a.train_step().total, lb = b.train_step().total, lc = c.train_step().total;
-    CHECK(la == lb);  // the same seed: the same noise
-    CHECK(la != lc);  // the noise reaches the loss
-  }
-  for (double bad : {-0.1, std::nan("")}) {
-    LearnerConfig x = cfg;
-    x.state_noise = bad;
-    REQUIRE_THROWS_WITH(make_learner<float>("er", stream_policy(), tok, x), Catch::Contains("state_noise"));
-  }
-}
-
-TEST_CASE("lifelong: Joint's sampling over the seen tasks (joint_sampling) against a slow reference", "[lifelong]") {
+TEST_CASE("lifelong: Joint's sampling over the seen tasks against a slow reference", "[lifelong]") {
   // three tasks of 1, 3 and 6 samples
   std::vector<TaskData<float>> data(3);
   const std::size_t sizes[3] = {1, 3, 6};
@@ -458,70 +434,26 @@ TEST_CASE("lifelong: Joint's sampling over the seen tasks (joint_sampling) again
     data[t].samples.resize(sizes[t]);
   }
   const std::vector<const TaskData<float>*> tasks = {&data[0], &data[1], &data[2]};
-  // the draws are the reference's: Tasks a task then a sample of it, Samples one index into the union
+  // the draws are the reference's: a task, then a sample of it
   Rng rng(5), ref(5);
   for (int i = 0; i < 200; ++i) {
-    const auto d = draw_joint_sample(tasks, JointSampling::Tasks, rng);
+    const auto d = draw_joint_sample(tasks, rng);
     const std::size_t t = static_cast<std::size_t>(ref.uniform_int(3));
     CHECK(d.first == t);
     CHECK(d.second == static_cast<std::size_t>(ref.uniform_int(sizes[t])));
   }
-  for (int i = 0; i < 200; ++i) {
-    const auto d = draw_joint_sample(tasks, JointSampling::Samples, rng);
-    const std::size_t u = static_cast<std::size_t>(ref.uniform_int(10));
-    const std::size_t t = u < 1 ? 0 : u < 4 ? 1 : 2;
-    CHECK(d.first == t);
-    CHECK(d.second == u - (t == 0 ? 0 : t == 1 ? 1 : 4));
-  }
-  // frequencies: Samples gives each of the 10 samples 1/10, Tasks each task 1/3
+  // frequencies: each task 1/3, whatever its size
   const int n = 30000;
-  std::vector<int> per_sample(10, 0), per_task(3, 0);
-  const std::size_t first[3] = {0, 1, 4};
-  for (int i = 0; i < n; ++i) {
-    const auto d = draw_joint_sample(tasks, JointSampling::Samples, rng);
-    ++per_sample[first[d.first] + d.second];
-    ++per_task[draw_joint_sample(tasks, JointSampling::Tasks, rng).first];
-  }
-  for (int c : per_sample) CHECK(std::abs(c / double(n) - 0.1) < 0.01);  // about 6 standard errors
+  std::vector<int> per_task(3, 0);
+  for (int i = 0; i < n; ++i) ++per_task[draw_joint_sample(tasks, rng).first];
   for (int c : per_task) CHECK(std::abs(c / double(n) - 1.0 / 3) < 0.015);
-  // names, and bad input
-  CHECK(joint_sampling_from_name(joint_sampling_name(JointSampling::Samples)) == JointSampling::Samples);
-  CHECK(joint_sampling_from_name(joint_sampling_name(JointSampling::Tasks)) == JointSampling::Tasks);
-  CHECK_THROWS_WITH(joint_sampling_from_name("steps"), Catch::Contains("tasks") && Catch::Contains("samples"));
-  CHECK_THROWS_WITH(draw_joint_sample(std::vector<const TaskData<float>*>{}, JointSampling::Samples, rng),
-                    Catch::Contains("no tasks"));
+  // bad input
+  CHECK_THROWS_WITH(draw_joint_sample(std::vector<const TaskData<float>*>{}, rng), Catch::Contains("no tasks"));
   TaskData<float> empty;
   empty.name = "empty";
-  CHECK_THROWS_WITH(draw_joint_sample(std::vector<const TaskData<float>*>{&data[0], &empty}, JointSampling::Samples, rng),
+  CHECK_THROWS_WITH(draw_joint_sample(std::vector<const TaskData<float>*>{&empty, &empty}, rng),
                     Catch::Contains("'empty' has no samples"));
-
-  // in the learner: reproducible, a different draw from Tasks, and refused by a one-task method
-  Rng srng(29);
-  std::vector<TaskData<float>> stream = make_stream(srng, 6);
-  stream[1].samples.resize(2);
-  WordTokenizer tok = WordTokenizer::build({"do the task"});
-  LearnerConfig cfg = small_batches(3);
-  LearnerConfig by_samples = cfg;
-  by_samples.joint_sampling = JointSampling::Samples;
-  PolicyLearner<float> a(method_spec("joint_offline"), stream_policy(), tok, by_samples);
-  PolicyLearner<float> b(method_spec("joint_offline"), stream_policy(), tok, by_samples);
-  PolicyLearner<float> c(method_spec("joint_offline"), stream_policy(), tok, cfg);
-  for (PolicyLearner<float>* l : {&a, &b, &c}) {
-    l->begin_task(stream[0]);
-    l->restore_seen_task(stream[1]);
-    l->restore_seen_task(stream[2]);
-  }
-  int differ = 0;
-  for (int s = 0; s < 4; ++s) {
-    const double la = a.train_step().total, lb = b.train_step().total, lc = c.train_step().total;
-    CHECK(la == lb);
-    differ += la != lc;
-  }
-  CHECK(differ > 0);
-  REQUIRE_THROWS_WITH(make_learner<float>("er", stream_policy(), tok, by_samples),
-                      Catch::Contains("joint_sampling") && Catch::Contains("er"));
 }
-
 TEST_CASE("lifelong: the weight average's decay warm-up (ema_warmup) against a slow reference", "[lifelong]") {
   Rng rng(22);
   const std::vector<TaskData<float>> tasks = make_stream(rng, 6);
@@ -819,66 +751,3 @@ TEST_CASE("lifelong: the auxiliary loss (aux_weight) against finite differences;
   REQUIRE_THROWS_WITH(j.restore_seen_task(odd[1]), Catch::Contains("non-finite"));
 }
 
-TEST_CASE("lifelong: the auxiliary loss's weight decay (aux_decay) follows its cosine and scales the loss's "
-          "gradients alone", "[lifelong]") {
-  Rng rng(37);
-  const std::vector<TaskData<float>> tasks = with_aux_targets(make_stream(rng, 6), rng);
-  WordTokenizer tok = WordTokenizer::build({"do the task"});
-  LearnerConfig cfg = small_batches(3);
-  cfg.aux_weight = 0.5;
-  cfg.warmup_steps = 0;
-  cfg.lr_decay_steps = 4;
-  cfg.seed = 9;
-  LearnerConfig dc = cfg;
-  dc.aux_decay = true;
-  PolicyLearner<float> plain(method_spec("er"), stream_policy(), tok, cfg);
-  PolicyLearner<float> decayed(method_spec("er"), stream_policy(), tok, dc);
-  const double pi = 3.14159265358979323846;
-  for (int s = 1; s <= 6; ++s) {
-    CHECK(plain.aux_weight_at(s) == 0.5);
-    const double want = s >= 4 ? 0.0 : 0.5 * 0.5 * (1 + std::cos(pi * s / 4));
-    CHECK(decayed.aux_weight_at(s) == Approx(want).margin(1e-15));
-  }
-  REQUIRE_THROWS_WITH(decayed.aux_weight_at(0), Catch::Contains("count from 1"));
-  // at the first step (the same weights, batch and draws in all three learners) the decayed
-  // weight k scales the loss's own part of every gradient: the head's by k / 0.5, and the
-  // adapters' part beyond the action loss's (a learner without the loss) by the same ratio
-  LearnerConfig off = cfg;
-  off.aux_weight = 0;
-  PolicyLearner<float> none(method_spec("er"), stream_policy(), tok, off);
-  for (auto* l : {&plain, &decayed, &none}) l->begin_task(tasks[0]);
-  // the head starts at zero, where no gradient reaches the adapters: give both the same weights
-  Vec<float> head(plain.aux_head()->group("aux_head").size());
-  rng.fill_normal(head);
-  plain.aux_head()->group("aux_head").value = head;
-  decayed.aux_head()->group("aux_head").value = head;
-  const StepLosses lp = plain.compute_gradients(), ld = decayed.compute_gradients(), ln = none.compute_gradients();
-  const double ratio = decayed.aux_weight_at(1) / 0.5;
-  REQUIRE(ratio > 0.5);
-  REQUIRE(ratio < 1.0);
-  CHECK(lp.aux == ld.aux);
-  CHECK(lp.new_task == ln.new_task);
-  CHECK(ld.total == Approx(ld.new_task + decayed.aux_weight_at(1) * ld.aux).epsilon(1e-12));
-  const Vec<double> hp = plain.aux_head()->group("aux_head").grad.cast<double>();
-  const Vec<double> hd = decayed.aux_head()->group("aux_head").grad.cast<double>();
-  REQUIRE(hp.norm() > 0);
-  CHECK((hd - ratio * hp).norm() < 1e-5 * hp.norm());
-  const Vec<double> gn = none.policy().params().group("lora").grad.cast<double>();
-  const Vec<double> dp = plain.policy().params().group("lora").grad.cast<double>() - gn;
-  const Vec<double> dd = decayed.policy().params().group("lora").grad.cast<double>() - gn;
-  REQUIRE(dp.norm() > 1e-6 * gn.norm());
-  CHECK((dd - ratio * dp).norm() < 1e-3 * dp.norm());
-  // from step T on the loss is out of the objective: the total is the action loss's
-  for (int s = 0; s < 5; ++s) {
-    const StepLosses L = decayed.train_step();
-    CHECK(L.total == Approx(L.new_task + decayed.aux_weight_at(s + 1) * L.aux).epsilon(1e-12));
-    if (s + 1 >= 4) CHECK(L.total == L.new_task);
-  }
-  // refused without the loss or without the decay's length
-  LearnerConfig x = dc;
-  x.aux_weight = 0;
-  REQUIRE_THROWS_WITH(make_learner<float>("er", stream_policy(), tok, x), Catch::Contains("aux_decay"));
-  x = dc;
-  x.lr_decay_steps = 0;
-  REQUIRE_THROWS_WITH(make_learner<float>("er", stream_policy(), tok, x), Catch::Contains("lr_decay_steps"));
-}

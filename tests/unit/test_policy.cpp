@@ -453,51 +453,15 @@ TEST_CASE("policy: checkpoints round-trip and reject other configs", "[policy][i
   std::filesystem::remove_all(dir);
 }
 
-TEST_CASE("policy: the action frame travels with the checkpoint and is part of the backbone's shape",
-          "[policy][io]") {
-  PolicyConfig c = tiny_config(AdapterKind::Lora);
-  CHECK(c.action_frame == ActionFrame::Delta);
-  c.action_frame = ActionFrame::Absolute;
-  CHECK(PolicyConfig::from_json(c.to_json()).action_frame == ActionFrame::Absolute);
-  nlohmann::json old = c.to_json();
-  old.erase("action_frame");  // files from before the field: delta
-  CHECK(PolicyConfig::from_json(old).action_frame == ActionFrame::Delta);
-  old["action_frame"] = "velocity";
-  CHECK_THROWS_WITH(PolicyConfig::from_json(old), Catch::Contains("action frame"));
-  for (ActionFrame f : {ActionFrame::Delta, ActionFrame::Absolute, ActionFrame::Relative, ActionFrame::Waypoint,
-                        ActionFrame::DeltaWaypoint}) {
-    CHECK(action_frame_from_name(action_frame_name(f)) == f);
-    CHECK(action_frame_dim(f) == (f == ActionFrame::DeltaWaypoint ? 10 : 7));
+TEST_CASE("policy: a checkpoint of a retired action frame is refused with a clear error", "[policy][io][bad-input]") {
+  nlohmann::json j = tiny_config(AdapterKind::Lora).to_json();
+  CHECK_FALSE(j.contains("action_frame"));
+  j["action_frame"] = "delta";  // what every earlier delta checkpoint recorded: still read
+  CHECK(PolicyConfig::from_json(j).to_json() == tiny_config(AdapterKind::Lora).to_json());
+  for (const char* retired : {"absolute", "relative", "waypoint", "delta_waypoint"}) {
+    j["action_frame"] = retired;
+    CHECK_THROWS_WITH(PolicyConfig::from_json(j), Catch::Contains("was retired") && Catch::Contains(retired));
   }
-  CHECK(std::string(action_frame_name(ActionFrame::DeltaWaypoint)) == "delta_waypoint");
-  {  // the auxiliary waypoint needs its three extra entries
-    PolicyConfig dw = c;
-    dw.action_frame = ActionFrame::DeltaWaypoint;
-    CHECK_THROWS_WITH(dw.validate(), Catch::Contains("action_dim = action_frame_dim"));
-    dw.action_dim = action_frame_dim(dw.action_frame);
-    CHECK_NOTHROW(dw.validate());
-    const PolicyConfig back = PolicyConfig::from_json(dw.to_json());
-    CHECK(back.action_frame == ActionFrame::DeltaWaypoint);
-    CHECK(back.action_dim == 10);
-  }
-  c.action_frame = ActionFrame::Relative;
-  CHECK(PolicyConfig::from_json(c.to_json()).action_frame == ActionFrame::Relative);
-  c.action_frame = ActionFrame::Waypoint;
-  CHECK(PolicyConfig::from_json(c.to_json()).action_frame == ActionFrame::Waypoint);
-  CHECK(std::string(action_frame_name(ActionFrame::Waypoint)) == "waypoint");
-  c.action_frame = ActionFrame::Absolute;
-  // a checkpoint with absolute actions does not load into a delta model: its outputs mean
-  // something else
-  const std::string dir = (std::filesystem::temp_directory_path() / "lvla_policy_frame_test").string();
-  std::filesystem::create_directories(dir);
-  VlaPolicy<float> abs_policy(c, tiny_vocab(), 1);
-  abs_policy.save(dir + "/abs.safetensors");
-  const auto header = VlaPolicy<float>::read_checkpoint_header(dir + "/abs.safetensors");
-  CHECK(header.first.action_frame == ActionFrame::Absolute);
-  VlaPolicy<float> delta_policy(tiny_config(AdapterKind::Lora), tiny_vocab(), 1);
-  CHECK_THROWS_WITH(delta_policy.load(dir + "/abs.safetensors"), Catch::Contains("action_frame"));
-  CHECK_THROWS_WITH(delta_policy.load(dir + "/abs.safetensors", true), Catch::Contains("another shape"));
-  std::filesystem::remove_all(dir);
 }
 
 TEST_CASE("policy: the gate's context standardisation is saved, loaded and copied", "[policy][io]") {
@@ -707,42 +671,6 @@ TEST_CASE("policy: z-score and quantile normalisers fit, invert and serialise", 
   REQUIRE_THROWS_AS(normalization_from_name("minmax"), Error);
   Mat<double> wrong(2, 4);
   REQUIRE_THROWS_AS(z.normalize(wrong), Error);
-}
-
-TEST_CASE("policy: state noise adds sigma times each feature's normaliser scale, seeded", "[policy]") {
-  Rng rng(4);
-  Mat<double> data(500, 3);
-  rng.fill_normal(data);
-  data.col(0) *= 0.01;  // features of different spreads
-  data.col(1) *= 2.0;
-  data.col(2).setConstant(0.5);  // constant: scale 1
-  const Normalizer z = Normalizer::fit<double>(NormalizationKind::ZScore, data);
-  CHECK(z.scale(2) == 1.0);
-  CHECK_THROWS_AS(z.scale(3), Error);
-  const Vec<float> base = Vec<float>::Constant(3, 1.0f);
-  std::vector<PolicySample<float>> batch(4000);
-  for (PolicySample<float>& p : batch) p.state = base;
-  std::vector<PolicySample<float>> same = batch;
-  Rng a(9), b(9);
-  add_state_noise(batch, z, 0.3, a);
-  add_state_noise(same, z, 0.3, b);
-  for (Index j = 0; j < 3; ++j) {
-    double m = 0, v = 0;
-    for (const PolicySample<float>& p : batch) m += (p.state[j] - 1.0) / batch.size();
-    for (const PolicySample<float>& p : batch) v += (p.state[j] - 1.0 - m) * (p.state[j] - 1.0 - m) / batch.size();
-    INFO("feature " << j);
-    CHECK(std::abs(m) < 0.1 * 0.3 * z.scale(j));
-    CHECK(std::sqrt(v) == Approx(0.3 * z.scale(j)).epsilon(0.05));
-  }
-  for (std::size_t i = 0; i < batch.size(); ++i) REQUIRE(batch[i].state == same[i].state);  // same seed, same noise
-  std::vector<PolicySample<float>> quiet(3);
-  for (PolicySample<float>& p : quiet) p.state = base;
-  add_state_noise(quiet, z, 0.0, a);
-  for (const PolicySample<float>& p : quiet) CHECK(p.state == base);
-  CHECK_THROWS_AS(add_state_noise(quiet, z, -0.1, a), Error);
-  CHECK_THROWS_AS(add_state_noise(quiet, z, std::nan(""), a), Error);
-  quiet[1].state = Vec<float>::Zero(2);
-  CHECK_THROWS_WITH(add_state_noise(quiet, z, 0.1, a), Catch::Contains("features"));
 }
 
 TEST_CASE("policy: the scheduler is swapped by config (DDIM and DDPM heads)", "[policy]") {

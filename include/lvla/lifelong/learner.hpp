@@ -108,46 +108,16 @@ inline MethodSpec method_spec(const std::string& name) {
   return m;
 }
 
-/// \brief How a Joint learner draws each current sample from the tasks it has seen.
-enum class JointSampling {
-  /// A uniformly chosen task, then a uniform sample of it: every task weighs the same, so a step
-  /// of a short task's demonstrations is drawn more often than one of a long task's.
-  Tasks,
-  /// A uniform sample of the union of the tasks' samples (one dataset of every task, the paper's
-  /// Joint): every step of every demonstration weighs the same, and a task as its sample count.
-  Samples,
-};
-
-inline const char* joint_sampling_name(JointSampling m) { return m == JointSampling::Samples ? "samples" : "tasks"; }
-
-inline JointSampling joint_sampling_from_name(const std::string& name) {
-  if (name == "tasks") return JointSampling::Tasks;
-  if (name == "samples") return JointSampling::Samples;
-  throw Error(detail::cat("joint_sampling_from_name: expected \"tasks\" or \"samples\", got \"", name, "\""));
-}
-
 /// \brief One current sample of a Joint learner: (index into `tasks`, index into that task's
-/// samples), drawn as `mode` says. Tasks draws two uniform integers (the task, then the sample),
-/// Samples one (over the union). Every task must hold at least one sample.
+/// samples): a uniformly chosen task, then a uniform sample of it, so every task weighs the same
+/// (drawing from the union of the samples instead was worse: docs/experiments/joint-sampling.md).
+/// Every task must hold at least one sample.
 template <class S>
-std::pair<std::size_t, std::size_t> draw_joint_sample(const std::vector<const TaskData<S>*>& tasks, JointSampling mode,
-                                                      Rng& rng) {
+std::pair<std::size_t, std::size_t> draw_joint_sample(const std::vector<const TaskData<S>*>& tasks, Rng& rng) {
   LVLA_CHECK(!tasks.empty(), "draw_joint_sample: no tasks to draw from");
-  if (mode == JointSampling::Tasks) {
-    const std::size_t t = static_cast<std::size_t>(rng.uniform_int(tasks.size()));
-    LVLA_CHECK(!tasks[t]->samples.empty(), "draw_joint_sample: task '", tasks[t]->name, "' has no samples");
-    return {t, static_cast<std::size_t>(rng.uniform_int(tasks[t]->samples.size()))};
-  }
-  std::uint64_t total = 0;
-  for (const TaskData<S>* d : tasks) {
-    LVLA_CHECK(!d->samples.empty(), "draw_joint_sample: task '", d->name, "' has no samples");
-    total += d->samples.size();
-  }
-  std::uint64_t u = rng.uniform_int(total);
-  for (std::size_t t = 0;; ++t) {
-    if (u < tasks[t]->samples.size()) return {t, static_cast<std::size_t>(u)};
-    u -= tasks[t]->samples.size();
-  }
+  const std::size_t t = static_cast<std::size_t>(rng.uniform_int(tasks.size()));
+  LVLA_CHECK(!tasks[t]->samples.empty(), "draw_joint_sample: task '", tasks[t]->name, "' has no samples");
+  return {t, static_cast<std::size_t>(rng.uniform_int(tasks[t]->samples.size()))};
 }
 
 /// \brief Hyper-parameters shared by every method (paper defaults where the paper gives them).
@@ -168,17 +138,7 @@ struct LearnerConfig {
   double lr_short = 1e-3;      ///< eta_sh
   double lr_long = 3e-4;       ///< eta_lg (< eta_sh)
   double lr_gate = 1e-2;       ///< the gate starts at alpha = 0.5 and needs a faster rate to move
-  /// Dual LoRA: standardise the gate's context with the mean and spread of the first task's
-  /// contexts (GateBank::fit_context_normalization). Off, the gate reads raw pooled features,
-  /// which share a large common component: its projection then saturates and it gives every
-  /// task the same alpha (measured: docs/lifelong.md).
-  bool gate_context_norm = true;
   double grad_clip = 1.0;
-  /// Standard deviation of Gaussian noise added to every training sample's state (current and
-  /// replay rows alike, never at inference), per feature in units of the state normaliser's
-  /// scale; 0 is off. It keeps the policy from reading the demonstration's path from its own
-  /// proprioception, so that where to go must come from the image.
-  double state_noise = 0.0;
   /// Weight of an auxiliary regression in the objective (0: off). A linear head on the decoder's
   /// pooled action features (VlaPolicy::pooled_action_features) predicts every current sample's
   /// LifelongSample::aux target (the pipeline's: where the objects are), standardised per task
@@ -188,16 +148,6 @@ struct LearnerConfig {
   /// (AdamW at lr_lora under the same schedule and clipping) and is never used at inference;
   /// replay samples carry no target.
   double aux_weight = 0.0;
-  /// Decay the auxiliary loss's weight over each task's steps (needs lr_decay_steps = T > 0): at
-  /// the step-th step of a task (from 1) the weight is aux_weight (1 + cos(pi min(step, T) / T)) / 2,
-  /// from aux_weight at the start to 0 at step T, so that the loss shapes the early fit (where the
-  /// decoder must learn to read the objects from the observation) and leaves the end of training
-  /// to the action objective alone. Off by default (the weight stays aux_weight).
-  bool aux_decay = false;
-  /// Joint methods: how each current sample is drawn from the seen tasks (JointSampling). The
-  /// default, Tasks, weighs every task the same; Samples draws from their union. Other methods
-  /// train on one task and refuse Samples.
-  JointSampling joint_sampling = JointSampling::Tasks;
   int warmup_steps = 20;
   /// Per-task learning-rate decay (0: off, the rate stays constant after the warm-up). With
   /// lr_decay_steps = T > warmup_steps every task's rate follows LrSchedule::cosine(warmup_steps, T,
@@ -237,14 +187,8 @@ struct LearnerConfig {
     LVLA_CHECK(ewc_gamma >= 0 && ewc_gamma <= 1, "LearnerConfig: ewc_gamma must be in [0, 1], got ", ewc_gamma);
     LVLA_CHECK(info_nce_temperature > 0, "LearnerConfig: info_nce_temperature must be > 0");
     LVLA_CHECK(grad_clip > 0, "LearnerConfig: grad_clip must be > 0");
-    LVLA_CHECK(state_noise >= 0 && std::isfinite(state_noise), "LearnerConfig: state_noise must be >= 0, got ",
-               state_noise);
     LVLA_CHECK(aux_weight >= 0 && std::isfinite(aux_weight), "LearnerConfig: aux_weight must be >= 0, got ",
                aux_weight);
-    LVLA_CHECK(!aux_decay || aux_weight > 0, "LearnerConfig: aux_decay decays the auxiliary loss's weight, which is ",
-               "off (aux_weight = 0); set aux_weight (e.g. 0.1) or leave aux_decay false");
-    LVLA_CHECK(!aux_decay || lr_decay_steps > 0, "LearnerConfig: aux_decay decays the auxiliary loss's weight over ",
-               "lr_decay_steps, which is 0; set it to the steps each task trains for (lvla_lifelong: --lr-decay cosine)");
     LVLA_CHECK(warmup_steps >= 0 && ewc_batches > 0, "LearnerConfig: warmup_steps >= 0 and ewc_batches > 0");
     LVLA_CHECK(lr_decay_steps >= 0, "LearnerConfig: lr_decay_steps must be >= 0, got ", lr_decay_steps);
     LVLA_CHECK(lr_decay_steps == 0 || lr_decay_steps > warmup_steps, "LearnerConfig: lr_decay_steps (",
@@ -297,9 +241,6 @@ class PolicyLearner final : public Learner<S> {
       : method_(method), cfg_(cfg), rng_(cfg.seed), eval_rng_(Rng(cfg.seed).fork(7)),
         prefix_buffer_(cfg.memory), raw_buffer_(cfg.memory) {
     cfg_.validate();
-    LVLA_CHECK(method.joint || cfg.joint_sampling == JointSampling::Tasks, "PolicyLearner: joint_sampling = samples "
-               "draws from the union of the seen tasks, which only Joint methods train on; ", method.name,
-               " trains on the current task alone (leave joint_sampling at tasks)");
     PolicyConfig pc = policy_config(method, base, cfg);
     policy_ = std::make_unique<VlaPolicy<S>>(pc, tokenizer, cfg.seed);
     if (!backbone.empty()) policy_->load(backbone, true);
@@ -343,7 +284,7 @@ class PolicyLearner final : public Learner<S> {
     if (method_.new_expert_per_task && tasks_done_ > 0) policy_->adapters()->activate_next_expert(policy_->params());
     if (tasks_done_ == 0 && !normalizers_fitted_) fit_normalizers(data);
     encode_task(data);
-    if (tasks_done_ == 0 && cfg_.gate_context_norm && policy_->gate() && !policy_->gate()->context_normalized())
+    if (tasks_done_ == 0 && policy_->gate() && !policy_->gate()->context_normalized())
       fit_gate_context(data);
     if (!method_.joint) {
       for (auto it = prefix_of_.begin(); it != prefix_of_.end();)
@@ -376,14 +317,6 @@ class PolicyLearner final : public Learner<S> {
     if (cfg_.lr_decay_steps > 0)
       return LrSchedule::cosine(cfg_.warmup_steps, cfg_.lr_decay_steps, cfg_.lr_floor).factor(step);
     return cfg_.warmup_steps > 0 ? std::min(1.0, static_cast<double>(step) / cfg_.warmup_steps) : 1.0;
-  }
-
-  /// \brief The auxiliary loss's weight at the `step`-th step of a task (from 1): aux_weight, or
-  /// with LearnerConfig::aux_decay its cosine decay to 0 at step lr_decay_steps.
-  double aux_weight_at(int step) const {
-    LVLA_CHECK(step >= 1, "Learner::aux_weight_at: steps count from 1, got ", step);
-    if (!cfg_.aux_decay) return cfg_.aux_weight;
-    return cfg_.aux_weight * LrSchedule::cosine(0, cfg_.lr_decay_steps, 0.0).factor(step);  // 0 from step T
   }
 
   /// \brief The decay of the weight average's `step`-th update in a task (from 1): ema_decay, or
@@ -426,7 +359,7 @@ class PolicyLearner final : public Learner<S> {
     batch_.clear();
     for (int i = 0; i < cfg_.batch_current; ++i) {
       if (method_.joint) {
-        const auto ti = draw_joint_sample(seen_, cfg_.joint_sampling, rng_);
+        const auto ti = draw_joint_sample(seen_, rng_);
         batch_.push_back(current_policy_sample(*seen_[ti.first], ti.second));
       } else {
         batch_.push_back(current_policy_sample(*current_, static_cast<std::size_t>(rng_.uniform_int(current_->samples.size()))));
@@ -443,7 +376,6 @@ class PolicyLearner final : public Learner<S> {
       for (std::size_t k = 0; k < slots.size(); ++k) batch_.push_back(replay_policy_sample(slots[k], k));
     }
     rng_.shuffle(batch_);  // current and replay samples shuffled in one mini-batch
-    if (cfg_.state_noise > 0) add_state_noise(batch_, policy_->state_normalizer(), cfg_.state_noise, rng_);
     const Index b = static_cast<Index>(batch_.size());
     Index n_new = 0, n_rep = 0;
     for (const PolicySample<S>& s : batch_) (s.replay ? n_rep : n_new) += 1;
@@ -487,7 +419,7 @@ class PolicyLearner final : public Learner<S> {
       L.nce = info_nce(d_pooled);
       if (!terms.retention) d_pooled.setZero();
     }
-    const double aux_w = aux_ ? aux_weight_at(step_in_task_ + 1) : 0.0;  // this step's weight, once
+    const double aux_w = aux_ ? cfg_.aux_weight : 0.0;
     if (aux_) L.aux = aux_loss(w_new, terms.new_task ? static_cast<S>(aux_w) : S(0), d_pooled);
     policy_->backward(dv_, ws_, d_pooled.size() ? &d_pooled : nullptr);
     if (method_.ewc && !ewc_fisher_.empty()) L.ewc = ewc_penalty();
@@ -658,8 +590,8 @@ class PolicyLearner final : public Learner<S> {
 
   /// \brief Adds a task's data to a Joint learner's training set: a finished task's data handed
   /// back to a resumed learner, or, during the first task of an offline Joint run, every other
-  /// task of the stream. Each training step draws its samples from the set as
-  /// LearnerConfig::joint_sampling says. Other methods ignore it.
+  /// task of the stream. Each training step draws its samples from the set (draw_joint_sample).
+  /// Other methods ignore it.
   void restore_seen_task(const TaskData<S>& data) {
     if (!method_.joint) return;
     check_task_data(data, "Learner::restore_seen_task");

@@ -30,50 +30,6 @@ inline GatePool gate_pool_from_name(const std::string& name) {
   throw Error("unknown gate pool '" + name + "' (all, text)");
 }
 
-/// \brief What the position entries of an action (its first three) mean. `Delta`: the step's
-/// displacement, as the environment's actions are (the bundled simulator: `0.05 a` metres from
-/// the current TCP position). `Absolute`: the goal position itself, in the world frame.
-/// `Relative`: the goal position less the TCP position at the state the chunk is predicted from
-/// (the same origin for every action of a chunk). The executor turns a goal back into the delta
-/// toward it from the position the arm is at when the action runs (lvla::sim::delta_toward), so
-/// an absolute or relative chunk names where to go rather than how far. `Waypoint`: the world
-/// position the scripted expert's running phase steers toward (above the cube, the cube, the
-/// handle: lvla::sim::ScriptedExpert::waypoint), not the next step's goal, so every step of an
-/// approach names where it ends; the executor moves toward it with a fixed proportional step
-/// (lvla::sim::delta_to_waypoint), and the demonstrations of such a backbone are executed the
-/// same way. `DeltaWaypoint`: the delta, executed as in `Delta`, and the waypoint as three more
-/// entries after the gripper (action_frame_dim: 10) that only the loss sees, an auxiliary target
-/// that names where each phase ends at every one of its steps; the executor ignores them. The
-/// other entries (rotation, gripper) are the same in all five. The policy itself does not read
-/// the frame; it travels with the checkpoint so that data collection and execution agree.
-enum class ActionFrame { Delta, Absolute, Relative, Waypoint, DeltaWaypoint };
-
-inline const char* action_frame_name(ActionFrame f) {
-  switch (f) {
-    case ActionFrame::Delta: return "delta";
-    case ActionFrame::Absolute: return "absolute";
-    case ActionFrame::Relative: return "relative";
-    case ActionFrame::Waypoint: return "waypoint";
-    case ActionFrame::DeltaWaypoint: return "delta_waypoint";
-  }
-  return "?";
-}
-
-/// \throws lvla::Error for anything but "delta", "absolute", "relative", "waypoint" and
-/// "delta_waypoint".
-inline ActionFrame action_frame_from_name(const std::string& name) {
-  if (name == "delta") return ActionFrame::Delta;
-  if (name == "absolute") return ActionFrame::Absolute;
-  if (name == "relative") return ActionFrame::Relative;
-  if (name == "waypoint") return ActionFrame::Waypoint;
-  if (name == "delta_waypoint") return ActionFrame::DeltaWaypoint;
-  throw Error("unknown action frame '" + name + "' (delta, absolute, relative, waypoint, delta_waypoint)");
-}
-
-/// The entries of an action in frame `f`: 7 (position, rotation, gripper: what the executor
-/// runs), 10 for DeltaWaypoint (the waypoint after them, a target of the loss only).
-inline Index action_frame_dim(ActionFrame f) { return f == ActionFrame::DeltaWaypoint ? 10 : 7; }
-
 struct PolicyConfig {
   // observation
   Index image_size = 64;      ///< square camera images, RGB uint8, HWC
@@ -83,9 +39,8 @@ struct PolicyConfig {
   Index vocab_size = 2;       ///< from the tokenizer (set by VlaPolicy)
   Index state_dim = 8;        ///< robot state features
   // action
-  Index action_dim = 7;       ///< position (see action_frame), delta rotation, gripper
+  Index action_dim = 7;       ///< delta position (the step's displacement), delta rotation, gripper
   Index horizon = 8;          ///< H, actions per chunk
-  ActionFrame action_frame = ActionFrame::Delta;  ///< what the position entries mean
   // transformer
   Index width = 128;
   Index heads = 4;
@@ -132,10 +87,6 @@ struct PolicyConfig {
     LVLA_CHECK(vocab_size >= 2, "PolicyConfig: vocab_size must be >= 2, got ", vocab_size);
     LVLA_CHECK(state_dim > 0 && action_dim > 0 && horizon > 0, "PolicyConfig: state_dim, action_dim and horizon must be > 0");
     LVLA_CHECK(prefix_layers > 0 && decoder_layers > 0, "PolicyConfig: layer counts must be > 0");
-    LVLA_CHECK(action_frame != ActionFrame::DeltaWaypoint || action_dim == action_frame_dim(action_frame),
-               "PolicyConfig: the delta_waypoint frame has ", action_frame_dim(action_frame),
-               " action entries (the executed 7, then the waypoint), action_dim is ", action_dim,
-               "; set action_dim = action_frame_dim(action_frame)");
     block().validate("PolicyConfig");
     scheduler_config_validate(scheduler);
     LVLA_CHECK(adapter.kind != AdapterKind::Custom, "PolicyConfig: adapter kind 'custom' cannot be named by a ",
@@ -155,7 +106,6 @@ struct PolicyConfig {
     j["state_dim"] = state_dim;
     j["action_dim"] = action_dim;
     j["horizon"] = horizon;
-    j["action_frame"] = action_frame_name(action_frame);
     j["width"] = width;
     j["heads"] = heads;
     j["prefix_layers"] = prefix_layers;
@@ -198,8 +148,12 @@ struct PolicyConfig {
       c.state_dim = j.at("state_dim").get<Index>();
       c.action_dim = j.at("action_dim").get<Index>();
       c.horizon = j.at("horizon").get<Index>();
-      // older files: delta, the only frame before this field
-      c.action_frame = action_frame_from_name(j.value("action_frame", std::string("delta")));
+      // Files from before the field, and the frame every policy has now, are "delta"; the goal
+      // and waypoint frames were retired (docs/experiments/goal-position-actions.md and
+      // waypoint-actions.md; commit 5277d53 still reads them).
+      const std::string frame = j.value("action_frame", std::string("delta"));
+      LVLA_CHECK(frame == "delta", "PolicyConfig: action_frame '", frame, "' was retired; this version reads ",
+                 "delta-action checkpoints only (commit 5277d53 reads the others)");
       c.width = j.at("width").get<Index>();
       c.heads = j.at("heads").get<Index>();
       c.prefix_layers = j.at("prefix_layers").get<Index>();

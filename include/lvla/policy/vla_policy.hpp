@@ -51,20 +51,6 @@ struct PolicySample {
   const Vec<S>* aux = nullptr;           ///< the learner's auxiliary target (LearnerConfig::aux_weight); never an input
 };
 
-/// \brief Training-time state augmentation: adds `sigma` * scale_j * N(0, 1) to feature j of
-/// every sample's raw state, scale_j being the state normaliser's (so `sigma` is in normalised
-/// units, the same for every feature). Draws B * Ds normals from `rng`, in batch order.
-/// \throws lvla::Error for a negative or non-finite sigma or a state of another size.
-template <class S>
-void add_state_noise(std::vector<PolicySample<S>>& batch, const Normalizer& norm, double sigma, Rng& rng) {
-  LVLA_CHECK(sigma >= 0 && std::isfinite(sigma), "add_state_noise: sigma must be >= 0, got ", sigma);
-  for (PolicySample<S>& p : batch) {
-    LVLA_CHECK(p.state.size() == norm.dim(), "add_state_noise: a state has ", p.state.size(),
-               " features, the normaliser ", norm.dim());
-    for (Index j = 0; j < p.state.size(); ++j) p.state[j] += static_cast<S>(sigma * norm.scale(j) * rng.normal());
-  }
-}
-
 /// \brief Everything one forward/backward needs besides the model (per thread).
 template <class S>
 struct PolicyWorkspace {

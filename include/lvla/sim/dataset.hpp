@@ -375,8 +375,8 @@ inline DemoDataset read_demo_dataset(const std::string& path) {
 ///
 /// Keys: agentview_rgb, eye_in_hand_rgb (when present), joint_states (7), gripper_states (2),
 /// ee_pos (3), ee_ori (3, axis-angle), ee_states (6 = ee_pos + ee_ori), ee_quat (4), robot_state
-/// (Observation::state_vector: 16 features, or 28 where the env's EnvOptions::state_layout adds
-/// the velocities). Call `add(obs, action)` with the observation the action was
+/// (Observation::state_vector: 16 features, or 2 where the env's EnvOptions::state_layout is
+/// StateLayout::Gripper). Call `add(obs, action)` with the observation the action was
 /// chosen from, then `finish()`.
 class DemoRecorder {
  public:

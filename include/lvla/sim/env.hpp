@@ -35,71 +35,45 @@ constexpr int kSubsteps = 25;
 /// Length of the fixed-size robot state vector of the default layout, StateLayout::Pose (see
 /// Observation::state_vector).
 constexpr int kStateDim = 16;
-/// Length of the state vector of StateLayout::PoseVelocity.
-constexpr int kStateDimVelocity = 28;
 /// Length of the state vector of StateLayout::Gripper.
 constexpr int kStateDimGripper = 2;
-/// Length of the state vector of StateLayout::GripperHeight.
-constexpr int kStateDimGripperHeight = 3;
 
 /// \brief What the robot state vector (Observation::state_vector) holds.
 ///
 /// - Pose (16, the default): joint positions (7), finger openings (2), TCP position (3), TCP
 ///   orientation (4, w x y z).
-/// - PoseVelocity (28): the same, then joint velocities (7, rad/s), finger velocities (2, m/s)
-///   and the TCP's linear velocity (3, m/s, world frame). The servos do not reach a step's goal
-///   within the step (see docs/sim.md, "How the arm follows its goals"), so where the arm goes
-///   next depends on how fast it moves now, which positions alone do not tell.
 /// - Gripper (2): the finger openings only. Where the arm is, and so where it stands against the
 ///   objects, is then in the camera image alone: the policy cannot read the demonstration's path
 ///   from its proprioception and has to find the arm and the cube in the same picture.
-/// - GripperHeight (3): the finger openings, then the TCP's height z (m, world frame). The arm's
-///   place over the table (x, y) is still in the image alone, but how high the fingers are, which
-///   the image shows least (one camera, from the front and above), is given: it matters most
-///   where the fingers must meet a handle or the table's surface (drawers, pushes).
-enum class StateLayout { Pose, PoseVelocity, Gripper, GripperHeight };
+enum class StateLayout { Pose, Gripper };
 
-/// Length of the state vector of `layout` (16, 28, 2 or 3).
+/// Length of the state vector of `layout` (16 or 2).
 inline int state_dim(StateLayout layout) {
-  switch (layout) {
-    case StateLayout::PoseVelocity: return kStateDimVelocity;
-    case StateLayout::Gripper: return kStateDimGripper;
-    case StateLayout::GripperHeight: return kStateDimGripperHeight;
-    default: return kStateDim;
-  }
+  return layout == StateLayout::Gripper ? kStateDimGripper : kStateDim;
 }
 
-/// \brief The layout of a state vector of `dim` features (a policy's PolicyConfig::state_dim).
-/// \throws lvla::Error for a length that is no layout's.
+/// \brief The layout of a state vector of `dim` features (a policy's PolicyConfig::state_dim):
+/// 16 is Pose, 2 is Gripper.
+/// \throws lvla::Error for any other length.
 inline StateLayout state_layout_for_dim(long dim) {
   if (dim == kStateDim) return StateLayout::Pose;
-  if (dim == kStateDimVelocity) return StateLayout::PoseVelocity;
   if (dim == kStateDimGripper) return StateLayout::Gripper;
-  if (dim == kStateDimGripperHeight) return StateLayout::GripperHeight;
-  throw Error(lvla::detail::cat("state_layout_for_dim: the simulator's state vector has ", kStateDim, " (pose), ",
-                                kStateDimVelocity, " (pose and velocity), ", kStateDimGripper, " (gripper) or ",
-                                kStateDimGripperHeight, " (gripper_height) features, not ", dim,
+  throw Error(lvla::detail::cat("state_layout_for_dim: the simulator's state vector has ", kStateDim, " (pose) or ",
+                                kStateDimGripper, " (gripper) features, not ", dim,
                                 "; was the policy made for another environment?"));
 }
 
-/// "pose", "velocity", "gripper" or "gripper_height" (the programs' --state values).
+/// "pose" or "gripper" (the programs' --state values).
 inline const char* state_layout_name(StateLayout layout) {
-  switch (layout) {
-    case StateLayout::PoseVelocity: return "velocity";
-    case StateLayout::Gripper: return "gripper";
-    case StateLayout::GripperHeight: return "gripper_height";
-    default: return "pose";
-  }
+  return layout == StateLayout::Gripper ? "gripper" : "pose";
 }
 
-/// \brief The layout named by `name`: "pose", "velocity", "gripper" or "gripper_height".
+/// \brief The layout named by `name`: "pose" or "gripper".
 /// \throws lvla::Error for any other name.
 inline StateLayout state_layout_from_name(const std::string& name) {
   if (name == "pose") return StateLayout::Pose;
-  if (name == "velocity") return StateLayout::PoseVelocity;
   if (name == "gripper") return StateLayout::Gripper;
-  if (name == "gripper_height") return StateLayout::GripperHeight;
-  throw Error("unknown state layout '" + name + "' (pose, velocity, gripper, gripper_height)");
+  throw Error("unknown state layout '" + name + "' (pose, gripper)");
 }
 
 /// \brief Options of an Env.
@@ -116,21 +90,12 @@ struct EnvOptions {
   /// `layout_jitter` from the task's nominal layout; Wide draws it anywhere in the task's regions.
   LayoutSpread layout = LayoutSpread::Narrow;
   double layout_jitter = 0.025; ///< Narrow spread: largest move per axis from the nominal position (m)
-  /// How the scripted expert (ScriptedExpert) travels to above a cube or a destination; only
-  /// the demonstrations change, not the task, its success test or its step limit.
-  ExpertApproach expert_approach = ExpertApproach::Fast;
-  /// How the scripted expert gets its fingers behind the drawer handle to open the drawer
-  /// (DrawerApproach); as expert_approach, only the demonstrations change.
+  /// How the scripted expert (ScriptedExpert) gets its fingers behind the drawer handle to open
+  /// the drawer (DrawerApproach); only the demonstrations change, not the task, its success test
+  /// or its step limit.
   DrawerApproach drawer_approach = DrawerApproach::Gap;
-  /// Threshold the gripper command at 0: above it the fingers close fully (+1), otherwise they
-  /// open fully (-1), as a binary gripper does. Off (the default), the command a sets each
-  /// finger's target opening continuously, kFingerStroke (1 - a) / 2: a command near 0 leaves a
-  /// gap of about a cube's width and holds one with almost no force, 1 squeezes it at the servos'
-  /// force limit. The scripted expert commands only -1 and +1, so its demonstrations are the same
-  /// either way.
-  bool binary_gripper = false;
-  /// What Observation::state_vector holds (Pose: positions only; PoseVelocity: and velocities;
-  /// Gripper: the finger openings only).
+  /// What Observation::state_vector holds (Pose: the arm's pose and the fingers; Gripper: the
+  /// finger openings only).
   StateLayout state_layout = StateLayout::Pose;
 };
 
@@ -144,21 +109,16 @@ struct Observation {
   Eigen::Vector2d gripper = Eigen::Vector2d::Zero();  ///< (2) finger openings, each 0..0.042 m
   Vec3 ee_pos = Vec3::Zero();               ///< (3) TCP position (m), world = robot base frame
   Eigen::Vector4d ee_quat = Eigen::Vector4d(1, 0, 0, 0);  ///< (4) TCP orientation, w x y z
-  Vec7 joint_vel = Vec7::Zero();            ///< (7) arm joint velocities (rad/s)
-  Eigen::Vector2d gripper_vel = Eigen::Vector2d::Zero();  ///< (2) finger velocities (m/s)
-  Vec3 ee_vel = Vec3::Zero();               ///< (3) TCP linear velocity (m/s), world frame
   /// The layout state_vector() writes (the env's EnvOptions::state_layout).
   StateLayout state_layout = StateLayout::Pose;
 
   /// \brief Fixed-size robot state of `state_layout` (StateLayout): joint_pos (7), gripper (2),
-  /// ee_pos (3), ee_quat (4); with PoseVelocity then joint_vel (7), gripper_vel (2), ee_vel (3);
-  /// with Gripper only gripper (2); with GripperHeight gripper (2) and ee_pos's z (1).
+  /// ee_pos (3), ee_quat (4); with Gripper only gripper (2).
   Eigen::VectorXf state_vector() const {
     Eigen::VectorXf s(state_dim(state_layout));
-    if (state_layout == StateLayout::Gripper || state_layout == StateLayout::GripperHeight) {
+    if (state_layout == StateLayout::Gripper) {
       s[0] = static_cast<float>(gripper[0]);
       s[1] = static_cast<float>(gripper[1]);
-      if (state_layout == StateLayout::GripperHeight) s[2] = static_cast<float>(ee_pos[2]);
       return s;
     }
     for (int i = 0; i < 7; ++i) s[i] = static_cast<float>(joint_pos[i]);
@@ -166,12 +126,6 @@ struct Observation {
     s[8] = static_cast<float>(gripper[1]);
     for (int i = 0; i < 3; ++i) s[9 + i] = static_cast<float>(ee_pos[i]);
     for (int i = 0; i < 4; ++i) s[12 + i] = static_cast<float>(ee_quat[i]);
-    if (state_layout == StateLayout::PoseVelocity) {
-      for (int i = 0; i < 7; ++i) s[16 + i] = static_cast<float>(joint_vel[i]);
-      s[23] = static_cast<float>(gripper_vel[0]);
-      s[24] = static_cast<float>(gripper_vel[1]);
-      for (int i = 0; i < 3; ++i) s[25 + i] = static_cast<float>(ee_vel[i]);
-    }
     return s;
   }
 };
@@ -324,8 +278,9 @@ class Env {
     keep_in_workspace(goal_p);  // exact, so sharing it with position_goal changes no bit
     const Vec7 q_target = ik_->solve(goal_p, goal_R, scene_->arm_qpos(d));
     for (int i = 0; i < kArmDof; ++i) d->ctrl[scene_->arm_actuator(i)] = q_target[i];
-    const double grip = options_.binary_gripper ? (a[6] > 0.0 ? 1.0 : -1.0) : a[6];
-    const double opening = kFingerStroke * 0.5 * (1.0 - grip);
+    // the gripper command a sets each finger's target opening continuously, kFingerStroke (1 - a) / 2:
+    // near 0 it leaves a gap of about a cube's width, 1 squeezes at the servos' force limit
+    const double opening = kFingerStroke * 0.5 * (1.0 - a[6]);
     for (int f = 0; f < 2; ++f) d->ctrl[scene_->finger_actuator(f)] = opening;
     for (int s = 0; s < kSubsteps; ++s) physics_substep();
     update_positions();
@@ -351,9 +306,6 @@ class Env {
     const Eigen::Quaterniond q(scene_->tcp_rot(d));
     o.ee_quat = Eigen::Vector4d(q.w(), q.x(), q.y(), q.z());
     if (q.w() < 0) o.ee_quat = -o.ee_quat;
-    o.joint_vel = scene_->arm_qvel(d);
-    o.gripper_vel = scene_->finger_qvel(d);
-    o.ee_vel = scene_->tcp_linear_velocity(d);
     o.state_layout = options_.state_layout;
     if (options_.render) {
       o.image_height = options_.image_height;
@@ -524,8 +476,7 @@ class ScriptedExpert {
   Eigen::Matrix<double, 7, 1> act(const Env& env) {
     LVLA_CHECK(env.episode() > 0, "ScriptedExpert::act: the env has not been reset");
     if (env.episode() != episode_ || &env != env_) {
-      runner_ = PlanRunner(with_drawer_approach(with_approach(env.task().expert_plan(), env.options().expert_approach),
-                                                env.options().drawer_approach));
+      runner_ = PlanRunner(with_drawer_approach(env.task().expert_plan(), env.options().drawer_approach));
       episode_ = env.episode();
       env_ = &env;
     }

@@ -405,43 +405,6 @@ inline Plan plan_door(bool open) {
   return detail::tagged(std::move(plan), "door");
 }
 
-/// \brief How the scripted experts travel at the carry height: the pick's approach to above
-/// the cube and the place's carry to above the destination (the phases marked `travel`).
-///
-/// - Fast (the default, and every shipped result before this option): a proportional step of
-///   gain 0.8 saturated at 2 cm per step, done within 1.2 cm. The arm arrives at full speed and
-///   turns to the descent within one or two steps of the end, so in a demonstration only those
-///   steps tell where the cube is, and a policy that turns a step early or late is off by 2 cm.
-/// - Smooth: gain 0.3, done within 5 mm. The arm still moves at 2 cm per step far away, but
-///   within about 7 cm of the target each step covers 30 % of the remaining distance, so it
-///   slows down over the last six to eight steps, whose actions all depend on where the target
-///   lies, and a turn to the descent a step early misses by millimetres. Each travel phase takes
-///   about six steps longer; its step limit grows by 20. On the paper-preset offline Joint it
-///   did not make the grasp follow the cube and lowered success (docs/results.md, "An expert
-///   that slows down before the grasp"), so Fast stays the default.
-enum class ExpertApproach { Fast, Smooth };
-
-inline const char* expert_approach_name(ExpertApproach a) { return a == ExpertApproach::Fast ? "fast" : "smooth"; }
-
-/// \throws lvla::Error for anything but "fast" and "smooth".
-inline ExpertApproach expert_approach_from_name(const std::string& name) {
-  if (name == "fast") return ExpertApproach::Fast;
-  if (name == "smooth") return ExpertApproach::Smooth;
-  throw Error("unknown expert approach '" + name + "' (fast, smooth)");
-}
-
-/// \brief `plan` with its travel phases set to the `approach` style (Fast leaves it as built).
-inline Plan with_approach(Plan plan, ExpertApproach approach) {
-  if (approach == ExpertApproach::Fast) return plan;
-  for (Phase& p : plan) {
-    if (!p.travel) continue;
-    p.gain = 0.3;
-    p.tolerance = 0.005;
-    p.max_steps += 20;
-  }
-  return plan;
-}
-
 /// \brief `plan` with every run of phases built by plan_open_drawer rebuilt in the `approach`
 /// style (Gap leaves the plan as built, since every task builds its plan with Gap).
 inline Plan with_drawer_approach(Plan plan, DrawerApproach approach) {

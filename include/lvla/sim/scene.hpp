@@ -121,26 +121,6 @@ class Scene {
   Eigen::Vector2d finger_qpos(const mjData* d) const {
     return Eigen::Vector2d(d->qpos[finger_qpos_[0]], d->qpos[finger_qpos_[1]]);
   }
-  /// Arm joint velocities (7, rad/s).
-  Vec7 arm_qvel(const mjData* d) const {
-    Vec7 v;
-    for (int i = 0; i < kArmDof; ++i) v[i] = d->qvel[arm_dof_[i]];
-    return v;
-  }
-  /// Finger velocities (2, m/s; positive opens).
-  Eigen::Vector2d finger_qvel(const mjData* d) const {
-    return Eigen::Vector2d(d->qvel[finger_dof_[0]], d->qvel[finger_dof_[1]]);
-  }
-  /// \brief TCP linear velocity (3, m/s), world frame: the site's translational Jacobian times
-  /// qvel. Needs the positions' kinematics (mj_kinematics, mj_comPos) of the current qpos.
-  Vec3 tcp_linear_velocity(const mjData* d) const {
-    std::vector<mjtNum> jacp(static_cast<std::size_t>(3 * m_->nv));
-    mj_jacSite(m_, d, jacp.data(), nullptr, tcp_site_);
-    Vec3 v = Vec3::Zero();
-    for (int r = 0; r < 3; ++r)
-      for (int c = 0; c < m_->nv; ++c) v[r] += jacp[static_cast<std::size_t>(r * m_->nv + c)] * d->qvel[c];
-    return v;
-  }
   /// TCP position (3), world frame.
   Vec3 tcp_pos(const mjData* d) const { return Eigen::Map<const Vec3>(d->site_xpos + 3 * tcp_site_); }
   /// TCP orientation (3x3), world frame; column 2 is the approach axis.
