@@ -20,7 +20,7 @@ target_link_libraries(lvla_core_purity PRIVATE lvla::lvla)
 file(GLOB LVLA_UNIT_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/unit/test_*.cpp)
 add_executable(lvla_tests ${LVLA_UNIT_TEST_SOURCES} $<TARGET_OBJECTS:lvla_catch_main>)
 add_dependencies(lvla_tests lvla_core_purity)
-target_include_directories(lvla_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_include_directories(lvla_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/tools)  # tools/linear_probe.hpp
 target_link_libraries(lvla_tests PRIVATE lvla::lvla Catch2::Catch2 lvla_dev_flags)
 target_compile_options(lvla_tests PRIVATE ${LVLA_TEST_EIGEN_CONFIG})
 # Unity build in two batches: the test files instantiate the same Eigen-heavy templates (the

@@ -3,7 +3,7 @@
 // position from h_pre (the decoder attends to nothing better) or reads it and still misplaces the
 // grasp. lvla_position_probe tells the two apart with linear probes: for many initial states of
 // each task (optionally after some steps of the scripted expert, with the arm in the view) it
-// fits a ridge regression (lvla/lifelong/linear_probe.hpp) from one set of features to the
+// fits a ridge regression (tools/linear_probe.hpp) from one set of features to the
 // objects' table positions (x, y) and reports the held-out error in centimetres:
 //   pixels              the camera image itself (every byte / 255): what a linear read-out of the
 //                       raw input achieves;
@@ -21,7 +21,7 @@
 #include <iostream>
 #include <sstream>
 
-#include "lvla/lifelong/linear_probe.hpp"
+#include "linear_probe.hpp"
 #include "pipeline.hpp"
 
 using namespace lvla;

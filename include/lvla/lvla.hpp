@@ -10,6 +10,4 @@
 #include "lvla/lora/lora.hpp"
 #include "lvla/policy/policy.hpp"
 #include "lvla/replay/replay.hpp"
-#include "lvla/lifelong/metrics.hpp"
-#include "lvla/lifelong/linear_probe.hpp"
-#include "lvla/lifelong/learner.hpp"
+#include "lvla/lifelong/lifelong.hpp"

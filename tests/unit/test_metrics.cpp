@@ -14,7 +14,8 @@
 #include <nlohmann/json.hpp>
 
 #include "lvla/core/rng.hpp"
-#include "lvla/lifelong/linear_probe.hpp"
+#include "linear_probe.hpp"  // tools/
+#include "lvla/io/metrics_io.hpp"
 #include "lvla/lifelong/metrics.hpp"
 
 using Catch::Contains;

@@ -25,188 +25,22 @@
 #include <utility>
 #include <vector>
 
+#include "lvla/lifelong/aux_head.hpp"
+#include "lvla/lifelong/ewc.hpp"
+#include "lvla/lifelong/info_nce.hpp"
+#include "lvla/lifelong/learner_config.hpp"
+#include "lvla/lifelong/methods.hpp"
+#include "lvla/lifelong/objective.hpp"
+#include "lvla/lifelong/replay_memory.hpp"
 #include "lvla/lifelong/task_data.hpp"
+#include "lvla/lifelong/weight_average.hpp"
 #include "lvla/optim/optim.hpp"
 #include "lvla/policy/vla_policy.hpp"
+#include "lvla/io/atomic_file.hpp"
 #include "lvla/io/replay_io.hpp"
 #include "lvla/replay/replay.hpp"
 
 namespace lvla {
-
-enum class ReplayKind { None, Raw, Prefix };
-enum class DistillKind { None, OnReplay, OnCurrent };
-
-/// \brief What distinguishes one lifelong method from another.
-struct MethodSpec {
-  std::string name;
-  AdapterKind adapter = AdapterKind::Lora;
-  bool train_backbone = false;      ///< SFT: fine-tune every backbone weight
-  /// Fine-tune the action expert's weights (state / action projections, action-time MLP,
-  /// decoder, output head) at lr_backbone while the prefix encoder stays frozen (and cached);
-  /// with adapter None it replaces the adapters by the whole decoder (a capacity check for Joint)
-  bool train_decoder = false;
-  ReplayKind replay = ReplayKind::None;
-  DistillKind distill = DistillKind::None;
-  bool info_nce = false;            ///< InfoNCE anchor between student and teacher features on replay
-  bool ewc = false;                 ///< online EWC penalty on the trainable parameters
-  bool joint = false;               ///< train on the union of all tasks seen so far
-  /// Joint, trained once on every task's data and evaluated once at the end (the paper's Joint
-  /// upper bound): the learner is joint; an experiment hands it the other tasks through
-  /// restore_seen_task after begin_task(first task) and fills only the accuracy matrix's final
-  /// row (compute_final_metrics)
-  bool offline = false;
-  bool new_expert_per_task = false; ///< AtomicVLA-style: freeze old experts, open a new one
-};
-
-/// \brief The named methods (the paper's Tables 1-3 and the ablations).
-inline std::vector<std::string> method_names() {
-  return {"lifelong_vla", "sft",  "lwf_lora", "er",  "info_vla", "atomic_vla",
-          "joint",        "ewc",  "lifelong_vla_raw_replay",     "lifelong_vla_single_lora",
-          "joint_offline"};
-}
-
-inline MethodSpec method_spec(const std::string& name) {
-  MethodSpec m;
-  m.name = name;
-  if (name == "lifelong_vla") {
-    m.adapter = AdapterKind::DualLora;
-    m.replay = ReplayKind::Prefix;
-    m.distill = DistillKind::OnReplay;
-  } else if (name == "sft") {
-    m.adapter = AdapterKind::None;
-    m.train_backbone = true;
-  } else if (name == "lwf_lora") {
-    m.distill = DistillKind::OnCurrent;
-  } else if (name == "er") {
-    m.replay = ReplayKind::Raw;
-  } else if (name == "info_vla") {
-    m.replay = ReplayKind::Raw;
-    m.info_nce = true;
-  } else if (name == "atomic_vla") {
-    m.adapter = AdapterKind::Experts;
-    m.replay = ReplayKind::Prefix;
-    m.new_expert_per_task = true;
-  } else if (name == "joint") {
-    m.joint = true;
-  } else if (name == "joint_offline") {
-    m.joint = true;
-    m.offline = true;
-  } else if (name == "ewc") {
-    m.ewc = true;
-  } else if (name == "lifelong_vla_raw_replay") {
-    m.adapter = AdapterKind::DualLora;
-    m.replay = ReplayKind::Raw;
-    m.distill = DistillKind::OnReplay;
-  } else if (name == "lifelong_vla_single_lora") {
-    m.replay = ReplayKind::Prefix;
-    m.distill = DistillKind::OnReplay;
-  } else {
-    std::string known;
-    for (const std::string& n : method_names()) known += (known.empty() ? "" : ", ") + n;
-    throw Error(detail::cat("method_spec: unknown method '", name, "' (known: ", known, ")"));
-  }
-  return m;
-}
-
-/// \brief One current sample of a Joint learner: (index into `tasks`, index into that task's
-/// samples): a uniformly chosen task, then a uniform sample of it, so every task weighs the same
-/// (drawing from the union of the samples instead was worse: docs/experiments/joint-sampling.md).
-/// Every task must hold at least one sample.
-template <class S>
-std::pair<std::size_t, std::size_t> draw_joint_sample(const std::vector<const TaskData<S>*>& tasks, Rng& rng) {
-  LVLA_CHECK(!tasks.empty(), "draw_joint_sample: no tasks to draw from");
-  const std::size_t t = static_cast<std::size_t>(rng.uniform_int(tasks.size()));
-  LVLA_CHECK(!tasks[t]->samples.empty(), "draw_joint_sample: task '", tasks[t]->name, "' has no samples");
-  return {t, static_cast<std::size_t>(rng.uniform_int(tasks[t]->samples.size()))};
-}
-
-/// \brief Hyper-parameters shared by every method (paper defaults where the paper gives them).
-struct LearnerConfig {
-  int batch_current = 16;      ///< current-task samples per step
-  int batch_replay = 16;       ///< replay samples per step (once the buffer holds any)
-  std::size_t memory = 500;    ///< M, reservoir capacity
-  std::size_t quota = 50;      ///< c_t, samples cached per task
-  double lambda = 1.0;         ///< weight of L_rep
-  double beta = 0.1;           ///< weight of L_dist (LifelongVLA) / of LwF's distillation
-  double info_nce_weight = 0.1;
-  double info_nce_temperature = 0.1;
-  double ewc_lambda = 1000.0;  ///< EWC penalty strength
-  double ewc_gamma = 0.9;      ///< online EWC decay of the old Fisher
-  int ewc_batches = 8;         ///< batches that estimate the Fisher at the end of a task
-  double lr_backbone = 1e-4;   ///< SFT
-  double lr_lora = 1e-3;       ///< single LoRA / experts
-  double lr_short = 1e-3;      ///< eta_sh
-  double lr_long = 3e-4;       ///< eta_lg (< eta_sh)
-  double lr_gate = 1e-2;       ///< the gate starts at alpha = 0.5 and needs a faster rate to move
-  double grad_clip = 1.0;
-  /// Weight of an auxiliary regression in the objective (0: off). A linear head on the decoder's
-  /// pooled action features (VlaPolicy::pooled_action_features) predicts every current sample's
-  /// LifelongSample::aux target (the pipeline's: where the objects are), standardised per task
-  /// and entry with that task's own mean and spread; aux_weight times its mean squared error
-  /// joins L_new, and its gradient runs through the decoder into the trained weights, so that
-  /// they must carry what the target names from the observation. The head trains with them
-  /// (AdamW at lr_lora under the same schedule and clipping) and is never used at inference;
-  /// replay samples carry no target.
-  double aux_weight = 0.0;
-  int warmup_steps = 20;
-  /// Per-task learning-rate decay (0: off, the rate stays constant after the warm-up). With
-  /// lr_decay_steps = T > warmup_steps every task's rate follows LrSchedule::cosine(warmup_steps, T,
-  /// lr_floor) over its own steps: linear warm-up, cosine decay to lr_floor times the rate at
-  /// step T, lr_floor after. Set T to the steps each task trains for.
-  int lr_decay_steps = 0;
-  double lr_floor = 0.1;  ///< the decay's final factor, in [0, 1]
-  /// Exponential moving average of the trained weights within a task (0: off). After every
-  /// step avg = d avg + (1 - d) theta, starting from the weights at begin_task; end_task puts the
-  /// average in place of the trained weights, so evaluation, the teacher, the replay cache, EWC's
-  /// anchor and the next task all start from it (the optimizer's moments are kept). Typical 0.99.
-  double ema_decay = 0;
-  /// Warm the average's decay up: the n-th update of a task (from 1) uses min(ema_decay,
-  /// (1 + n) / (10 + n)), so the weights at begin_task are forgotten within tens of steps instead
-  /// of weighing ema_decay^n (5 % after 300 steps at 0.99). Off by default.
-  bool ema_warmup = false;
-  CachePrecision cache_precision = CachePrecision::F32;
-  std::uint64_t seed = 0;
-
-  void validate() const {
-    LVLA_CHECK(batch_current > 0, "LearnerConfig: batch_current must be > 0, got ", batch_current);
-    LVLA_CHECK(batch_replay > 0, "LearnerConfig: batch_replay must be > 0, got ", batch_replay);
-    LVLA_CHECK(memory > 0, "LearnerConfig: memory (M) must be > 0, got 0");
-    LVLA_CHECK(quota > 0, "LearnerConfig: quota (c_t) must be > 0, got 0");
-    for (auto kv : std::vector<std::pair<const char*, double>>{{"lambda", lambda}, {"beta", beta},
-                                                               {"info_nce_weight", info_nce_weight},
-                                                               {"ewc_lambda", ewc_lambda}})
-      LVLA_CHECK(kv.second >= 0 && std::isfinite(kv.second), "LearnerConfig: ", kv.first,
-                 " must be finite and >= 0, got ", kv.second);
-    for (auto kv : std::vector<std::pair<const char*, double>>{{"lr_backbone", lr_backbone}, {"lr_lora", lr_lora},
-                                                               {"lr_short", lr_short}, {"lr_long", lr_long},
-                                                               {"lr_gate", lr_gate}})
-      LVLA_CHECK(kv.second > 0 && std::isfinite(kv.second), "LearnerConfig: ", kv.first,
-                 " must be finite and > 0, got ", kv.second);
-    LVLA_CHECK(lr_long < lr_short, "LearnerConfig: eta_lg (lr_long = ", lr_long,
-               ") must be below eta_sh (lr_short = ", lr_short, ")");
-    LVLA_CHECK(ewc_gamma >= 0 && ewc_gamma <= 1, "LearnerConfig: ewc_gamma must be in [0, 1], got ", ewc_gamma);
-    LVLA_CHECK(info_nce_temperature > 0, "LearnerConfig: info_nce_temperature must be > 0");
-    LVLA_CHECK(grad_clip > 0, "LearnerConfig: grad_clip must be > 0");
-    LVLA_CHECK(aux_weight >= 0 && std::isfinite(aux_weight), "LearnerConfig: aux_weight must be >= 0, got ",
-               aux_weight);
-    LVLA_CHECK(warmup_steps >= 0 && ewc_batches > 0, "LearnerConfig: warmup_steps >= 0 and ewc_batches > 0");
-    LVLA_CHECK(lr_decay_steps >= 0, "LearnerConfig: lr_decay_steps must be >= 0, got ", lr_decay_steps);
-    LVLA_CHECK(lr_decay_steps == 0 || lr_decay_steps > warmup_steps, "LearnerConfig: lr_decay_steps (",
-               lr_decay_steps, ") must be 0 (no decay) or more than warmup_steps (", warmup_steps,
-               "); set it to the steps each task trains for");
-    LVLA_CHECK(lr_floor >= 0 && lr_floor <= 1, "LearnerConfig: lr_floor must be in [0, 1], got ", lr_floor);
-    LVLA_CHECK(ema_decay >= 0 && ema_decay < 1, "LearnerConfig: ema_decay must be in [0, 1) (0 turns the weight ",
-               "average off; 0.99 averages over about 100 steps), got ", ema_decay);
-    LVLA_CHECK(!ema_warmup || ema_decay > 0, "LearnerConfig: ema_warmup warms up the weight average's decay, which is "
-               "off (ema_decay = 0); set ema_decay (e.g. 0.99) or leave ema_warmup false");
-  }
-};
-
-/// \brief Losses of one training step (each already normalised by its sample count).
-struct StepLosses {
-  double total = 0, new_task = 0, replay = 0, distill = 0, nce = 0, ewc = 0;
-  double aux = 0;  ///< the auxiliary regression's mean squared error (LearnerConfig::aux_weight)
-};
 
 /// \brief The interface every lifelong method implements.
 template <class S>
@@ -228,6 +62,17 @@ class Learner {
   virtual std::map<std::int64_t, std::size_t> replay_bytes_by_task() const = 0;
   /// \brief The policy being trained.
   virtual VlaPolicy<S>& policy() = 0;
+  /// \brief Tasks finished (end_task calls, or restored by load_state).
+  virtual int tasks_done() const = 0;
+  /// \brief Writes / restores everything needed to continue the stream bit-identically.
+  virtual void save_state(const std::string& dir) const = 0;
+  virtual void load_state(const std::string& dir) = 0;
+  /// \brief Hands a finished task's data back to a resumed learner (Joint trains on it again;
+  /// other methods ignore it).
+  virtual void restore_seen_task(const TaskData<S>& data) = 0;
+  /// \brief The gate's mean alpha per remembered task id (dual LoRA with a prefix cache; empty
+  /// for other methods): how the gate routes every task it remembers.
+  virtual std::map<std::int64_t, double> gate_alpha_by_task() = 0;
 };
 
 /// \brief The one implementation of Learner, configured by a MethodSpec.
@@ -239,7 +84,7 @@ class PolicyLearner final : public Learner<S> {
   PolicyLearner(const MethodSpec& method, const PolicyConfig& base, const WordTokenizer& tokenizer,
                 const LearnerConfig& cfg, const std::string& backbone = "")
       : method_(method), cfg_(cfg), rng_(cfg.seed), eval_rng_(Rng(cfg.seed).fork(7)),
-        prefix_buffer_(cfg.memory), raw_buffer_(cfg.memory) {
+        memory_(method.replay, cfg.memory) {
     cfg_.validate();
     PolicyConfig pc = policy_config(method, base, cfg);
     policy_ = std::make_unique<VlaPolicy<S>>(pc, tokenizer, cfg.seed);
@@ -268,7 +113,7 @@ class PolicyLearner final : public Learner<S> {
   const MethodSpec& method() const override { return method_; }
   VlaPolicy<S>& policy() override { return *policy_; }
   const LearnerConfig& config() const { return cfg_; }
-  int tasks_done() const { return tasks_done_; }
+  int tasks_done() const override { return tasks_done_; }
 
   void begin_task(const TaskData<S>& data) override {
     check_task_data(data, "Learner::begin_task");
@@ -294,15 +139,15 @@ class PolicyLearner final : public Learner<S> {
   }
 
   StepLosses train_step() override {
-    LVLA_CHECK(!average_swapped_, "Learner::train_step: the averaged weights are swapped in; call "
+    LVLA_CHECK(!average_.swapped(), "Learner::train_step: the averaged weights are swapped in; call "
                "swap_averaged_weights() again to put the trained ones back first");
     const StepLosses L = compute_gradients();
     clip_grad_norm(policy_->params(), cfg_.grad_clip);
     ++step_in_task_;
     opt_->step(policy_->params(), lr_factor(step_in_task_));
     if (aux_) {
-      clip_grad_norm(aux_->store, cfg_.grad_clip);
-      aux_->opt->step(aux_->store, lr_factor(step_in_task_));
+      clip_grad_norm(aux_->store(), cfg_.grad_clip);
+      aux_->optimizer().step(aux_->store(), lr_factor(step_in_task_));
     }
     update_average();
     return L;
@@ -321,11 +166,7 @@ class PolicyLearner final : public Learner<S> {
 
   /// \brief The decay of the weight average's `step`-th update in a task (from 1): ema_decay, or
   /// with LearnerConfig::ema_warmup min(ema_decay, (1 + step) / (10 + step)).
-  double ema_decay_at(int step) const {
-    LVLA_CHECK(step >= 1, "Learner::ema_decay_at: steps count from 1, got ", step);
-    if (!cfg_.ema_warmup) return cfg_.ema_decay;
-    return std::min(cfg_.ema_decay, (1.0 + step) / (10.0 + step));
-  }
+  double ema_decay_at(int step) const { return lvla::ema_decay_at(cfg_.ema_decay, cfg_.ema_warmup, step); }
 
   /// \brief Exchanges the trained weights with their moving average (LearnerConfig::ema_decay),
   /// e.g. to evaluate the average in the middle of a task; a second call exchanges them back.
@@ -333,14 +174,10 @@ class PolicyLearner final : public Learner<S> {
   void swap_averaged_weights() {
     LVLA_CHECK(cfg_.ema_decay > 0, "Learner::swap_averaged_weights: the weight average is off (LearnerConfig::ema_decay = 0)");
     LVLA_CHECK(current_ != nullptr, "Learner::swap_averaged_weights: only during a task (end_task already puts the average in place)");
-    auto& groups = policy_->params().groups();
-    for (std::size_t g = 0; g < groups.size(); ++g)
-      if (average_[g].size())  // contents, not buffers: the layers' views point into the groups' storage
-        std::swap_ranges(average_[g].data(), average_[g].data() + average_[g].size(), groups[g].value.data());
-    average_swapped_ = !average_swapped_;
+    average_.swap(policy_->params());
   }
   /// \brief True between two swap_averaged_weights() calls.
-  bool averaged_weights_swapped() const { return average_swapped_; }
+  bool averaged_weights_swapped() const { return average_.swapped(); }
 
   /// \brief Which terms of the objective compute_gradients() includes (the tests of eq. 4
   /// compare one backward over everything with separate backward passes per term).
@@ -368,29 +205,21 @@ class PolicyLearner final : public Learner<S> {
     // replay samples
     const bool replay = replay_size() > 0;
     if (replay) {
-      const std::vector<std::size_t> slots =
-          method_.replay == ReplayKind::Prefix
-              ? prefix_buffer_.sample(static_cast<std::size_t>(cfg_.batch_replay), rng_, ReplaySampling::WithReplacement)
-              : raw_buffer_.sample(static_cast<std::size_t>(cfg_.batch_replay), rng_, ReplaySampling::WithReplacement);
-      decoded_.resize(slots.size());
-      for (std::size_t k = 0; k < slots.size(); ++k) batch_.push_back(replay_policy_sample(slots[k], k));
+      memory_.draw(static_cast<std::size_t>(cfg_.batch_replay), rng_, batch_);
     }
     rng_.shuffle(batch_);  // current and replay samples shuffled in one mini-batch
     const Index b = static_cast<Index>(batch_.size());
-    Index n_new = 0, n_rep = 0;
-    for (const PolicySample<S>& s : batch_) (s.replay ? n_rep : n_new) += 1;
+    const MaskedWeights<S> mw = masked_weights<S>(batch_);  // eqs. 11-14 (objective.hpp)
+    const Index n_rep = mw.n_rep;
+    const Vec<S>& w_new = mw.w_new;
+    const Vec<S>& w_rep = mw.w_rep;
     // fresh diffusion variables for every sample (t', eps' for replay)
     policy_->scheduler().sample_times(rng_, b, times_);
     eps_.resize(b * h, a);
     rng_.fill_normal(eps_);
     policy_->params().zero_grad();
     policy_->forward(batch_, times_, eps_, v_, target_, ws_);
-    // eq. 11-14: separately normalised new / replay terms
-    Vec<S> w_new = Vec<S>::Zero(b), w_rep = Vec<S>::Zero(b);
-    for (Index i = 0; i < b; ++i) {
-      if (batch_[static_cast<std::size_t>(i)].replay) w_rep[i] = S(1) / S(n_rep);
-      else w_new[i] = S(1) / S(n_new);
-    }
+    // eqs. 11-14: separately normalised new / replay terms
     StepLosses L;
     Mat<S> dv_term;
     L.new_task = static_cast<double>(mse_loss<S>(v_, target_, w_new, nullptr, &dv_));
@@ -402,7 +231,7 @@ class PolicyLearner final : public Learner<S> {
     }
     Mat<S> d_pooled;
     const bool have_teacher = teacher_ && tasks_done_ > 0;
-    if (aux_) aux_->store.zero_grad();
+    if (aux_) aux_->store().zero_grad();
     if (have_teacher && method_.distill != DistillKind::None) {
       const bool on_replay = method_.distill == DistillKind::OnReplay;
       if (!on_replay || n_rep > 0) {
@@ -422,7 +251,7 @@ class PolicyLearner final : public Learner<S> {
     const double aux_w = aux_ ? cfg_.aux_weight : 0.0;
     if (aux_) L.aux = aux_loss(w_new, terms.new_task ? static_cast<S>(aux_w) : S(0), d_pooled);
     policy_->backward(dv_, ws_, d_pooled.size() ? &d_pooled : nullptr);
-    if (method_.ewc && !ewc_fisher_.empty()) L.ewc = ewc_penalty();
+    if (method_.ewc && !ewc_.empty()) L.ewc = ewc_.penalty(policy_->params(), cfg_.ewc_lambda);
     L.total = L.new_task + cfg_.lambda * L.replay + cfg_.beta * L.distill + cfg_.info_nce_weight * L.nce + L.ewc +
               aux_w * L.aux;
     return L;
@@ -430,7 +259,7 @@ class PolicyLearner final : public Learner<S> {
 
   /// \brief The auxiliary loss's head (LearnerConfig::aux_weight; its one group "aux_head": the
   /// (targets, width) weight, then the bias), or null before the first task or with the loss off.
-  ParamStore<S>* aux_head() { return aux_ ? &aux_->store : nullptr; }
+  ParamStore<S>* aux_head() { return aux_ ? &aux_->store() : nullptr; }
 
   /// \brief The learner's generator state (tests replay one step with other terms).
   Rng::State rng_state() const { return rng_.state(); }
@@ -439,39 +268,22 @@ class PolicyLearner final : public Learner<S> {
   void end_task() override {
     LVLA_CHECK(current_ != nullptr, "Learner::end_task: no task in progress");
     if (cfg_.ema_decay > 0) {  // the average replaces the trained weights from here on
-      if (!average_swapped_) swap_averaged_weights();
+      if (!average_.swapped()) swap_averaged_weights();
       average_.clear();
-      average_swapped_ = false;
     }
     const TaskData<S>& data = *current_;
-    if (method_.replay == ReplayKind::Prefix) {
-      prefix_buffer_.add_task(data.samples.size(), cfg_.quota, rng_, [&](std::size_t i) {
-        const LifelongSample<S>& s = data.samples[i];
-        Decoded fresh;
-        auto it = prefix_of_.find(&data);
-        if (it == prefix_of_.end())
-          policy_->make_prefix_cache(s.images.data(), texts_.at(s.instruction), fresh.h_pre, fresh.valid, fresh.context, ws_);
-        const Decoded& d = it == prefix_of_.end() ? fresh : it->second[i];
-        return make_prefix_cache_entry<S>(d.h_pre, std::vector<std::uint8_t>(d.valid.begin(), d.valid.end()), s.state,
-                                          s.actions, d.context, data.task_id, cfg_.cache_precision);
-      });
-    } else if (method_.replay == ReplayKind::Raw) {
-      const PolicyConfig& pc = policy_->config();
-      raw_buffer_.add_task(data.samples.size(), cfg_.quota, rng_, [&](std::size_t i) {
-        const LifelongSample<S>& s = data.samples[i];
-        std::vector<RgbImage> imgs;
-        const std::size_t per = static_cast<std::size_t>(pc.image_size * pc.image_size * 3);
-        for (Index k = 0; k < pc.cameras; ++k) {
-          RgbImage im = make_rgb_image(pc.image_size, pc.image_size);
-          std::copy(s.images.begin() + static_cast<std::ptrdiff_t>(k * per),
-                    s.images.begin() + static_cast<std::ptrdiff_t>((k + 1) * per), im.pixels.begin());
-          imgs.push_back(std::move(im));
-        }
-        const TextTokens& t = texts_.at(s.instruction);
-        std::vector<std::int32_t> ids(t.ids.begin(), t.ids.end());
-        return make_raw_sample_entry<S>(std::move(imgs), std::move(ids), s.state, s.actions, data.task_id);
-      });
-    }
+    EncodedPrefix<S> fresh;  // a chosen sample's prefix when the task's were not kept
+    const auto encoded = prefix_of_.find(&data);
+    memory_.add_task(
+        data, cfg_.quota, cfg_.cache_precision, rng_, policy_->config(),
+        [&](std::size_t i) -> const EncodedPrefix<S>& {
+          if (encoded != prefix_of_.end()) return encoded->second[i];
+          const LifelongSample<S>& s = data.samples[i];
+          policy_->make_prefix_cache(s.images.data(), texts_.at(s.instruction), fresh.h_pre, fresh.valid, fresh.context,
+                                     ws_);
+          return fresh;
+        },
+        [&](const std::string& instruction) -> const TextTokens& { return texts_.at(instruction); });
     if (method_.ewc) update_fisher();
     if (teacher_) teacher_->copy_from(*policy_);
     current_ = nullptr;
@@ -492,107 +304,24 @@ class PolicyLearner final : public Learner<S> {
   }
 
   std::map<std::int64_t, std::size_t> replay_bytes_by_task() const override {
-    if (method_.replay == ReplayKind::Prefix) return prefix_buffer_.bytes_by_task();
-    if (method_.replay == ReplayKind::Raw) return raw_buffer_.bytes_by_task();
-    return {};
+    return memory_.bytes_by_task();
   }
 
   /// \brief Writes everything needed to continue the stream bit-identically into `dir` (between
-  /// tasks): policy, teacher, optimizer, replay buffer, EWC state and the generators. Each file
-  /// is written atomically; the small `learner.json` is written last and marks a complete state.
-  void save_state(const std::string& dir) const {
-    LVLA_CHECK(current_ == nullptr, "Learner::save_state: only between tasks (end_task first)");
-    std::filesystem::create_directories(dir);
-    policy_->save(dir + "/policy.safetensors");
-    if (teacher_) teacher_->save(dir + "/teacher.safetensors");
-    opt_->save_state(dir + "/optimizer.safetensors");
-    if (method_.replay == ReplayKind::Prefix) save_replay(dir + "/replay.safetensors", prefix_buffer_);
-    if (method_.replay == ReplayKind::Raw) save_replay(dir + "/replay.safetensors", raw_buffer_);
-    TensorDict ewc;
-    for (const auto& kv : ewc_fisher_) {
-      ewc.push_back(make_tensor<S>("fisher." + kv.first, {static_cast<std::uint64_t>(kv.second.size())}, kv.second.data()));
-      const Vec<S>& a = ewc_anchor_.at(kv.first);
-      ewc.push_back(make_tensor<S>("anchor." + kv.first, {static_cast<std::uint64_t>(a.size())}, a.data()));
-    }
-    safetensors_save(dir + "/ewc.safetensors", ewc);
-    if (aux_) {  // the auxiliary head: (targets, width + 1) values of its one group, and its optimizer
-      const Vec<S>& v = aux_->store.group("aux_head").value;
-      safetensors_save(dir + "/aux_head.safetensors",
-                       TensorDict{make_tensor<S>("aux_head", {static_cast<std::uint64_t>(aux_->w.rows()),
-                                                              static_cast<std::uint64_t>(aux_->w.cols() + 1)}, v.data())});
-      aux_->opt->save_state(dir + "/aux_optimizer.safetensors");
-    }
-    nlohmann::json j;
-    j["method"] = method_.name;
-    j["tasks_done"] = tasks_done_;
-    j["normalizers_fitted"] = normalizers_fitted_;
-    j["rng"] = rng_json(rng_.state());
-    j["eval_rng"] = rng_json(eval_rng_.state());
-    const std::string tmp = dir + "/learner.json.tmp";
-    {
-      std::ofstream f(tmp, std::ios::trunc);
-      f << j.dump(2);
-      LVLA_CHECK(f.good(), "Learner::save_state: cannot write ", tmp);
-    }
-    std::filesystem::rename(tmp, dir + "/learner.json");
-  }
-
+  /// tasks): policy, teacher, optimizer, replay memory, EWC state and the generators. Each file
+  /// is written atomically; the small `learner.json` is written last and marks a complete state
+  /// (learner_state.hpp).
+  void save_state(const std::string& dir) const override;
   /// \brief Restores a state written by save_state into a learner built with the same method,
   /// policy config and learner config. The data of already finished tasks is not needed again
   /// (except by Joint, which must be handed every seen task again through restore_seen_task).
-  void load_state(const std::string& dir) {
-    LVLA_CHECK(current_ == nullptr && tasks_done_ == 0, "Learner::load_state: load into a fresh learner");
-    std::ifstream f(dir + "/learner.json");
-    LVLA_CHECK(f.good(), "Learner::load_state: no complete learner state in '", dir, "' (learner.json missing)");
-    nlohmann::json j;
-    try {
-      f >> j;
-    } catch (const std::exception& e) {
-      throw Error(detail::cat("Learner::load_state: ", dir, "/learner.json is not valid JSON: ", e.what()));
-    }
-    LVLA_CHECK(j.value("method", std::string()) == method_.name, "Learner::load_state: '", dir, "' holds method '",
-               j.value("method", std::string()), "', this learner is '", method_.name, "'");
-    const int done = j.at("tasks_done").get<int>();
-    if (method_.new_expert_per_task)
-      for (int t = 1; t < done; ++t) policy_->adapters()->activate_next_expert(policy_->params());
-    policy_->load(dir + "/policy.safetensors");
-    if (teacher_) teacher_->load(dir + "/teacher.safetensors");
-    opt_->load_state(dir + "/optimizer.safetensors");
-    if (method_.replay == ReplayKind::Prefix) prefix_buffer_ = load_prefix_cache<S>(dir + "/replay.safetensors");
-    if (method_.replay == ReplayKind::Raw) raw_buffer_ = load_raw_replay<S>(dir + "/replay.safetensors");
-    const SafetensorsContents e = safetensors_load(dir + "/ewc.safetensors");
-    for (const NamedTensor& t : e.tensors) {
-      const std::vector<S> v = tensor_values<S>(t);
-      Vec<S> x = Eigen::Map<const Vec<S>>(v.data(), static_cast<Index>(v.size()));
-      if (t.name.rfind("fisher.", 0) == 0) ewc_fisher_[t.name.substr(7)] = x;
-      else if (t.name.rfind("anchor.", 0) == 0) ewc_anchor_[t.name.substr(7)] = x;
-    }
-    const bool has_aux = std::filesystem::exists(dir + "/aux_head.safetensors");
-    LVLA_CHECK(has_aux == (cfg_.aux_weight > 0) || (!has_aux && j.at("tasks_done").get<int>() == 0),
-               "Learner::load_state: '", dir, "' was ", has_aux ? "" : "not ", "trained with an auxiliary loss, this "
-               "learner has aux_weight = ", cfg_.aux_weight, "; build it with the settings of that run");
-    if (has_aux) {
-      const SafetensorsContents h = safetensors_load(dir + "/aux_head.safetensors");
-      const Index c = policy_->config().width;
-      LVLA_CHECK(h.tensors.size() == 1 && h.tensors[0].shape.size() == 2 && h.tensors[0].shape[0] > 0 &&
-                     h.tensors[0].shape[1] == static_cast<std::uint64_t>(c + 1),
-                 "Learner::load_state: ", dir, "/aux_head.safetensors is not an auxiliary head of width ", c);
-      const std::vector<S> v = tensor_values<S>(h.tensors[0]);
-      aux_ = std::make_unique<AuxHead>(static_cast<Index>(h.tensors[0].shape[0]), c, cfg_.lr_lora);
-      aux_->store.group("aux_head").value = Eigen::Map<const Vec<S>>(v.data(), static_cast<Index>(v.size()));
-      aux_->opt->load_state(dir + "/aux_optimizer.safetensors");
-    }
-    rng_.set_state(rng_from_json(j.at("rng")));
-    eval_rng_.set_state(rng_from_json(j.at("eval_rng")));
-    normalizers_fitted_ = j.at("normalizers_fitted").get<bool>();
-    tasks_done_ = done;
-  }
+  void load_state(const std::string& dir) override;
 
   /// \brief Adds a task's data to a Joint learner's training set: a finished task's data handed
   /// back to a resumed learner, or, during the first task of an offline Joint run, every other
   /// task of the stream. Each training step draws its samples from the set (draw_joint_sample).
   /// Other methods ignore it.
-  void restore_seen_task(const TaskData<S>& data) {
+  void restore_seen_task(const TaskData<S>& data) override {
     if (!method_.joint) return;
     check_task_data(data, "Learner::restore_seen_task");
     check_aux_targets(data);
@@ -621,17 +350,18 @@ class PolicyLearner final : public Learner<S> {
   /// contexts held in the prefix cache (dual LoRA with cached-prefix replay; empty otherwise).
   /// The gate's routing of every task it remembers: a task-aware gate gives the task just
   /// learned a low alpha (short-term pathway) and the older ones a high one.
-  std::map<std::int64_t, double> gate_alpha_by_task() {
+  std::map<std::int64_t, double> gate_alpha_by_task() override {
     std::map<std::int64_t, double> out;
     AdapterSet<S>* ad = policy_->adapters();
-    if (!ad || !ad->gate() || method_.replay != ReplayKind::Prefix || prefix_buffer_.size() == 0) return out;
-    const Index n = static_cast<Index>(prefix_buffer_.size());
+    const ReservoirBuffer<PrefixCacheEntry<S>>& cache = memory_.prefix_cache();
+    if (!ad || !ad->gate() || method_.replay != ReplayKind::Prefix || cache.size() == 0) return out;
+    const Index n = static_cast<Index>(cache.size());
     Mat<S> c(n, ad->gate()->config().context_dim);
-    for (Index i = 0; i < n; ++i) c.row(i) = prefix_buffer_[static_cast<std::size_t>(i)].context.transpose();
+    for (Index i = 0; i < n; ++i) c.row(i) = cache[static_cast<std::size_t>(i)].context.transpose();
     ad->gate()->forward(c);
     std::map<std::int64_t, std::size_t> count;
     for (Index i = 0; i < n; ++i) {
-      const std::int64_t t = prefix_buffer_[static_cast<std::size_t>(i)].task_id;
+      const std::int64_t t = cache[static_cast<std::size_t>(i)].task_id;
       out[t] += static_cast<double>(ad->gate()->alpha().row(i).mean());
       ++count[t];
     }
@@ -663,17 +393,10 @@ class PolicyLearner final : public Learner<S> {
   // The weight average (LearnerConfig::ema_decay) over the groups trained in this task.
   void start_average() {
     average_.clear();
-    average_swapped_ = false;
-    if (cfg_.ema_decay <= 0) return;
-    for (const auto& g : policy_->params().groups()) average_.push_back(g.options.frozen ? Vec<S>() : g.value);
+    if (cfg_.ema_decay > 0) average_.start(policy_->params());
   }
   void update_average() {
-    if (cfg_.ema_decay <= 0) return;
-    const auto& groups = policy_->params().groups();
-    LVLA_CHECK(average_.size() == groups.size(), "Learner: the parameter groups changed during a task");
-    const S d = static_cast<S>(ema_decay_at(step_in_task_));
-    for (std::size_t g = 0; g < groups.size(); ++g)
-      if (average_[g].size()) average_[g] = d * average_[g] + (S(1) - d) * groups[g].value;
+    if (cfg_.ema_decay > 0) average_.update(policy_->params(), static_cast<S>(ema_decay_at(step_in_task_)));
   }
 
   // Encodes a task's instructions once, and with a frozen, un-adapted prefix encoder (h_pre a
@@ -683,7 +406,7 @@ class PolicyLearner final : public Learner<S> {
     for (const LifelongSample<S>& s : data.samples)
       if (!texts_.count(s.instruction)) texts_[s.instruction] = policy_->encode_text(s.instruction);
     if (!prefix_is_frozen() || prefix_of_.count(&data)) return;
-    std::vector<Decoded>& enc = prefix_of_[&data];
+    std::vector<EncodedPrefix<S>>& enc = prefix_of_[&data];
     enc.resize(data.samples.size());
     for (std::size_t i = 0; i < data.samples.size(); ++i) {
       const LifelongSample<S>& s = data.samples[i];
@@ -736,28 +459,6 @@ class PolicyLearner final : public Learner<S> {
       teacher_->gate()->set_context_normalization(policy_->gate()->context_center(), policy_->gate()->context_spread());
   }
 
-  static nlohmann::json rng_json(const Rng::State& st) {
-    nlohmann::json j;
-    for (int i = 0; i < 4; ++i) j["s"].push_back(std::to_string(st.s[i]));
-    j["has_spare"] = st.has_spare;
-    std::uint64_t bits;
-    std::memcpy(&bits, &st.spare, sizeof bits);
-    j["spare_bits"] = std::to_string(bits);
-    return j;
-  }
-  static Rng::State rng_from_json(const nlohmann::json& j) {
-    Rng::State st{};
-    try {
-      for (int i = 0; i < 4; ++i) st.s[i] = std::stoull(j.at("s").at(static_cast<std::size_t>(i)).get<std::string>());
-      st.has_spare = j.at("has_spare").get<bool>();
-      const std::uint64_t bits = std::stoull(j.at("spare_bits").get<std::string>());
-      std::memcpy(&st.spare, &bits, sizeof bits);
-    } catch (const std::exception& e) {
-      throw Error(detail::cat("Learner::load_state: bad generator state: ", e.what()));
-    }
-    return st;
-  }
-
   bool prefix_is_frozen() const { return !method_.train_backbone && !policy_->config().adapt_prefix; }
 
   // A current-task sample: its precomputed prefix when the prefix encoder is frozen, else raw.
@@ -768,7 +469,7 @@ class PolicyLearner final : public Learner<S> {
       p = raw_policy_sample(task.samples[idx], false);
     } else {
       const LifelongSample<S>& s = task.samples[idx];
-      const Decoded& d = it->second[idx];
+      const EncodedPrefix<S>& d = it->second[idx];
       p.h_pre = &d.h_pre;
       p.prefix_valid = &d.valid;
       p.context = &d.context;
@@ -789,43 +490,10 @@ class PolicyLearner final : public Learner<S> {
     return p;
   }
 
-  PolicySample<S> replay_policy_sample(std::size_t slot, std::size_t k) {
-    PolicySample<S> p;
-    p.replay = true;
-    Decoded& d = decoded_[k];
-    if (method_.replay == ReplayKind::Prefix) {
-      const PrefixCacheEntry<S>& e = prefix_buffer_[slot];
-      e.decode_h_pre(d.h_pre);
-      d.valid.assign(e.prefix_mask.begin(), e.prefix_mask.end());
-      d.context = e.context;
-      p.h_pre = &d.h_pre;
-      p.prefix_valid = &d.valid;
-      p.context = &d.context;
-      p.state = e.state;
-      p.actions = e.actions;
-    } else {
-      const RawSampleEntry<S>& e = raw_buffer_[slot];
-      d.images.clear();
-      for (const RgbImage& im : e.images) d.images.insert(d.images.end(), im.pixels.begin(), im.pixels.end());
-      p.images = d.images.data();
-      p.text.ids.assign(e.instruction_ids.begin(), e.instruction_ids.end());
-      p.text.valid.resize(p.text.ids.size());
-      for (std::size_t i = 0; i < p.text.ids.size(); ++i) p.text.valid[i] = p.text.ids[i] != WordTokenizer::kPad;
-      p.state = e.state;
-      p.actions = e.actions;
-    }
-    return p;
-  }
+  std::size_t replay_size() const { return memory_.size(); }
 
-  std::size_t replay_size() const {
-    if (method_.replay == ReplayKind::Prefix) return prefix_buffer_.size();
-    if (method_.replay == ReplayKind::Raw) return raw_buffer_.size();
-    return 0;
-  }
-
-  // InfoNCE between student and teacher pooled action features on replay rows: positives are
-  // the same sample's teacher features, negatives the other replay samples' (cosine
-  // similarity / temperature). Fills d_pooled (B, C) with mu * dL/d(student features).
+  // The InfoNCE anchor on the replay rows (info_nce.hpp); fills d_pooled (B, C) with mu times
+  // dL/d(student features).
   double info_nce(Mat<S>& d_pooled) {
     Mat<S> fs, ft;
     policy_->pooled_action_features(ws_, fs);
@@ -833,42 +501,7 @@ class PolicyLearner final : public Learner<S> {
     std::vector<Index> rows;
     for (Index i = 0; i < static_cast<Index>(batch_.size()); ++i)
       if (batch_[static_cast<std::size_t>(i)].replay) rows.push_back(i);
-    const Index n = static_cast<Index>(rows.size()), c = fs.cols();
-    d_pooled = Mat<S>::Zero(fs.rows(), c);
-    const double tau = cfg_.info_nce_temperature;
-    std::vector<Vec<S>> zs(static_cast<std::size_t>(n)), zt(static_cast<std::size_t>(n));
-    std::vector<S> ns(static_cast<std::size_t>(n));
-    for (Index k = 0; k < n; ++k) {
-      const Vec<S> s = fs.row(rows[static_cast<std::size_t>(k)]).transpose();
-      const Vec<S> t = ft.row(rows[static_cast<std::size_t>(k)]).transpose();
-      ns[static_cast<std::size_t>(k)] = std::max(s.norm(), S(1e-8));
-      zs[static_cast<std::size_t>(k)] = s / ns[static_cast<std::size_t>(k)];
-      zt[static_cast<std::size_t>(k)] = t / std::max(t.norm(), S(1e-8));
-    }
-    double loss = 0;
-    for (Index k = 0; k < n; ++k) {
-      std::vector<double> logits(static_cast<std::size_t>(n));
-      double mx = -1e300;
-      for (Index j = 0; j < n; ++j) {
-        logits[static_cast<std::size_t>(j)] = static_cast<double>(zs[static_cast<std::size_t>(k)].dot(zt[static_cast<std::size_t>(j)])) / tau;
-        mx = std::max(mx, logits[static_cast<std::size_t>(j)]);
-      }
-      double sum = 0;
-      for (double& l : logits) sum += std::exp(l - mx);
-      loss += -(logits[static_cast<std::size_t>(k)] - mx - std::log(sum)) / static_cast<double>(n);
-      // d loss_k / d zs_k = (sum_j p_j zt_j - zt_k) / tau / n
-      Vec<S> dz = Vec<S>::Zero(c);
-      for (Index j = 0; j < n; ++j) {
-        const double pj = std::exp(logits[static_cast<std::size_t>(j)] - mx) / sum;
-        dz += static_cast<S>(pj) * zt[static_cast<std::size_t>(j)];
-      }
-      dz = (dz - zt[static_cast<std::size_t>(k)]) / static_cast<S>(tau * static_cast<double>(n));
-      // through the normalisation z = s / |s|
-      const Vec<S>& z = zs[static_cast<std::size_t>(k)];
-      const Vec<S> ds = (dz - z * z.dot(dz)) / ns[static_cast<std::size_t>(k)];
-      d_pooled.row(rows[static_cast<std::size_t>(k)]) = S(cfg_.info_nce_weight) * ds.transpose();
-    }
-    return loss;
+    return info_nce_loss(fs, ft, rows, cfg_.info_nce_temperature, static_cast<S>(cfg_.info_nce_weight), d_pooled);
   }
 
   // Online EWC: F = gamma F_old + F_task (squared gradients of the task loss averaged over
@@ -878,7 +511,6 @@ class PolicyLearner final : public Learner<S> {
     std::map<std::string, Vec<S>> fisher;
     for (const auto& g : st.groups())
       if (!g.options.frozen) fisher[g.name] = Vec<S>::Zero(g.size());
-    const PolicyConfig& pc = policy_->config();
     for (int k = 0; k < cfg_.ewc_batches; ++k) {
       std::vector<PolicySample<S>> b;
       for (int i = 0; i < cfg_.batch_current; ++i)
@@ -888,47 +520,9 @@ class PolicyLearner final : public Learner<S> {
       policy_->train_step(b, w, rng_, ws_);
       for (auto& kv : fisher) kv.second += st.group(kv.first).grad.array().square().matrix() / S(cfg_.ewc_batches);
     }
-    (void)pc;
-    for (auto& kv : fisher) {
-      auto it = ewc_fisher_.find(kv.first);
-      if (it == ewc_fisher_.end()) ewc_fisher_[kv.first] = kv.second;
-      else it->second = S(cfg_.ewc_gamma) * it->second + kv.second;
-      ewc_anchor_[kv.first] = st.group(kv.first).value;
-    }
+    ewc_.absorb(fisher, st, cfg_.ewc_gamma);
     st.zero_grad();
   }
-
-  // Adds lambda F (theta - theta*) to the gradients; returns lambda/2 sum F (theta - theta*)^2.
-  double ewc_penalty() {
-    ParamStore<S>& st = policy_->params();
-    double pen = 0;
-    for (const auto& kv : ewc_fisher_) {
-      auto& g = st.group(kv.first);
-      if (g.options.frozen) continue;
-      const Vec<S> diff = g.value - ewc_anchor_.at(kv.first);
-      pen += 0.5 * cfg_.ewc_lambda * static_cast<double>((kv.second.array() * diff.array().square()).sum());
-      g.grad += S(cfg_.ewc_lambda) * (kv.second.array() * diff.array()).matrix();
-    }
-    return pen;
-  }
-
-  // The auxiliary regression (LearnerConfig::aux_weight): a linear head (targets, width) and its
-  // own optimizer, zero at the start, so the first steps train the head alone.
-  struct AuxHead {
-    ParamStore<S> store;
-    MatMap<S> w{nullptr, 0, 0}, dw{nullptr, 0, 0};
-    VecMap<S> b{nullptr, 0}, db{nullptr, 0};
-    std::unique_ptr<AdamW<S>> opt;
-    AuxHead(Index targets, Index features, double lr) {
-      ParamGroupOptions o;
-      o.lr = lr;
-      store.add_group("aux_head", o);
-      store.add("aux_head", "aux_head.weight", targets, features, &w, &dw);
-      store.add("aux_head", "aux_head.bias", targets, &b, &db);
-      store.finalize();
-      opt = std::make_unique<AdamW<S>>(store);
-    }
-  };
 
   // With the auxiliary loss on: every sample of `data` must carry a target of one size (the
   // head's, once it exists); builds the head on the first task and standardises the task's
@@ -936,7 +530,7 @@ class PolicyLearner final : public Learner<S> {
   // have run check_task_data first, so `data` holds samples.
   void check_aux_targets(const TaskData<S>& data) {
     if (cfg_.aux_weight <= 0 || aux_of_.count(&data)) return;
-    const Index p = aux_ ? aux_->w.rows() : static_cast<Index>(data.samples.front().aux.size());
+    const Index p = aux_ ? aux_->targets() : static_cast<Index>(data.samples.front().aux.size());
     LVLA_CHECK(p > 0, "Learner: aux_weight = ", cfg_.aux_weight, " needs an auxiliary target in every sample "
                "(LifelongSample::aux), and the samples of '", data.name, "' have none; set aux_weight to 0 or fill the targets");
     Vec<S> mean = Vec<S>::Zero(p), sq = Vec<S>::Zero(p);
@@ -955,7 +549,7 @@ class PolicyLearner final : public Learner<S> {
     std::vector<Vec<S>>& out = aux_of_[&data];
     out.reserve(data.samples.size());
     for (const LifelongSample<S>& s : data.samples) out.push_back(((s.aux - mean).array() / scale.array()).matrix());
-    if (!aux_) aux_ = std::make_unique<AuxHead>(p, policy_->config().width, cfg_.lr_lora);
+    if (!aux_) aux_ = std::make_unique<AuxHead<S>>(p, policy_->config().width, cfg_.lr_lora);
   }
 
   const Vec<S>* aux_target(const TaskData<S>& task, std::size_t idx) const {
@@ -981,32 +575,15 @@ class PolicyLearner final : public Learner<S> {
 
   // Mean over the current samples (weights w_new) of the head's squared error per entry; adds
   // k (this step's weight, 0 where the new-task term is masked out) times its gradient to
-  // d_pooled (the pooled action features') and to the head.
+  // d_pooled (the pooled action features') and to the head (aux_head.hpp).
   double aux_loss(const Vec<S>& w_new, S k, Mat<S>& d_pooled) {
     Mat<S> f;
     policy_->pooled_action_features(ws_, f);
-    const Index b = f.rows(), p = aux_->w.rows();
-    if (d_pooled.size() == 0) d_pooled = Mat<S>::Zero(b, f.cols());
-    double loss = 0;
-    for (Index i = 0; i < b; ++i) {
-      const Vec<S>* y = batch_[static_cast<std::size_t>(i)].aux;
-      if (!y || w_new[i] == S(0)) continue;
-      const Vec<S> r = aux_->w * f.row(i).transpose() + aux_->b - *y;
-      loss += static_cast<double>(w_new[i] * r.squaredNorm() / S(p));
-      const Vec<S> g = (k * S(2) * w_new[i] / S(p)) * r;  // d(aux_weight L_aux) / d prediction
-      d_pooled.row(i) += (aux_->w.transpose() * g).transpose();
-      aux_->dw.noalias() += g * f.row(i);
-      aux_->db += g;
-    }
-    return loss;
+    if (d_pooled.size() == 0) d_pooled = Mat<S>::Zero(f.rows(), f.cols());
+    std::vector<const Vec<S>*> y;
+    for (const PolicySample<S>& p : batch_) y.push_back(p.aux);
+    return aux_->loss_and_backward(f, y, w_new, k, d_pooled);
   }
-
-  struct Decoded {
-    Mat<S> h_pre;
-    std::vector<unsigned char> valid;
-    Vec<S> context;
-    std::vector<std::uint8_t> images;
-  };
 
   MethodSpec method_;
   LearnerConfig cfg_;
@@ -1014,21 +591,18 @@ class PolicyLearner final : public Learner<S> {
   std::unique_ptr<VlaPolicy<S>> policy_, teacher_;
   std::unique_ptr<AdamW<S>> opt_;
   PolicyWorkspace<S> ws_, teacher_ws_, eval_ws_;
-  ReservoirBuffer<PrefixCacheEntry<S>> prefix_buffer_;
-  ReservoirBuffer<RawSampleEntry<S>> raw_buffer_;
+  ReplayMemory<S> memory_;  // eqs. 8-10
   const TaskData<S>* current_ = nullptr;
   std::vector<const TaskData<S>*> seen_;
-  std::map<const TaskData<S>*, std::vector<Decoded>> prefix_of_;  // frozen prefixes of training data
+  std::map<const TaskData<S>*, std::vector<EncodedPrefix<S>>> prefix_of_;  // frozen prefixes of training data
   std::map<const TaskData<S>*, std::vector<Vec<S>>> aux_of_;      // standardised auxiliary targets
-  std::unique_ptr<AuxHead> aux_;
+  std::unique_ptr<AuxHead<S>> aux_;
   std::map<std::string, TextTokens> texts_;
   std::vector<PolicySample<S>> batch_;
-  std::vector<Decoded> decoded_;
   std::vector<double> times_;
   Mat<S> eps_, v_, target_, dv_, v_teacher_, teacher_target_;
-  std::map<std::string, Vec<S>> ewc_fisher_, ewc_anchor_;
-  std::vector<Vec<S>> average_;  // per parameter group; empty for frozen groups or with the average off
-  bool average_swapped_ = false;
+  OnlineEwc<S> ewc_;
+  WeightAverage<S> average_;  // LearnerConfig::ema_decay
   Vec<S> backbone_before_;
   int tasks_done_ = 0;
   int step_in_task_ = 0;
@@ -1044,3 +618,6 @@ std::unique_ptr<PolicyLearner<S>> make_learner(const std::string& method, const 
 }
 
 }  // namespace lvla
+
+// The definitions of save_state and load_state.
+#include "lvla/lifelong/learner_state.hpp"

@@ -1,0 +1,69 @@
+// Online elastic weight consolidation (the EWC baseline): after each task the Fisher
+// information F of every trained parameter group is F = gamma F_old + F_task, F_task the squared
+// gradients of the task loss averaged over a few batches, and the anchor theta* the parameters at
+// the end of the task. Training then adds the penalty lambda/2 sum F (theta - theta*)^2.
+#pragma once
+
+#include <map>
+#include <string>
+
+#include "lvla/core/param_store.hpp"
+#include "lvla/io/safetensors.hpp"
+
+namespace lvla {
+
+template <class S>
+class OnlineEwc {
+ public:
+  bool empty() const { return fisher_.empty(); }
+
+  /// \brief Folds one task's Fisher estimate (group name -> squared-gradient means) in with
+  /// decay `gamma` and anchors every such group at its current values in `store`.
+  void absorb(const std::map<std::string, Vec<S>>& task_fisher, const ParamStore<S>& store, double gamma) {
+    for (const auto& kv : task_fisher) {
+      auto it = fisher_.find(kv.first);
+      if (it == fisher_.end()) fisher_[kv.first] = kv.second;
+      else it->second = S(gamma) * it->second + kv.second;
+      anchor_[kv.first] = store.group(kv.first).value;
+    }
+  }
+
+  /// \brief Adds lambda F (theta - theta*) to the gradients of the unfrozen groups; returns
+  /// lambda/2 sum F (theta - theta*)^2.
+  double penalty(ParamStore<S>& store, double lambda) const {
+    double pen = 0;
+    for (const auto& kv : fisher_) {
+      auto& g = store.group(kv.first);
+      if (g.options.frozen) continue;
+      const Vec<S> diff = g.value - anchor_.at(kv.first);
+      pen += 0.5 * lambda * static_cast<double>((kv.second.array() * diff.array().square()).sum());
+      g.grad += S(lambda) * (kv.second.array() * diff.array()).matrix();
+    }
+    return pen;
+  }
+
+  /// \brief The state as tensors `fisher.<group>` and `anchor.<group>`.
+  TensorDict tensors() const {
+    TensorDict out;
+    for (const auto& kv : fisher_) {
+      out.push_back(make_tensor<S>("fisher." + kv.first, {static_cast<std::uint64_t>(kv.second.size())}, kv.second.data()));
+      const Vec<S>& a = anchor_.at(kv.first);
+      out.push_back(make_tensor<S>("anchor." + kv.first, {static_cast<std::uint64_t>(a.size())}, a.data()));
+    }
+    return out;
+  }
+  /// \brief Restores tensors() (other names are ignored).
+  void load_tensors(const TensorDict& tensors) {
+    for (const NamedTensor& t : tensors) {
+      const std::vector<S> v = tensor_values<S>(t);
+      Vec<S> x = Eigen::Map<const Vec<S>>(v.data(), static_cast<Index>(v.size()));
+      if (t.name.rfind("fisher.", 0) == 0) fisher_[t.name.substr(7)] = x;
+      else if (t.name.rfind("anchor.", 0) == 0) anchor_[t.name.substr(7)] = x;
+    }
+  }
+
+ private:
+  std::map<std::string, Vec<S>> fisher_, anchor_;
+};
+
+}  // namespace lvla

@@ -1,0 +1,111 @@
+// The learner's state on disk (PolicyLearner::save_state / load_state): the files of one
+// snapshot between tasks (policy, teacher, optimizer, replay memory, EWC, auxiliary head, and
+// learner.json with the generators, written last). See docs/checkpoints.md.
+#pragma once
+
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+#include "lvla/io/atomic_file.hpp"
+#include "lvla/io/safetensors.hpp"
+#include "lvla/lifelong/learner.hpp"
+
+namespace lvla {
+
+namespace detail {
+// A generator state as JSON (64-bit words as decimal strings: JSON numbers are doubles).
+inline nlohmann::json rng_json(const Rng::State& st) {
+  nlohmann::json j;
+  for (int i = 0; i < 4; ++i) j["s"].push_back(std::to_string(st.s[i]));
+  j["has_spare"] = st.has_spare;
+  std::uint64_t bits;
+  std::memcpy(&bits, &st.spare, sizeof bits);
+  j["spare_bits"] = std::to_string(bits);
+  return j;
+}
+inline Rng::State rng_from_json(const nlohmann::json& j) {
+  Rng::State st{};
+  try {
+    for (int i = 0; i < 4; ++i) st.s[i] = std::stoull(j.at("s").at(static_cast<std::size_t>(i)).get<std::string>());
+    st.has_spare = j.at("has_spare").get<bool>();
+    const std::uint64_t bits = std::stoull(j.at("spare_bits").get<std::string>());
+    std::memcpy(&st.spare, &bits, sizeof bits);
+  } catch (const std::exception& e) {
+    throw Error(detail::cat("Learner::load_state: bad generator state: ", e.what()));
+  }
+  return st;
+}
+}  // namespace detail
+
+template <class S>
+void PolicyLearner<S>::save_state(const std::string& dir) const {
+  LVLA_CHECK(current_ == nullptr, "Learner::save_state: only between tasks (end_task first)");
+  std::filesystem::create_directories(dir);
+  policy_->save(dir + "/policy.safetensors");
+  if (teacher_) teacher_->save(dir + "/teacher.safetensors");
+  opt_->save_state(dir + "/optimizer.safetensors");
+  memory_.save(dir + "/replay.safetensors");
+  safetensors_save(dir + "/ewc.safetensors", ewc_.tensors());
+  if (aux_) {  // the auxiliary head: (targets, width + 1) values of its one group, and its optimizer
+    const Vec<S>& v = aux_->store().group(AuxHead<S>::kGroup).value;
+    safetensors_save(dir + "/aux_head.safetensors",
+                     TensorDict{make_tensor<S>("aux_head", {static_cast<std::uint64_t>(aux_->targets()),
+                                                            static_cast<std::uint64_t>(aux_->features() + 1)}, v.data())});
+    aux_->optimizer().save_state(dir + "/aux_optimizer.safetensors");
+  }
+  nlohmann::json j;
+  j["method"] = method_.name;
+  j["tasks_done"] = tasks_done_;
+  j["normalizers_fitted"] = normalizers_fitted_;
+  j["rng"] = detail::rng_json(rng_.state());
+  j["eval_rng"] = detail::rng_json(eval_rng_.state());
+  write_file_atomic(dir + "/learner.json", j.dump(2), "Learner::save_state");
+}
+
+template <class S>
+void PolicyLearner<S>::load_state(const std::string& dir) {
+  LVLA_CHECK(current_ == nullptr && tasks_done_ == 0, "Learner::load_state: load into a fresh learner");
+  std::ifstream f(dir + "/learner.json");
+  LVLA_CHECK(f.good(), "Learner::load_state: no complete learner state in '", dir, "' (learner.json missing)");
+  nlohmann::json j;
+  try {
+    f >> j;
+  } catch (const std::exception& e) {
+    throw Error(detail::cat("Learner::load_state: ", dir, "/learner.json is not valid JSON: ", e.what()));
+  }
+  LVLA_CHECK(j.value("method", std::string()) == method_.name, "Learner::load_state: '", dir, "' holds method '",
+             j.value("method", std::string()), "', this learner is '", method_.name, "'");
+  const int done = j.at("tasks_done").get<int>();
+  if (method_.new_expert_per_task)
+    for (int t = 1; t < done; ++t) policy_->adapters()->activate_next_expert(policy_->params());
+  policy_->load(dir + "/policy.safetensors");
+  if (teacher_) teacher_->load(dir + "/teacher.safetensors");
+  opt_->load_state(dir + "/optimizer.safetensors");
+  memory_.load(dir + "/replay.safetensors");
+  ewc_.load_tensors(safetensors_load(dir + "/ewc.safetensors").tensors);
+  const bool has_aux = std::filesystem::exists(dir + "/aux_head.safetensors");
+  LVLA_CHECK(has_aux == (cfg_.aux_weight > 0) || (!has_aux && j.at("tasks_done").get<int>() == 0),
+             "Learner::load_state: '", dir, "' was ", has_aux ? "" : "not ", "trained with an auxiliary loss, this "
+             "learner has aux_weight = ", cfg_.aux_weight, "; build it with the settings of that run");
+  if (has_aux) {
+    const SafetensorsContents h = safetensors_load(dir + "/aux_head.safetensors");
+    const Index c = policy_->config().width;
+    LVLA_CHECK(h.tensors.size() == 1 && h.tensors[0].shape.size() == 2 && h.tensors[0].shape[0] > 0 &&
+                   h.tensors[0].shape[1] == static_cast<std::uint64_t>(c + 1),
+               "Learner::load_state: ", dir, "/aux_head.safetensors is not an auxiliary head of width ", c);
+    const std::vector<S> v = tensor_values<S>(h.tensors[0]);
+    aux_ = std::make_unique<AuxHead<S>>(static_cast<Index>(h.tensors[0].shape[0]), c, cfg_.lr_lora);
+    aux_->store().group(AuxHead<S>::kGroup).value = Eigen::Map<const Vec<S>>(v.data(), static_cast<Index>(v.size()));
+    aux_->optimizer().load_state(dir + "/aux_optimizer.safetensors");
+  }
+  rng_.set_state(detail::rng_from_json(j.at("rng")));
+  eval_rng_.set_state(detail::rng_from_json(j.at("eval_rng")));
+  normalizers_fitted_ = j.at("normalizers_fitted").get<bool>();
+  tasks_done_ = done;
+}
+
+}  // namespace lvla

@@ -1,0 +1,141 @@
+// The learner's replay memory (paper eqs. 8-10): after each task a random min(c_t, |Omega_t|)
+// of its samples enter a reservoir of capacity M (ReservoirBuffer, Vitter's algorithm R), either
+// as the cache-efficient entries of LifelongVLA (the detached prefix tokens h_pre, their mask and
+// the pooled frozen context, with state and action chunk: PrefixCacheEntry) or as raw samples
+// (images and instruction: RawSampleEntry, ER and the raw-replay ablation). Each training step
+// draws replay samples with replacement; the learner re-noises them with fresh diffusion
+// variables (t', eps'), so a stored tuple is never replayed with its old noise.
+#pragma once
+
+#include <algorithm>
+#include <cstdint>
+#include <functional>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "lvla/io/replay_io.hpp"
+#include "lvla/lifelong/methods.hpp"
+#include "lvla/lifelong/task_data.hpp"
+#include "lvla/policy/vla_policy.hpp"
+#include "lvla/replay/replay.hpp"
+
+namespace lvla {
+
+/// \brief A sample's frozen prefix: tokens h_pre (T_pre, C), their validity and the pooled
+/// context (Dc); `images` holds a raw replay sample's decoded pixels.
+template <class S>
+struct EncodedPrefix {
+  Mat<S> h_pre;
+  std::vector<unsigned char> valid;
+  Vec<S> context;
+  std::vector<std::uint8_t> images;
+};
+
+template <class S>
+class ReplayMemory {
+ public:
+  /// \param kind      None (no replay), Raw or Prefix
+  /// \param capacity  M, the reservoir's capacity
+  ReplayMemory(ReplayKind kind, std::size_t capacity) : kind_(kind), prefix_(capacity), raw_(capacity) {}
+
+  ReplayKind kind() const { return kind_; }
+  std::size_t size() const {
+    if (kind_ == ReplayKind::Prefix) return prefix_.size();
+    if (kind_ == ReplayKind::Raw) return raw_.size();
+    return 0;
+  }
+  /// \brief Payload bytes held per task id.
+  std::map<std::int64_t, std::size_t> bytes_by_task() const {
+    if (kind_ == ReplayKind::Prefix) return prefix_.bytes_by_task();
+    if (kind_ == ReplayKind::Raw) return raw_.bytes_by_task();
+    return {};
+  }
+  /// \brief The prefix cache (kind Prefix; empty otherwise).
+  const ReservoirBuffer<PrefixCacheEntry<S>>& prefix_cache() const { return prefix_; }
+
+  /// \brief Eq. 8 for a finished task: offers min(quota, |data|) of its samples, chosen with
+  /// `rng`. `prefix_of(i)` gives sample i's frozen prefix (kind Prefix: made only for the chosen
+  /// samples); `text_of` the tokens of an instruction (kind Raw).
+  void add_task(const TaskData<S>& data, std::size_t quota, CachePrecision precision, Rng& rng,
+                const PolicyConfig& pc, const std::function<const EncodedPrefix<S>&(std::size_t)>& prefix_of,
+                const std::function<const TextTokens&(const std::string&)>& text_of) {
+    if (kind_ == ReplayKind::Prefix) {
+      prefix_.add_task(data.samples.size(), quota, rng, [&](std::size_t i) {
+        const LifelongSample<S>& s = data.samples[i];
+        const EncodedPrefix<S>& d = prefix_of(i);
+        return make_prefix_cache_entry<S>(d.h_pre, std::vector<std::uint8_t>(d.valid.begin(), d.valid.end()), s.state,
+                                          s.actions, d.context, data.task_id, precision);
+      });
+    } else if (kind_ == ReplayKind::Raw) {
+      raw_.add_task(data.samples.size(), quota, rng, [&](std::size_t i) {
+        const LifelongSample<S>& s = data.samples[i];
+        std::vector<RgbImage> imgs;
+        const std::size_t per = static_cast<std::size_t>(pc.image_size * pc.image_size * 3);
+        for (Index k = 0; k < pc.cameras; ++k) {
+          RgbImage im = make_rgb_image(pc.image_size, pc.image_size);
+          std::copy(s.images.begin() + static_cast<std::ptrdiff_t>(k * per),
+                    s.images.begin() + static_cast<std::ptrdiff_t>((k + 1) * per), im.pixels.begin());
+          imgs.push_back(std::move(im));
+        }
+        const TextTokens& t = text_of(s.instruction);
+        std::vector<std::int32_t> ids(t.ids.begin(), t.ids.end());
+        return make_raw_sample_entry<S>(std::move(imgs), std::move(ids), s.state, s.actions, data.task_id);
+      });
+    }
+  }
+
+  /// \brief Draws `n` entries with replacement and appends them to `batch` as replay samples
+  /// (marked replay; their tensors live here until the next draw).
+  void draw(std::size_t n, Rng& rng, std::vector<PolicySample<S>>& batch) {
+    const std::vector<std::size_t> slots = kind_ == ReplayKind::Prefix
+                                               ? prefix_.sample(n, rng, ReplaySampling::WithReplacement)
+                                               : raw_.sample(n, rng, ReplaySampling::WithReplacement);
+    decoded_.resize(slots.size());
+    for (std::size_t k = 0; k < slots.size(); ++k) batch.push_back(sample(slots[k], decoded_[k]));
+  }
+
+  void save(const std::string& path) const {
+    if (kind_ == ReplayKind::Prefix) save_replay(path, prefix_);
+    if (kind_ == ReplayKind::Raw) save_replay(path, raw_);
+  }
+  void load(const std::string& path) {
+    if (kind_ == ReplayKind::Prefix) prefix_ = load_prefix_cache<S>(path);
+    if (kind_ == ReplayKind::Raw) raw_ = load_raw_replay<S>(path);
+  }
+
+ private:
+  PolicySample<S> sample(std::size_t slot, EncodedPrefix<S>& d) const {
+    PolicySample<S> p;
+    p.replay = true;
+    if (kind_ == ReplayKind::Prefix) {
+      const PrefixCacheEntry<S>& e = prefix_[slot];
+      e.decode_h_pre(d.h_pre);
+      d.valid.assign(e.prefix_mask.begin(), e.prefix_mask.end());
+      d.context = e.context;
+      p.h_pre = &d.h_pre;
+      p.prefix_valid = &d.valid;
+      p.context = &d.context;
+      p.state = e.state;
+      p.actions = e.actions;
+    } else {
+      const RawSampleEntry<S>& e = raw_[slot];
+      d.images.clear();
+      for (const RgbImage& im : e.images) d.images.insert(d.images.end(), im.pixels.begin(), im.pixels.end());
+      p.images = d.images.data();
+      p.text.ids.assign(e.instruction_ids.begin(), e.instruction_ids.end());
+      p.text.valid.resize(p.text.ids.size());
+      for (std::size_t i = 0; i < p.text.ids.size(); ++i) p.text.valid[i] = p.text.ids[i] != WordTokenizer::kPad;
+      p.state = e.state;
+      p.actions = e.actions;
+    }
+    return p;
+  }
+
+  ReplayKind kind_;
+  ReservoirBuffer<PrefixCacheEntry<S>> prefix_;
+  ReservoirBuffer<RawSampleEntry<S>> raw_;
+  std::vector<EncodedPrefix<S>> decoded_;  // the drawn entries' tensors (scratch)
+};
+
+}  // namespace lvla
