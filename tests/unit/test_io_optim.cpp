@@ -19,7 +19,7 @@
 #include "lvla/io/atomic_file.hpp"
 #include "lvla/core/param_store.hpp"
 #include "lvla/core/rng.hpp"
-#include "lvla/io/safetensors.hpp"
+#include "lvla/io/params_io.hpp"
 #include "lvla/optim/optim.hpp"
 
 namespace fs = std::filesystem;

@@ -8,7 +8,7 @@
 
 #include <string>
 
-#include "lvla/io/safetensors.hpp"
+#include "lvla/io/params_io.hpp"
 #include "lvla/lora/adapted_linear.hpp"
 
 namespace lvla {

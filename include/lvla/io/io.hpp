@@ -6,5 +6,6 @@
 #include "lvla/io/adapter_io.hpp"
 #include "lvla/io/atomic_file.hpp"
 #include "lvla/io/metrics_io.hpp"
+#include "lvla/io/params_io.hpp"
 #include "lvla/io/replay_io.hpp"
 #include "lvla/io/safetensors.hpp"

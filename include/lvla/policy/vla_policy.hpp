@@ -26,60 +26,10 @@
 #include "lvla/nn/nn.hpp"
 #include "lvla/policy/config.hpp"
 #include "lvla/policy/normalizer.hpp"
+#include "lvla/policy/sample.hpp"
 #include "lvla/policy/tokenizer.hpp"
 
 namespace lvla {
-
-/// \brief Encoded instruction: ids and validity of max_text_tokens positions.
-struct TextTokens {
-  std::vector<int> ids;
-  std::vector<unsigned char> valid;
-};
-
-/// \brief One training sample: either raw observations (a current sample) or a cached prefix
-/// (a replay sample of the prefix cache). States and actions are raw (unnormalised).
-template <class S>
-struct PolicySample {
-  const std::uint8_t* images = nullptr;  ///< cameras * S * S * 3 bytes (HWC per camera) or null
-  TextTokens text;                       ///< with images
-  const Mat<S>* h_pre = nullptr;         ///< (T_pre, C) cached prefix tokens, or null
-  const std::vector<unsigned char>* prefix_valid = nullptr;  ///< (T_pre) with h_pre
-  const Vec<S>* context = nullptr;       ///< (C) cached frozen gate context, with h_pre
-  Vec<S> state;                          ///< (Ds) raw
-  Mat<S> actions;                        ///< (H, A) raw action chunk
-  bool replay = false;                   ///< routes gradients (eq. 4); never an input
-  const Vec<S>* aux = nullptr;           ///< the learner's auxiliary target (LearnerConfig::aux_weight); never an input
-};
-
-/// \brief Everything one forward/backward needs besides the model (per thread).
-template <class S>
-struct PolicyWorkspace {
-  GemmWorkspace<S> gemm;
-  Index batch = 0, raw = 0;               // samples in the batch; of them with raw observations
-  std::vector<Index> raw_index;           // batch index of each raw sample
-  // prefix (raw samples)
-  Mat<S> patches, img_tok, text_tok, x_pre, h_raw, h_frozen, dx_pre, dh_raw;
-  std::vector<int> ids;
-  Mask raw_valid;                          // (raw, T_pre)
-  LinearCache<S> c_patch;
-  TransformerCache<S> prefix_cache, frozen_cache;
-  // decoder input
-  Mat<S> h_pre;                            // (B*T_pre, C)
-  Mask key_valid;                          // (B, T_pre + 1 + H)
-  Mask dec_mask;                           // (1 + H, T_pre + 1 + H)
-  Mat<S> context;                          // (B, C)
-  std::vector<unsigned char> replay;       // (B)
-  // suffix
-  Mat<S> state_n, state_tok, x_t, act_tok, temb, cat, act_emb, suffix, dec_out, act_rows, v;
-  Vec<S> times;                            // (B)
-  LinearCache<S> c_state, c_ain, c_aout;
-  MlpCache<S> c_mlp;
-  TransformerMemory<S> mem;
-  TransformerCache<S> dec_cache;
-  // backward scratch
-  Mat<S> d_act_rows, d_dec_out, d_suffix, d_act_emb, d_cat, d_h_pre, d_state_tok;
-  AdapterContext<S> actx_prefix, actx_dec;
-};
 
 template <class S>
 class VlaPolicy {
@@ -149,84 +99,15 @@ class VlaPolicy {
   /// Leaves h (n*T_pre, C) and valid (n, T_pre). `bypass` runs the frozen backbone only.
   void encode_prefix(const std::vector<const std::uint8_t*>& images, const std::vector<const TextTokens*>& texts,
                      Mat<S>& h, Mask& valid, TransformerCache<S>& cache, PolicyWorkspace<S>& ws,
-                     bool bypass) const {
-    const Index n = static_cast<Index>(images.size());
-    LVLA_CHECK(n > 0 && static_cast<Index>(texts.size()) == n, "VlaPolicy::encode_prefix: need as many texts (",
-               texts.size(), ") as images (", images.size(), "), at least one");
-    const Index tp = cfg_.prefix_tokens(), ti = cfg_.image_tokens(), c = cfg_.width;
-    const Index per_cam = ti / cfg_.cameras, side = cfg_.image_size, pf = cfg_.patch_features();
-    ensure_shape(ws.patches, n * ti, pf);
-    for (Index b = 0; b < n; ++b) {
-      LVLA_CHECK(images[static_cast<std::size_t>(b)] != nullptr, "VlaPolicy::encode_prefix: image of sample ", b, " is null");
-      for (Index k = 0; k < cfg_.cameras; ++k)
-        patchify<S>(images[static_cast<std::size_t>(b)] + k * side * side * 3, side, side, 3, cfg_.patch,
-                    ws.patches.middleRows(b * ti + k * per_cam, per_cam));
-    }
-    ensure_shape(ws.img_tok, n * ti, c);
-    AdapterContext<S> none;
-    linear_forward(patch_embed_, ws.patches, ws.img_tok, ws.c_patch, none, ws.gemm);
-    ensure_shape(ws.x_pre, n * tp, c);
-    ws.ids.assign(static_cast<std::size_t>(n * cfg_.max_text_tokens), 0);
-    valid.resize(n, tp);
-    for (Index b = 0; b < n; ++b) {
-      const TextTokens& t = *texts[static_cast<std::size_t>(b)];
-      LVLA_CHECK(static_cast<Index>(t.ids.size()) == cfg_.max_text_tokens && t.valid.size() == t.ids.size(),
-                 "VlaPolicy::encode_prefix: text of sample ", b, " has ", t.ids.size(), " tokens, expected ",
-                 cfg_.max_text_tokens, " (use encode_text)");
-      for (Index i = 0; i < cfg_.max_text_tokens; ++i) {
-        ws.ids[static_cast<std::size_t>(b * cfg_.max_text_tokens + i)] = t.ids[static_cast<std::size_t>(i)];
-        valid(b, ti + i) = t.valid[static_cast<std::size_t>(i)];
-      }
-      for (Index i = 0; i < ti; ++i) valid(b, i) = 1;
-      ws.x_pre.middleRows(b * tp, ti) = ws.img_tok.middleRows(b * ti, ti) + patch_pos_;
-    }
-    ensure_shape(ws.text_tok, n * cfg_.max_text_tokens, c);
-    embedding_forward(tok_emb_, ws.ids, ws.text_tok);
-    for (Index b = 0; b < n; ++b)
-      ws.x_pre.middleRows(b * tp + ti, cfg_.max_text_tokens) = ws.text_tok.middleRows(b * cfg_.max_text_tokens, cfg_.max_text_tokens);
-    ensure_shape(h, n * tp, c);
-    AdapterContext<S> actx = ws.actx_prefix;
-    actx.bypass = bypass || !cfg_.adapt_prefix;
-    transformer_forward(prefix_cfg_, prefix_, ws.x_pre, n, nullptr, nullptr, &valid, h, cache, actx, ws.gemm);
-  }
+                     bool bypass) const;
 
   /// \brief c = mean over the valid tokens of h (n*T_pre, C) that PolicyConfig::gate_pool
   /// selects (all, or the instruction's) -> out (n, C).
-  void pool_context(const Mat<S>& h, const Mask& valid, Mat<S>& out) const {
-    const Index tp = cfg_.prefix_tokens(), n = valid.rows();
-    const Index first = cfg_.gate_pool == GatePool::Text ? cfg_.image_tokens() : 0;
-    check_shape("VlaPolicy::pool_context: h", h.rows(), h.cols(), n * tp, cfg_.width);
-    ensure_shape(out, n, cfg_.width);
-    for (Index b = 0; b < n; ++b) {
-      out.row(b).setZero();
-      S count = 0;
-      for (Index i = first; i < tp; ++i)
-        if (valid(b, i)) {
-          out.row(b) += h.row(b * tp + i);
-          count += 1;
-        }
-      out.row(b) /= std::max(count, S(1));
-    }
-  }
+  void pool_context(const Mat<S>& h, const Mask& valid, Mat<S>& out) const;
 
   /// \brief Cached-prefix entry for one raw sample: h_pre (T_pre, C), validity and context.
   void make_prefix_cache(const std::uint8_t* images, const TextTokens& text, Mat<S>& h_pre,
-                         std::vector<unsigned char>& valid, Vec<S>& context, PolicyWorkspace<S>& ws) const {
-    Mask m;
-    Mat<S> ctx;
-    encode_prefix({images}, {&text}, ws.h_frozen, m, ws.frozen_cache, ws, true);
-    pool_context(ws.h_frozen, m, ctx);
-    context = ctx.row(0).transpose();
-    if (cfg_.adapt_prefix && adapters_) {
-      // the adapted prefix of the current model (what replay decodes against)
-      ws.context = ctx;
-      adapters_->forward_begin(context_actx(ws, 1, false));
-      encode_prefix({images}, {&text}, h_pre, m, ws.prefix_cache, ws, false);
-    } else {
-      h_pre = ws.h_frozen;
-    }
-    valid.assign(m.data(), m.data() + m.size());
-  }
+                         std::vector<unsigned char>& valid, Vec<S>& context, PolicyWorkspace<S>& ws) const;
 
   // ---- training ----------------------------------------------------------------------------
 
@@ -425,82 +306,16 @@ class VlaPolicy {
 
   /// \brief Saves config, vocabulary, normalisers, backbone and adapters to one safetensors file
   /// (atomic write).
-  void save(const std::string& path, const Metadata& extra = {}) const {
-    Metadata m = extra;
-    m["lvla.format"] = kFormat;
-    m["lvla.format_version"] = kFormatVersion;
-    m["lvla.config"] = cfg_.to_json().dump();
-    m["lvla.vocab"] = tokenizer_.to_json();
-    m["lvla.normalizers"] = nlohmann::json{{"state", state_norm_.to_json()}, {"action", action_norm_.to_json()}}.dump();
-    if (const GateBank<S>* g = gate(); g && g->context_normalized()) {
-      std::vector<double> center(g->context_center().data(), g->context_center().data() + g->context_center().size());
-      m["lvla.gate_context"] = nlohmann::json{{"center", center}, {"spread", static_cast<double>(g->context_spread())}}.dump();
-    }
-    save_params(path, store_, m);
-  }
+  void save(const std::string& path, const Metadata& extra = {}) const;
 
   /// \brief Reads a checkpoint's config and vocabulary (to build a matching policy).
-  static std::pair<PolicyConfig, WordTokenizer> read_checkpoint_header(const std::string& path) {
-    const SafetensorsContents f = safetensors_load(path);
-    return header_from(f, path);
-  }
+  static std::pair<PolicyConfig, WordTokenizer> read_checkpoint_header(const std::string& path);
 
   /// \brief Loads a whole checkpoint (backbone, adapters, normalisers) into this policy; the
   /// checkpoint must have been saved from the same config. With `backbone_only`, loads only the
   /// backbone (the lifelong stream starts from a pretrained backbone with fresh adapters); then
   /// only the backbone's shape must match.
-  void load(const std::string& path, bool backbone_only = false) {
-    const SafetensorsContents f = safetensors_load(path);
-    const auto header = header_from(f, path);
-    const PolicyConfig& other = header.first;
-    if (backbone_only) {
-      LVLA_CHECK(other.backbone_shape_json() == cfg_.backbone_shape_json(), "VlaPolicy::load(", path,
-                 "): the checkpoint's backbone has another shape: ", other.backbone_shape_json().dump(),
-                 " vs this model's ", cfg_.backbone_shape_json().dump());
-    } else {
-      LVLA_CHECK(other.to_json() == cfg_.to_json(), "VlaPolicy::load(", path,
-                 "): the checkpoint was saved from another config: ", other.to_json().dump(), " vs this model's ",
-                 cfg_.to_json().dump());
-    }
-    LVLA_CHECK(header.second.words() == tokenizer_.words(), "VlaPolicy::load(", path,
-               "): the checkpoint's vocabulary differs from this model's");
-    LoadParamsOptions opt;
-    if (backbone_only) {
-      opt.groups = {kBackbone};
-      opt.allow_extra = true;
-    }
-    params_from_tensors(f, store_, opt, path);
-    try {
-      const nlohmann::json n = nlohmann::json::parse(f.metadata.at("lvla.normalizers"));
-      Normalizer sn = Normalizer::from_json(n.at("state")), an = Normalizer::from_json(n.at("action"));
-      LVLA_CHECK(sn.dim() == cfg_.state_dim && an.dim() == cfg_.action_dim, "VlaPolicy::load(", path,
-                 "): normaliser sizes do not match the config");
-      state_norm_ = sn;
-      action_norm_ = an;
-    } catch (const nlohmann::json::exception& e) {
-      throw Error(detail::cat("VlaPolicy::load(", path, "): bad normaliser metadata: ", e.what()));
-    }
-    if (backbone_only) return;
-    // The gate's context standardisation (absent: the gate reads raw contexts, as older files).
-    if (GateBank<S>* g = gate()) {
-      const auto it = f.metadata.find("lvla.gate_context");
-      if (it == f.metadata.end()) {
-        g->clear_context_normalization();
-      } else {
-        try {
-          const nlohmann::json n = nlohmann::json::parse(it->second);
-          const std::vector<double> c = n.at("center").get<std::vector<double>>();
-          LVLA_CHECK(static_cast<Index>(c.size()) == cfg_.width, "VlaPolicy::load(", path, "): the gate context center has ",
-                     c.size(), " values, the config's width is ", cfg_.width);
-          Vec<S> center(static_cast<Index>(c.size()));
-          for (std::size_t i = 0; i < c.size(); ++i) center(static_cast<Index>(i)) = static_cast<S>(c[i]);
-          g->set_context_normalization(center, static_cast<S>(n.at("spread").get<double>()));
-        } catch (const nlohmann::json::exception& e) {
-          throw Error(detail::cat("VlaPolicy::load(", path, "): bad gate context metadata: ", e.what()));
-        }
-      }
-    }
-  }
+  void load(const std::string& path, bool backbone_only = false);
 
   /// \brief The shared gate of a dual-LoRA policy (nullptr for other adapter kinds).
   GateBank<S>* gate() { return adapters_ ? adapters_->gate() : nullptr; }
@@ -635,93 +450,7 @@ class VlaPolicy {
   // Assembles h_pre (B*T_pre, C), key validity, contexts and the replay mask of a batch, running
   // the prefix encoder on the raw samples (all B rows when the prefix is adapted, so the gate's
   // per-sample rows line up; replay rows of that pass are discarded).
-  void prepare_prefix(const std::vector<PolicySample<S>>& batch, PolicyWorkspace<S>& ws) const {
-    const Index b = static_cast<Index>(batch.size()), tp = cfg_.prefix_tokens(), c = cfg_.width;
-    const Index tk = tp + cfg_.suffix_tokens();
-    ws.batch = b;
-    ws.raw_index.clear();
-    ws.replay.assign(static_cast<std::size_t>(b), 0);
-    std::vector<const std::uint8_t*> imgs;
-    std::vector<const TextTokens*> texts;
-    for (Index i = 0; i < b; ++i) {
-      const PolicySample<S>& s = batch[static_cast<std::size_t>(i)];
-      ws.replay[static_cast<std::size_t>(i)] = s.replay ? 1 : 0;
-      LVLA_CHECK((s.images != nullptr) != (s.h_pre != nullptr), "VlaPolicy: sample ", i,
-                 " must have either raw images or a cached prefix (h_pre), not both or neither");
-      if (s.images) {
-        ws.raw_index.push_back(i);
-        imgs.push_back(s.images);
-        texts.push_back(&s.text);
-      } else {
-        check_shape("VlaPolicy: cached h_pre", s.h_pre->rows(), s.h_pre->cols(), tp, c);
-        LVLA_CHECK(s.prefix_valid && static_cast<Index>(s.prefix_valid->size()) == tp && s.context &&
-                       s.context->size() == c,
-                   "VlaPolicy: cached sample ", i, " needs prefix_valid (", tp, ") and context (", c, ")");
-      }
-    }
-    ws.raw = static_cast<Index>(ws.raw_index.size());
-    ensure_shape(ws.h_pre, b * tp, c);
-    ensure_shape(ws.context, b, c);
-    ws.key_valid.resize(b, tk);
-    ws.key_valid.setOnes();
-    Mat<S> raw_context;
-    const bool adapted_prefix = cfg_.adapt_prefix && adapters_;
-    const bool grad_prefix = ws.raw > 0 && (adapted_prefix || backbone_trainable_);
-    const bool gated = adapters_ && (adapters_->kind() == AdapterKind::DualLora || adapters_->kind() == AdapterKind::Experts);
-    // The frozen pass gives the gate context (adapters bypassed) and, when nothing in the prefix
-    // learns, h_pre itself; it is skipped when the prefix learns and no gate reads a context.
-    const bool frozen_pass = ws.raw > 0 && (!grad_prefix || gated);
-    if (frozen_pass) {
-      encode_prefix(imgs, texts, ws.h_frozen, ws.raw_valid, ws.frozen_cache, ws, true);
-      pool_context(ws.h_frozen, ws.raw_valid, raw_context);
-      for (Index r = 0; r < ws.raw; ++r) ws.context.row(ws.raw_index[static_cast<std::size_t>(r)]) = raw_context.row(r);
-    } else {
-      for (Index r = 0; r < ws.raw; ++r) ws.context.row(ws.raw_index[static_cast<std::size_t>(r)]).setZero();
-    }
-    for (Index i = 0; i < b; ++i) {
-      const PolicySample<S>& s = batch[static_cast<std::size_t>(i)];
-      if (s.h_pre) {
-        ws.h_pre.middleRows(i * tp, tp) = *s.h_pre;
-        ws.context.row(i) = s.context->transpose();
-        for (Index j = 0; j < tp; ++j) ws.key_valid(i, j) = (*s.prefix_valid)[static_cast<std::size_t>(j)];
-      }
-    }
-    ws.actx_dec = context_actx(ws, b, true);
-    if (adapters_) adapters_->forward_begin(ws.actx_dec);
-    if (grad_prefix) {
-      // prefix pass with gradients: adapted prefixes need all B rows for the gate
-      if (adapted_prefix && ws.raw < b) {
-        std::vector<const std::uint8_t*> all_imgs(static_cast<std::size_t>(b), imgs[0]);
-        std::vector<const TextTokens*> all_texts(static_cast<std::size_t>(b), texts[0]);
-        for (Index r = 0; r < ws.raw; ++r) {
-          all_imgs[static_cast<std::size_t>(ws.raw_index[static_cast<std::size_t>(r)])] = imgs[static_cast<std::size_t>(r)];
-          all_texts[static_cast<std::size_t>(ws.raw_index[static_cast<std::size_t>(r)])] = texts[static_cast<std::size_t>(r)];
-        }
-        imgs.swap(all_imgs);
-        texts.swap(all_texts);
-        prefix_rows_all_ = true;
-      } else {
-        prefix_rows_all_ = false;
-      }
-      ws.actx_prefix = ws.actx_dec;
-      encode_prefix(imgs, texts, ws.h_raw, ws.raw_valid, ws.prefix_cache, ws, false);
-      const Index n = static_cast<Index>(imgs.size());
-      for (Index r = 0; r < ws.raw; ++r) {
-        const Index i = ws.raw_index[static_cast<std::size_t>(r)];
-        const Index src = n == b ? i : r;
-        ws.h_pre.middleRows(i * tp, tp) = ws.h_raw.middleRows(src * tp, tp);
-        for (Index j = 0; j < tp; ++j) ws.key_valid(i, j) = ws.raw_valid(src, j);
-      }
-    } else if (ws.raw > 0) {
-      for (Index r = 0; r < ws.raw; ++r) {
-        const Index i = ws.raw_index[static_cast<std::size_t>(r)];
-        ws.h_pre.middleRows(i * tp, tp) = ws.h_frozen.middleRows(r * tp, tp);
-        for (Index j = 0; j < tp; ++j) ws.key_valid(i, j) = ws.raw_valid(r, j);
-      }
-    }
-    // decoder memory: per-layer keys/values of h_pre (computed once per batch / per action chunk)
-    transformer_memory_forward(decoder_cfg_, decoder_, ws.h_pre, b, ws.mem, ws.actx_dec, ws.gemm);
-  }
+  void prepare_prefix(const std::vector<PolicySample<S>>& batch, PolicyWorkspace<S>& ws) const;
 
   // Runs the suffix encoder and decoder on ws.x_t, ws.times, ws.state_n against ws.mem.
   void decode(PolicyWorkspace<S>& ws, bool state_changed) const {
@@ -758,53 +487,10 @@ class VlaPolicy {
     linear_forward(action_out_, ws.act_rows, ws.v, ws.c_aout, actx, ws.gemm);
   }
 
-  void backward_prefix(PolicyWorkspace<S>& ws) const {
-    const Index b = ws.batch, tp = cfg_.prefix_tokens(), c = cfg_.width, ti = cfg_.image_tokens();
-    const Index n = prefix_rows_all_ ? b : ws.raw;
-    Mat<S> dh = Mat<S>::Zero(n * tp, c);
-    for (Index r = 0; r < ws.raw; ++r) {
-      const Index i = ws.raw_index[static_cast<std::size_t>(r)];
-      dh.middleRows((prefix_rows_all_ ? i : r) * tp, tp) = ws.d_h_pre.middleRows(i * tp, tp);
-    }
-    ensure_shape(ws.dx_pre, n * tp, c);
-    ws.dx_pre.setZero();
-    AdapterContext<S> actx = ws.actx_prefix;
-    actx.bypass = !cfg_.adapt_prefix;
-    transformer_backward(prefix_cfg_, prefix_, ws.prefix_cache, nullptr, dh, ws.dx_pre, actx, ws.gemm);
-    if (!backbone_trainable_) return;
-    // forward: x_pre = [patch_embed(patches) + patch_pos ; token_embed(ids)]
-    const Index l = cfg_.max_text_tokens;
-    Mat<S> d_img(n * ti, c), d_txt(n * l, c);
-    for (Index r = 0; r < n; ++r) {
-      d_img.middleRows(r * ti, ti) = ws.dx_pre.middleRows(r * tp, ti);
-      d_txt.middleRows(r * l, l) = ws.dx_pre.middleRows(r * tp + ti, l);
-      dpatch_pos_mut() += ws.dx_pre.middleRows(r * tp, ti);
-    }
-    AdapterContext<S> none;
-    linear_backward(patch_embed_, ws.patches, d_img, nullptr, ws.c_patch, none, ws.gemm);
-    embedding_backward(ws.ids, d_txt, const_cast<EmbeddingParams<S>&>(dtok_emb_));
-  }
+  void backward_prefix(PolicyWorkspace<S>& ws) const;
   MatMap<S>& dpatch_pos_mut() const { return const_cast<MatMap<S>&>(dpatch_pos_); }
 
-  static std::pair<PolicyConfig, WordTokenizer> header_from(const SafetensorsContents& f, const std::string& path) {
-    auto get = [&](const char* key) -> const std::string& {
-      auto it = f.metadata.find(key);
-      LVLA_CHECK(it != f.metadata.end(), "VlaPolicy: ", path, " is not an lvla policy checkpoint (no '", key,
-                 "' in its metadata)");
-      return it->second;
-    };
-    LVLA_CHECK(get("lvla.format") == kFormat, "VlaPolicy: ", path, " has format '", get("lvla.format"),
-               "', expected '", kFormat, "'");
-    LVLA_CHECK(get("lvla.format_version") == kFormatVersion, "VlaPolicy: ", path, " has format version ",
-               get("lvla.format_version"), ", this build reads version ", kFormatVersion);
-    nlohmann::json cj;
-    try {
-      cj = nlohmann::json::parse(get("lvla.config"));
-    } catch (const nlohmann::json::exception& e) {
-      throw Error(detail::cat("VlaPolicy: ", path, ": config metadata is not valid JSON: ", e.what()));
-    }
-    return {PolicyConfig::from_json(cj), WordTokenizer::from_json(get("lvla.vocab"))};
-  }
+  static std::pair<PolicyConfig, WordTokenizer> header_from(const SafetensorsContents& f, const std::string& path);
 
   PolicyConfig cfg_;
   WordTokenizer tokenizer_;
@@ -829,3 +515,7 @@ class VlaPolicy {
 };
 
 }  // namespace lvla
+
+// The definitions of the prefix encoder and of the checkpoints.
+#include "lvla/policy/prefix_encoder.hpp"
+#include "lvla/policy/checkpoint.hpp"

@@ -1,0 +1,114 @@
+// Policy checkpoints: one safetensors file with the config, the vocabulary, the normalisers, the
+// gate's context standardisation and every parameter group (VlaPolicy::save, load,
+// read_checkpoint_header). Written atomically; loading checks the format, the config (or, for a
+// backbone, its shape) and the vocabulary. Member definitions of VlaPolicy; docs/checkpoints.md.
+#pragma once
+
+#include <string>
+#include <utility>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "lvla/io/params_io.hpp"
+#include "lvla/policy/vla_policy.hpp"
+
+namespace lvla {
+
+template <class S>
+void VlaPolicy<S>::save(const std::string& path, const Metadata& extra) const {
+  Metadata m = extra;
+  m["lvla.format"] = kFormat;
+  m["lvla.format_version"] = kFormatVersion;
+  m["lvla.config"] = cfg_.to_json().dump();
+  m["lvla.vocab"] = tokenizer_.to_json();
+  m["lvla.normalizers"] = nlohmann::json{{"state", state_norm_.to_json()}, {"action", action_norm_.to_json()}}.dump();
+  if (const GateBank<S>* g = gate(); g && g->context_normalized()) {
+    std::vector<double> center(g->context_center().data(), g->context_center().data() + g->context_center().size());
+    m["lvla.gate_context"] = nlohmann::json{{"center", center}, {"spread", static_cast<double>(g->context_spread())}}.dump();
+  }
+  save_params(path, store_, m);
+}
+
+template <class S>
+std::pair<PolicyConfig, WordTokenizer> VlaPolicy<S>::read_checkpoint_header(const std::string& path) {
+  const SafetensorsContents f = safetensors_load(path);
+  return header_from(f, path);
+}
+
+template <class S>
+void VlaPolicy<S>::load(const std::string& path, bool backbone_only) {
+  const SafetensorsContents f = safetensors_load(path);
+  const auto header = header_from(f, path);
+  const PolicyConfig& other = header.first;
+  if (backbone_only) {
+    LVLA_CHECK(other.backbone_shape_json() == cfg_.backbone_shape_json(), "VlaPolicy::load(", path,
+               "): the checkpoint's backbone has another shape: ", other.backbone_shape_json().dump(),
+               " vs this model's ", cfg_.backbone_shape_json().dump());
+  } else {
+    LVLA_CHECK(other.to_json() == cfg_.to_json(), "VlaPolicy::load(", path,
+               "): the checkpoint was saved from another config: ", other.to_json().dump(), " vs this model's ",
+               cfg_.to_json().dump());
+  }
+  LVLA_CHECK(header.second.words() == tokenizer_.words(), "VlaPolicy::load(", path,
+             "): the checkpoint's vocabulary differs from this model's");
+  LoadParamsOptions opt;
+  if (backbone_only) {
+    opt.groups = {kBackbone};
+    opt.allow_extra = true;
+  }
+  params_from_tensors(f, store_, opt, path);
+  try {
+    const nlohmann::json n = nlohmann::json::parse(f.metadata.at("lvla.normalizers"));
+    Normalizer sn = Normalizer::from_json(n.at("state")), an = Normalizer::from_json(n.at("action"));
+    LVLA_CHECK(sn.dim() == cfg_.state_dim && an.dim() == cfg_.action_dim, "VlaPolicy::load(", path,
+               "): normaliser sizes do not match the config");
+    state_norm_ = sn;
+    action_norm_ = an;
+  } catch (const nlohmann::json::exception& e) {
+    throw Error(detail::cat("VlaPolicy::load(", path, "): bad normaliser metadata: ", e.what()));
+  }
+  if (backbone_only) return;
+  // The gate's context standardisation (absent: the gate reads raw contexts, as older files).
+  if (GateBank<S>* g = gate()) {
+    const auto it = f.metadata.find("lvla.gate_context");
+    if (it == f.metadata.end()) {
+      g->clear_context_normalization();
+    } else {
+      try {
+        const nlohmann::json n = nlohmann::json::parse(it->second);
+        const std::vector<double> c = n.at("center").get<std::vector<double>>();
+        LVLA_CHECK(static_cast<Index>(c.size()) == cfg_.width, "VlaPolicy::load(", path, "): the gate context center has ",
+                   c.size(), " values, the config's width is ", cfg_.width);
+        Vec<S> center(static_cast<Index>(c.size()));
+        for (std::size_t i = 0; i < c.size(); ++i) center(static_cast<Index>(i)) = static_cast<S>(c[i]);
+        g->set_context_normalization(center, static_cast<S>(n.at("spread").get<double>()));
+      } catch (const nlohmann::json::exception& e) {
+        throw Error(detail::cat("VlaPolicy::load(", path, "): bad gate context metadata: ", e.what()));
+      }
+    }
+  }
+}
+
+template <class S>
+std::pair<PolicyConfig, WordTokenizer> VlaPolicy<S>::header_from(const SafetensorsContents& f, const std::string& path) {
+  auto get = [&](const char* key) -> const std::string& {
+    auto it = f.metadata.find(key);
+    LVLA_CHECK(it != f.metadata.end(), "VlaPolicy: ", path, " is not an lvla policy checkpoint (no '", key,
+               "' in its metadata)");
+    return it->second;
+  };
+  LVLA_CHECK(get("lvla.format") == kFormat, "VlaPolicy: ", path, " has format '", get("lvla.format"),
+             "', expected '", kFormat, "'");
+  LVLA_CHECK(get("lvla.format_version") == kFormatVersion, "VlaPolicy: ", path, " has format version ",
+             get("lvla.format_version"), ", this build reads version ", kFormatVersion);
+  nlohmann::json cj;
+  try {
+    cj = nlohmann::json::parse(get("lvla.config"));
+  } catch (const nlohmann::json::exception& e) {
+    throw Error(detail::cat("VlaPolicy: ", path, ": config metadata is not valid JSON: ", e.what()));
+  }
+  return {PolicyConfig::from_json(cj), WordTokenizer::from_json(get("lvla.vocab"))};
+}
+
+}  // namespace lvla
