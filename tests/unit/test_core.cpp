@@ -264,3 +264,23 @@ TEST_CASE("check helpers name the argument, the expected and the actual value", 
   REQUIRE_THROWS_AS(check_non_negative("lambda", -0.5), Error);
   REQUIRE_NOTHROW(check_non_negative("lambda", 0.0));
 }
+
+namespace {
+enum class CoreTestColour { Red, Green, Blue };
+constexpr lvla::EnumName<CoreTestColour> kCoreTestColourNames[] = {
+    {CoreTestColour::Red, "red"}, {CoreTestColour::Green, "green"}, {CoreTestColour::Green, "verde"},
+    {CoreTestColour::Blue, "blue"}};
+}  // namespace
+
+TEST_CASE("enum names: one table gives both directions, aliases and a clear error", "[core][bad-input]") {
+  using lvla::enum_from_name;
+  using lvla::enum_name;
+  for (CoreTestColour c : {CoreTestColour::Red, CoreTestColour::Green, CoreTestColour::Blue})
+    CHECK(enum_from_name(kCoreTestColourNames, enum_name(kCoreTestColourNames, c, "colour"), "colour") == c);
+  CHECK(std::string(enum_name(kCoreTestColourNames, CoreTestColour::Green, "colour")) == "green");  // the first name
+  CHECK(enum_from_name(kCoreTestColourNames, "verde", "colour") == CoreTestColour::Green);             // an alias
+  CHECK_THROWS_WITH(enum_from_name(kCoreTestColourNames, "Red", "colour"),
+                    Catch::Contains("unknown colour 'Red' (red, green, verde, blue)"));
+  CHECK_THROWS_WITH(enum_name(kCoreTestColourNames, static_cast<CoreTestColour>(7), "colour"),
+                    Catch::Contains("invalid colour value 7"));
+}

@@ -2,6 +2,7 @@
 // zero-allocation GEMM. No JSON and no POSIX header: file I/O is lvla/io (io.hpp).
 #pragma once
 
+#include "lvla/core/enum_names.hpp"
 #include "lvla/core/error.hpp"
 #include "lvla/core/rng.hpp"
 #include "lvla/core/gemm.hpp"

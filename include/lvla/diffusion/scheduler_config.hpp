@@ -10,6 +10,7 @@
 #include <cmath>
 #include <string>
 
+#include "lvla/core/enum_names.hpp"
 #include "lvla/core/error.hpp"
 
 namespace lvla {
@@ -54,41 +55,33 @@ struct SchedulerConfig {
   double clip_denoised = 0.0;
 };
 
+inline constexpr EnumName<SchedulerKind> kSchedulerKindNames[] = {
+    {SchedulerKind::FlowMatching, "flow_matching"}, {SchedulerKind::FlowMatching, "flow"},
+    {SchedulerKind::DDPM, "ddpm"}, {SchedulerKind::DDIM, "ddim"}};
+
 /// \brief Lower-case name of a kind: "flow_matching", "ddpm", "ddim".
 inline const char* scheduler_kind_name(SchedulerKind kind) {
-  switch (kind) {
-    case SchedulerKind::FlowMatching:
-      return "flow_matching";
-    case SchedulerKind::DDPM:
-      return "ddpm";
-    case SchedulerKind::DDIM:
-      return "ddim";
-  }
-  return "unknown";
+  return enum_name(kSchedulerKindNames, kind, "scheduler kind");
 }
 
 /// \brief Parses "flow_matching" (or "flow"), "ddpm", "ddim"; throws lvla::Error otherwise.
 /// \param name  the kind as written in a config file
 inline SchedulerKind scheduler_kind_from_name(const std::string& name) {
-  if (name == "flow_matching" || name == "flow") return SchedulerKind::FlowMatching;
-  if (name == "ddpm") return SchedulerKind::DDPM;
-  if (name == "ddim") return SchedulerKind::DDIM;
-  throw Error(detail::cat("scheduler_kind_from_name: expected \"flow_matching\", \"ddpm\" or ",
-                          "\"ddim\", got \"", name, "\""));
+  return enum_from_name(kSchedulerKindNames, name, "scheduler kind");
 }
+
+inline constexpr EnumName<BetaSchedule> kBetaScheduleNames[] = {{BetaSchedule::Linear, "linear"},
+                                                                {BetaSchedule::Cosine, "cosine"}};
 
 /// \brief Lower-case name of a beta schedule: "linear", "cosine".
 inline const char* beta_schedule_name(BetaSchedule schedule) {
-  return schedule == BetaSchedule::Linear ? "linear" : "cosine";
+  return enum_name(kBetaScheduleNames, schedule, "beta schedule");
 }
 
 /// \brief Parses "linear" or "cosine"; throws lvla::Error otherwise.
 /// \param name  the schedule as written in a config file
 inline BetaSchedule beta_schedule_from_name(const std::string& name) {
-  if (name == "linear") return BetaSchedule::Linear;
-  if (name == "cosine") return BetaSchedule::Cosine;
-  throw Error(detail::cat("beta_schedule_from_name: expected \"linear\" or \"cosine\", got \"",
-                          name, "\""));
+  return enum_from_name(kBetaScheduleNames, name, "beta schedule");
 }
 
 /// \brief Throws lvla::Error naming the field, its valid range and its value when `config` is

@@ -29,6 +29,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "lvla/core/enum_names.hpp"
 #include "lvla/io/atomic_file.hpp"
 #include "lvla/core/error.hpp"
 #include "lvla/core/param_store.hpp"
@@ -54,39 +55,17 @@ inline std::size_t dtype_size(Dtype dtype) {
   throw Error(detail::cat("dtype_size: invalid Dtype value ", static_cast<int>(dtype)));
 }
 
+inline constexpr EnumName<Dtype> kDtypeNames[] = {
+    {Dtype::BOOL, "BOOL"}, {Dtype::U8, "U8"},     {Dtype::I8, "I8"},     {Dtype::F8_E4M3, "F8_E4M3"},
+    {Dtype::F8_E5M2, "F8_E5M2"}, {Dtype::I16, "I16"}, {Dtype::U16, "U16"}, {Dtype::F16, "F16"},
+    {Dtype::BF16, "BF16"}, {Dtype::I32, "I32"},   {Dtype::U32, "U32"},   {Dtype::F32, "F32"},
+    {Dtype::I64, "I64"},   {Dtype::U64, "U64"},   {Dtype::F64, "F64"}};
+
 /// \brief The format's name of `dtype` ("F32", "BF16", ...).
-inline const char* dtype_name(Dtype dtype) {
-  switch (dtype) {
-    case Dtype::BOOL: return "BOOL";
-    case Dtype::U8: return "U8";
-    case Dtype::I8: return "I8";
-    case Dtype::F8_E4M3: return "F8_E4M3";
-    case Dtype::F8_E5M2: return "F8_E5M2";
-    case Dtype::I16: return "I16";
-    case Dtype::U16: return "U16";
-    case Dtype::F16: return "F16";
-    case Dtype::BF16: return "BF16";
-    case Dtype::I32: return "I32";
-    case Dtype::U32: return "U32";
-    case Dtype::F32: return "F32";
-    case Dtype::I64: return "I64";
-    case Dtype::U64: return "U64";
-    case Dtype::F64: return "F64";
-  }
-  throw Error(detail::cat("dtype_name: invalid Dtype value ", static_cast<int>(dtype)));
-}
+inline const char* dtype_name(Dtype dtype) { return enum_name(kDtypeNames, dtype, "dtype"); }
 
 /// \brief Parses a dtype name; throws lvla::Error for a name the format does not define.
-inline Dtype dtype_from_name(const std::string& name) {
-  static const Dtype all[] = {Dtype::BOOL, Dtype::U8,  Dtype::I8,   Dtype::F8_E4M3, Dtype::F8_E5M2,
-                              Dtype::I16,  Dtype::U16, Dtype::F16,  Dtype::BF16,    Dtype::I32,
-                              Dtype::U32,  Dtype::F32, Dtype::I64,  Dtype::U64,     Dtype::F64};
-  for (Dtype d : all)
-    if (name == dtype_name(d)) return d;
-  throw Error(detail::cat("unknown dtype '", name,
-                          "' (known: BOOL, U8, I8, F8_E4M3, F8_E5M2, I16, U16, F16, BF16, I32, "
-                          "U32, F32, I64, U64, F64)"));
-}
+inline Dtype dtype_from_name(const std::string& name) { return enum_from_name(kDtypeNames, name, "dtype"); }
 
 /// \brief The dtype that stores scalar type S without loss: F32 for float, F64 for double.
 template <class S>

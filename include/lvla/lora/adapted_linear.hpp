@@ -16,6 +16,7 @@
 #include <string>
 #include <vector>
 
+#include "lvla/core/enum_names.hpp"
 #include "lvla/lora/dual_lora.hpp"
 #include "lvla/lora/experts.hpp"
 #include "lvla/lora/gate.hpp"
@@ -27,23 +28,15 @@ namespace lvla {
 /// Custom: a user's own kind, given to AdapterSet as a CustomAdapterKind (no model config names it).
 enum class AdapterKind { None, Lora, DualLora, Experts, Custom };
 
+inline constexpr EnumName<AdapterKind> kAdapterKindNames[] = {
+    {AdapterKind::None, "none"}, {AdapterKind::Lora, "lora"}, {AdapterKind::DualLora, "dual_lora"},
+    {AdapterKind::Experts, "experts"}, {AdapterKind::Custom, "custom"}};
+
 /// \brief "none", "lora", "dual_lora", "experts", "custom".
-inline const char* adapter_kind_name(AdapterKind k) {
-  switch (k) {
-    case AdapterKind::None: return "none";
-    case AdapterKind::Lora: return "lora";
-    case AdapterKind::DualLora: return "dual_lora";
-    case AdapterKind::Experts: return "experts";
-    case AdapterKind::Custom: return "custom";
-  }
-  throw Error(detail::cat("adapter_kind_name: invalid AdapterKind ", static_cast<int>(k)));
-}
+inline const char* adapter_kind_name(AdapterKind k) { return enum_name(kAdapterKindNames, k, "adapter kind"); }
 /// \brief Parses adapter_kind_name's output; throws lvla::Error naming the known kinds.
 inline AdapterKind adapter_kind_from_name(const std::string& name) {
-  for (AdapterKind k : {AdapterKind::None, AdapterKind::Lora, AdapterKind::DualLora, AdapterKind::Experts})
-    if (name == adapter_kind_name(k)) return k;
-  throw Error(detail::cat("adapter kind: unknown name '", name,
-                          "' (known: none, lora, dual_lora, experts)"));
+  return enum_from_name(kAdapterKindNames, name, "adapter kind");
 }
 
 /// \brief Names of the parameter groups an AdapterSet registers.

@@ -8,6 +8,7 @@
 
 #include <string>
 
+#include "lvla/core/enum_names.hpp"
 #include "lvla/diffusion/scheduler_config.hpp"
 #include "lvla/lora/adapted_linear.hpp"
 #include "lvla/nn/block.hpp"
@@ -21,14 +22,12 @@ namespace lvla {
 /// On the bundled tasks the gate ended nearly task-blind with either (docs/results.md).
 enum class GatePool { All, Text };
 
-inline const char* gate_pool_name(GatePool p) { return p == GatePool::All ? "all" : "text"; }
+inline constexpr EnumName<GatePool> kGatePoolNames[] = {{GatePool::All, "all"}, {GatePool::Text, "text"}};
+
+inline const char* gate_pool_name(GatePool p) { return enum_name(kGatePoolNames, p, "gate pool"); }
 
 /// \throws lvla::Error for anything but "all" and "text".
-inline GatePool gate_pool_from_name(const std::string& name) {
-  if (name == "all") return GatePool::All;
-  if (name == "text") return GatePool::Text;
-  throw Error("unknown gate pool '" + name + "' (all, text)");
-}
+inline GatePool gate_pool_from_name(const std::string& name) { return enum_from_name(kGatePoolNames, name, "gate pool"); }
 
 struct PolicyConfig {
   // observation

@@ -9,20 +9,19 @@
 #include <string>
 #include <vector>
 
+#include "lvla/core/enum_names.hpp"
 #include "lvla/core/tensor.hpp"
 
 namespace lvla {
 
 enum class NormalizationKind { None, ZScore, Quantile };
 
-inline const char* normalization_name(NormalizationKind k) {
-  return k == NormalizationKind::None ? "none" : k == NormalizationKind::ZScore ? "zscore" : "quantile";
-}
+inline constexpr EnumName<NormalizationKind> kNormalizationNames[] = {
+    {NormalizationKind::None, "none"}, {NormalizationKind::ZScore, "zscore"}, {NormalizationKind::Quantile, "quantile"}};
+
+inline const char* normalization_name(NormalizationKind k) { return enum_name(kNormalizationNames, k, "normalization"); }
 inline NormalizationKind normalization_from_name(const std::string& s) {
-  if (s == "none") return NormalizationKind::None;
-  if (s == "zscore") return NormalizationKind::ZScore;
-  if (s == "quantile") return NormalizationKind::Quantile;
-  throw Error(detail::cat("normalization: unknown kind '", s, "' (none, zscore, quantile)"));
+  return enum_from_name(kNormalizationNames, s, "normalization");
 }
 
 class Normalizer {

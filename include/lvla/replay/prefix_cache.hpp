@@ -13,6 +13,7 @@
 #include <string>
 #include <vector>
 
+#include "lvla/core/enum_names.hpp"
 #include "lvla/core/error.hpp"
 #include "lvla/io/safetensors.hpp"
 #include "lvla/core/tensor.hpp"
@@ -27,25 +28,15 @@ enum class CachePrecision {
   INT8,  ///< 1 byte per value + one F32 scale per token: q = round(x / s), s = max|x_t| / 127
 };
 
+inline constexpr EnumName<CachePrecision> kCachePrecisionNames[] = {
+    {CachePrecision::F32, "F32"}, {CachePrecision::F64, "F64"}, {CachePrecision::BF16, "BF16"}, {CachePrecision::INT8, "INT8"}};
+
 /// \brief Name of a precision as written in files ("F32", "F64", "BF16", "INT8").
-inline const char* cache_precision_name(CachePrecision p) {
-  switch (p) {
-    case CachePrecision::F32: return "F32";
-    case CachePrecision::F64: return "F64";
-    case CachePrecision::BF16: return "BF16";
-    case CachePrecision::INT8: return "INT8";
-  }
-  throw Error(detail::cat("cache_precision_name: invalid CachePrecision value ",
-                          static_cast<int>(p)));
-}
+inline const char* cache_precision_name(CachePrecision p) { return enum_name(kCachePrecisionNames, p, "cache precision"); }
 
 /// \brief Parses a precision name; throws lvla::Error naming the known ones.
 inline CachePrecision cache_precision_from_name(const std::string& name) {
-  if (name == "F32") return CachePrecision::F32;
-  if (name == "F64") return CachePrecision::F64;
-  if (name == "BF16") return CachePrecision::BF16;
-  if (name == "INT8") return CachePrecision::INT8;
-  throw Error(detail::cat("unknown cache precision '", name, "' (known: F32, F64, BF16, INT8)"));
+  return enum_from_name(kCachePrecisionNames, name, "cache precision");
 }
 
 /// \brief The lossless precision of scalar S: F32 for float, F64 for double.

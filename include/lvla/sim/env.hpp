@@ -18,6 +18,7 @@
 #include <Eigen/Core>
 #include <mujoco/mujoco.h>
 
+#include "lvla/core/enum_names.hpp"
 #include "lvla/core/error.hpp"
 #include "lvla/core/rng.hpp"
 #include "lvla/sim/camera.hpp"
@@ -63,17 +64,16 @@ inline StateLayout state_layout_for_dim(long dim) {
                                 "; was the policy made for another environment?"));
 }
 
+inline constexpr EnumName<StateLayout> kStateLayoutNames[] = {{StateLayout::Pose, "pose"},
+                                                              {StateLayout::Gripper, "gripper"}};
+
 /// "pose" or "gripper" (the programs' --state values).
-inline const char* state_layout_name(StateLayout layout) {
-  return layout == StateLayout::Gripper ? "gripper" : "pose";
-}
+inline const char* state_layout_name(StateLayout layout) { return enum_name(kStateLayoutNames, layout, "state layout"); }
 
 /// \brief The layout named by `name`: "pose" or "gripper".
 /// \throws lvla::Error for any other name.
 inline StateLayout state_layout_from_name(const std::string& name) {
-  if (name == "pose") return StateLayout::Pose;
-  if (name == "gripper") return StateLayout::Gripper;
-  throw Error("unknown state layout '" + name + "' (pose, gripper)");
+  return enum_from_name(kStateLayoutNames, name, "state layout");
 }
 
 /// \brief Options of an Env.

@@ -19,6 +19,7 @@
 
 #include <Eigen/Core>
 
+#include "lvla/core/enum_names.hpp"
 #include "lvla/core/error.hpp"
 #include "lvla/sim/controller.hpp"
 #include "lvla/sim/scene.hpp"
@@ -244,13 +245,14 @@ inline Plan plan_press_button() {
 ///   default because every other figure was made with it.
 enum class DrawerApproach { Gap, Contact };
 
-inline const char* drawer_approach_name(DrawerApproach a) { return a == DrawerApproach::Gap ? "gap" : "contact"; }
+inline constexpr EnumName<DrawerApproach> kDrawerApproachNames[] = {{DrawerApproach::Gap, "gap"},
+                                                                    {DrawerApproach::Contact, "contact"}};
+
+inline const char* drawer_approach_name(DrawerApproach a) { return enum_name(kDrawerApproachNames, a, "drawer approach"); }
 
 /// \throws lvla::Error for anything but "gap" and "contact".
 inline DrawerApproach drawer_approach_from_name(const std::string& name) {
-  if (name == "gap") return DrawerApproach::Gap;
-  if (name == "contact") return DrawerApproach::Contact;
-  throw Error("unknown drawer approach '" + name + "' (gap, contact)");
+  return enum_from_name(kDrawerApproachNames, name, "drawer approach");
 }
 
 /// \brief Hook the closed fingers behind the drawer handle and pull the drawer open.

@@ -15,6 +15,7 @@
 #include <string>
 #include <vector>
 
+#include "lvla/core/enum_names.hpp"
 #include "lvla/core/error.hpp"
 #include "lvla/core/rng.hpp"
 #include "lvla/sim/expert.hpp"
@@ -310,13 +311,14 @@ struct Layout {
 /// regions (for most tasks the whole table), a much harder visual generalisation problem.
 enum class LayoutSpread { Narrow, Wide };
 
-inline const char* layout_spread_name(LayoutSpread s) { return s == LayoutSpread::Narrow ? "narrow" : "wide"; }
+inline constexpr EnumName<LayoutSpread> kLayoutSpreadNames[] = {{LayoutSpread::Narrow, "narrow"},
+                                                                {LayoutSpread::Wide, "wide"}};
+
+inline const char* layout_spread_name(LayoutSpread s) { return enum_name(kLayoutSpreadNames, s, "layout spread"); }
 
 /// \throws lvla::Error for anything but "narrow" and "wide".
 inline LayoutSpread layout_spread_from_name(const std::string& name) {
-  if (name == "narrow") return LayoutSpread::Narrow;
-  if (name == "wide") return LayoutSpread::Wide;
-  throw Error("unknown layout spread '" + name + "' (narrow, wide)");
+  return enum_from_name(kLayoutSpreadNames, name, "layout spread");
 }
 
 namespace detail {
