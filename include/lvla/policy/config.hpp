@@ -7,6 +7,8 @@
 #include <nlohmann/json.hpp>
 
 #include <string>
+#include <utility>
+#include <vector>
 
 #include "lvla/core/enum_names.hpp"
 #include "lvla/diffusion/scheduler_config.hpp"
@@ -19,7 +21,7 @@ namespace lvla {
 /// \brief Which frozen prefix tokens the gate context c = Pool(E_pre(u; Theta_0)) averages.
 /// `All`: every valid image and text token (the original choice). `Text`: the valid instruction
 /// tokens only (they still attend to the image), a context less dominated by the shared scene.
-/// On the bundled tasks the gate ended nearly task-blind with either (docs/results.md).
+/// On the bundled tasks the gate ended nearly task-blind with either (docs/experiments/gate-variants.md).
 enum class GatePool { All, Text };
 
 inline constexpr EnumName<GatePool> kGatePoolNames[] = {{GatePool::All, "all"}, {GatePool::Text, "text"}};
@@ -95,21 +97,30 @@ struct PolicyConfig {
     a.validate("PolicyConfig: adapter");
   }
 
+  /// \brief The integer sizes and the flags that to_json / from_json write and read as they are,
+  /// under their own names (one list, so the two cannot drift apart).
+  static const std::vector<std::pair<const char*, Index PolicyConfig::*>>& size_fields() {
+    static const std::vector<std::pair<const char*, Index PolicyConfig::*>> f = {
+        {"image_size", &PolicyConfig::image_size},   {"patch", &PolicyConfig::patch},
+        {"cameras", &PolicyConfig::cameras},         {"max_text_tokens", &PolicyConfig::max_text_tokens},
+        {"vocab_size", &PolicyConfig::vocab_size},   {"state_dim", &PolicyConfig::state_dim},
+        {"action_dim", &PolicyConfig::action_dim},   {"horizon", &PolicyConfig::horizon},
+        {"width", &PolicyConfig::width},             {"heads", &PolicyConfig::heads},
+        {"prefix_layers", &PolicyConfig::prefix_layers}, {"decoder_layers", &PolicyConfig::decoder_layers},
+        {"mlp_hidden", &PolicyConfig::mlp_hidden}};
+    return f;
+  }
+  static const std::vector<std::pair<const char*, bool PolicyConfig::*>>& flag_fields() {
+    static const std::vector<std::pair<const char*, bool PolicyConfig::*>> f = {
+        {"adapt_prefix", &PolicyConfig::adapt_prefix}, {"adapt_attention", &PolicyConfig::adapt_attention},
+        {"adapt_mlp", &PolicyConfig::adapt_mlp},       {"adapt_action_mlp", &PolicyConfig::adapt_action_mlp}};
+    return f;
+  }
+
   nlohmann::json to_json() const {
     nlohmann::json j;
-    j["image_size"] = image_size;
-    j["patch"] = patch;
-    j["cameras"] = cameras;
-    j["max_text_tokens"] = max_text_tokens;
-    j["vocab_size"] = vocab_size;
-    j["state_dim"] = state_dim;
-    j["action_dim"] = action_dim;
-    j["horizon"] = horizon;
-    j["width"] = width;
-    j["heads"] = heads;
-    j["prefix_layers"] = prefix_layers;
-    j["decoder_layers"] = decoder_layers;
-    j["mlp_hidden"] = mlp_hidden;
+    for (const auto& f : size_fields()) j[f.first] = this->*f.second;
+    for (const auto& f : flag_fields()) j[f.first] = this->*f.second;
     j["mlp"] = static_cast<int>(mlp);
     j["norm"] = static_cast<int>(norm);
     j["scheduler"] = {{"kind", scheduler_kind_name(scheduler.kind)},
@@ -128,10 +139,6 @@ struct PolicyConfig {
                     {"gate_projection_dim", adapter.gate_projection_dim},
                     {"initial_alpha", adapter.initial_alpha},
                     {"max_experts", adapter.max_experts}};
-    j["adapt_prefix"] = adapt_prefix;
-    j["adapt_attention"] = adapt_attention;
-    j["adapt_mlp"] = adapt_mlp;
-    j["adapt_action_mlp"] = adapt_action_mlp;
     j["gate_pool"] = gate_pool_name(gate_pool);
     return j;
   }
@@ -139,25 +146,14 @@ struct PolicyConfig {
   static PolicyConfig from_json(const nlohmann::json& j) {
     try {
       PolicyConfig c;
-      c.image_size = j.at("image_size").get<Index>();
-      c.patch = j.at("patch").get<Index>();
-      c.cameras = j.at("cameras").get<Index>();
-      c.max_text_tokens = j.at("max_text_tokens").get<Index>();
-      c.vocab_size = j.at("vocab_size").get<Index>();
-      c.state_dim = j.at("state_dim").get<Index>();
-      c.action_dim = j.at("action_dim").get<Index>();
-      c.horizon = j.at("horizon").get<Index>();
+      for (const auto& f : size_fields()) c.*f.second = j.at(f.first).get<Index>();
+      for (const auto& f : flag_fields()) c.*f.second = j.at(f.first).get<bool>();
       // Files from before the field, and the frame every policy has now, are "delta"; the goal
       // and waypoint frames were retired (docs/experiments/goal-position-actions.md and
       // waypoint-actions.md; commit 5277d53 still reads them).
       const std::string frame = j.value("action_frame", std::string("delta"));
       LVLA_CHECK(frame == "delta", "PolicyConfig: action_frame '", frame, "' was retired; this version reads ",
                  "delta-action checkpoints only (commit 5277d53 reads the others)");
-      c.width = j.at("width").get<Index>();
-      c.heads = j.at("heads").get<Index>();
-      c.prefix_layers = j.at("prefix_layers").get<Index>();
-      c.decoder_layers = j.at("decoder_layers").get<Index>();
-      c.mlp_hidden = j.at("mlp_hidden").get<Index>();
       c.mlp = static_cast<MlpKind>(j.at("mlp").get<int>());
       c.norm = static_cast<NormKind>(j.at("norm").get<int>());
       const nlohmann::json& s = j.at("scheduler");
@@ -178,10 +174,6 @@ struct PolicyConfig {
       c.adapter.gate_projection_dim = a.at("gate_projection_dim").get<Index>();
       c.adapter.initial_alpha = a.at("initial_alpha").get<double>();
       c.adapter.max_experts = a.at("max_experts").get<Index>();
-      c.adapt_prefix = j.at("adapt_prefix").get<bool>();
-      c.adapt_attention = j.at("adapt_attention").get<bool>();
-      c.adapt_mlp = j.at("adapt_mlp").get<bool>();
-      c.adapt_action_mlp = j.at("adapt_action_mlp").get<bool>();
       c.gate_pool = gate_pool_from_name(j.value("gate_pool", std::string("all")));  // older files: all
       return c;
     } catch (const nlohmann::json::exception& e) {

@@ -7,7 +7,7 @@
 // plain mean; larger m trusts the newest chunks more (m -> infinity executes row 0 of the newest
 // chunk: replanning every step). ACT weighs the oldest chunk highest (w_i = exp(-m i), w_0 the
 // oldest); that order is m < 0 here, so m is signed and both are available. On the bundled tasks
-// neither lifted the paper-preset Joint policies (docs/results.md, "Why the four tasks fail").
+// neither lifted the paper-preset Joint policies (docs/experiments/temporal-ensembling.md).
 //
 // Averaging only smooths the executed trajectory: the flow-matching samples of one policy at
 // temperature 1 are noisy, and their mean over overlapping chunks cancels part of that noise while

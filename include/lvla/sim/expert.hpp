@@ -232,7 +232,7 @@ inline Plan plan_press_button() {
 /// - Gap (the default, and every shipped result before this option): above the gap between the
 ///   handle bar and the drawer front at z 0.13, straight down into it, pull. Every aim is an
 ///   absolute x, so the descent must hit a gap about 2 cm wide: an aim 0.75 cm too far or
-///   1.75 cm too near fails (sim_drawer_tolerance, docs/results.md).
+///   1.75 cm too near fails (sim_drawer_tolerance, docs/experiments/drawer-tolerance.md).
 /// - Contact: in over the bar at z 0.10 (the pads, 1.5 cm below the TCP, pass 1.3 cm over the
 ///   bar's top and below the front's), then along +x at under 1 cm per step, aiming 3 cm beyond
 ///   the gap, until the drawer front stops the fingers (the TCP past the gap's near edge and
@@ -241,7 +241,7 @@ inline Plan plan_press_button() {
 ///   an absolute aim, so an aim off by up to 2.5 cm either way still opens the drawer. It takes
 ///   about 12 more steps than Gap. On its demonstrations the paper-preset offline Joint (gripper
 ///   state, TCP target) opens the drawer in 98 % of episodes against 71 and reaches 81.2 % on
-///   the ten tasks against 78.9 (docs/results.md, "The contact drawer expert"); Gap stays the
+///   the ten tasks against 78.9 (docs/experiments/contact-drawer-expert.md); Gap stays the
 ///   default because every other figure was made with it.
 enum class DrawerApproach { Gap, Contact };
 
