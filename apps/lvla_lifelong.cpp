@@ -216,14 +216,26 @@ std::string render_tables(const std::map<std::string, std::vector<RunResult>>& r
 void render_plots(const std::map<std::string, std::vector<RunResult>>& runs, Index tasks, const std::string& out) {
   const std::map<std::string, MethodMetrics> metrics = method_metrics(runs);
   std::ostringstream scatter;
+  // the scatter's axes span its points with a margin (not the whole 0-100 square), and each
+  // method has the colour (linetype) of its ACC_t line: the k-th method, linetype k
+  double x_lo = 100, x_hi = 0, y_lo = 100, y_hi = 0;
+  int lt = 0;
   for (const auto& kv : runs) {
+    ++lt;
     const MetricsSummary& s = metrics.at(kv.first).summary;
     // plasticity: mean accuracy on a task right after learning it (FWT); stability: 1 - FOR
     const double plast = s.avg_fwt.mean;
     if (std::isnan(plast)) continue;  // joint_offline: evaluated once, at the end
-    scatter << "\"" << kv.first << "\" " << 100 * (1 - (std::isnan(s.avg_forgetting.mean) ? 0 : s.avg_forgetting.mean)) << " "
-            << 100 * plast << "\n";
+    const double stab = 100 * (1 - (std::isnan(s.avg_forgetting.mean) ? 0 : s.avg_forgetting.mean));
+    scatter << "\"" << kv.first << "\" " << stab << " " << 100 * plast << " " << lt << "\n";
+    x_lo = std::min(x_lo, stab), x_hi = std::max(x_hi, stab);
+    y_lo = std::min(y_lo, 100 * plast), y_hi = std::max(y_hi, 100 * plast);
   }
+  const auto span = [](double lo, double hi) {  // [lo - 10, hi + 10] in steps of 10, within [0, 105]
+    if (lo > hi) return std::make_pair(0.0, 105.0);
+    return std::make_pair(std::max(0.0, 10 * std::floor(lo / 10) - 10), std::min(105.0, 10 * std::ceil(hi / 10) + 10));
+  };
+  const auto xr = span(x_lo, x_hi), yr = span(y_lo, y_hi);
   write_text_atomic(out + "/stability_plasticity.dat", scatter.str());
   if (std::system("command -v gnuplot >/dev/null 2>&1") != 0) {
     std::printf("gnuplot not found: plot data written to %s/*.dat\n", out.c_str());
@@ -261,8 +273,10 @@ void render_plots(const std::map<std::string, std::vector<RunResult>>& runs, Ind
     std::ostringstream gp;
     gp << "set terminal png size 1200,500 noenhanced\nset output '" << image << "'\nset multiplot layout 1,2\n"
        << "set title 'Stability-plasticity trade-off'\nset xlabel 'stability: 100 - FOR (%)'\n"
-       << "set ylabel 'plasticity: accuracy right after learning (%)'\nset xrange [0:105]\nset yrange [0:105]\nset key off\n"
-       << "plot '" << out << "/stability_plasticity.dat' using 2:3 with points pt 7 ps 2, '' using 2:3:1 with labels offset 1,1\n"
+       << "set ylabel 'plasticity: accuracy right after learning (%)'\nset grid\nset key off\n"
+       << "set xrange [" << xr.first << ":" << xr.second << "]\nset yrange [" << yr.first << ":" << yr.second << "]\n"
+       << "plot '" << out << "/stability_plasticity.dat' using 2:3:4 with points pt 7 ps 2 lc variable, "
+       << "'' using 2:3:1 with labels offset 0,1.2\n"
        << "set title 'Incremental accuracy ACC_t'\nset xlabel 'tasks learned'\nset ylabel 'ACC_t (%)'\nset key outside right\n"
        << "set xrange [1:" << tasks << "]\nset yrange [0:105]\n"
        << "plot for [i=2:" << cols.size() + 1 << "] '" << out << "/acc_over_tasks_columns.dat' using 1:i with linespoints title columnhead(i)\n"
