@@ -592,6 +592,9 @@ TEST_CASE("lora: one block switches adapter kind by config; counts per group; W0
         CHECK(c.experts == 4 * lora_size + 3 * dc + 3);  // 3 experts + shared + router
         CHECK(c.experts_trainable == 2 * lora_size + 3 * dc + 3);
         break;
+      case AdapterKind::Custom:
+        FAIL("the built-in kinds only (a custom kind needs its CustomAdapterKind)");
+        break;
     }
     CHECK(store.count_trainable() == c.experts_trainable + c.lora + c.short_term + c.long_term + c.gate);
 

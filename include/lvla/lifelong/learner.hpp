@@ -336,51 +336,16 @@ class PolicyLearner final : public Learner<S> {
 
   /// \brief Mean gate alpha per sample of the last training step (dual LoRA only), with the
   /// replay mask of that step: the gate's view of current vs replay contexts.
-  std::vector<std::pair<double, bool>> last_step_alphas() {
-    std::vector<std::pair<double, bool>> out;
-    AdapterSet<S>* ad = policy_->adapters();
-    if (!ad || !ad->gate()) return out;
-    const Mat<S>& alpha = ad->gate()->alpha();
-    for (Index i = 0; i < alpha.rows() && i < static_cast<Index>(batch_.size()); ++i)
-      out.emplace_back(static_cast<double>(alpha.row(i).mean()), batch_[static_cast<std::size_t>(i)].replay);
-    return out;
-  }
+  std::vector<std::pair<double, bool>> last_step_alphas();
 
   /// \brief Mean gate alpha (over layers and cached samples) per task id, on the frozen
   /// contexts held in the prefix cache (dual LoRA with cached-prefix replay; empty otherwise).
   /// The gate's routing of every task it remembers: a task-aware gate gives the task just
   /// learned a low alpha (short-term pathway) and the older ones a high one.
-  std::map<std::int64_t, double> gate_alpha_by_task() override {
-    std::map<std::int64_t, double> out;
-    AdapterSet<S>* ad = policy_->adapters();
-    const ReservoirBuffer<PrefixCacheEntry<S>>& cache = memory_.prefix_cache();
-    if (!ad || !ad->gate() || method_.replay != ReplayKind::Prefix || cache.size() == 0) return out;
-    const Index n = static_cast<Index>(cache.size());
-    Mat<S> c(n, ad->gate()->config().context_dim);
-    for (Index i = 0; i < n; ++i) c.row(i) = cache[static_cast<std::size_t>(i)].context.transpose();
-    ad->gate()->forward(c);
-    std::map<std::int64_t, std::size_t> count;
-    for (Index i = 0; i < n; ++i) {
-      const std::int64_t t = cache[static_cast<std::size_t>(i)].task_id;
-      out[t] += static_cast<double>(ad->gate()->alpha().row(i).mean());
-      ++count[t];
-    }
-    for (auto& kv : out) kv.second /= static_cast<double>(count[kv.first]);
-    return out;
-  }
+  std::map<std::int64_t, double> gate_alpha_by_task() override;
 
   /// \brief Mean gate alpha for one observation's frozen context (dual LoRA only).
-  double gate_alpha(const std::uint8_t* images, const std::string& instruction) {
-    AdapterSet<S>* ad = policy_->adapters();
-    LVLA_CHECK(ad && ad->gate(), "Learner::gate_alpha: the method has no gate");
-    Mat<S> h;
-    std::vector<unsigned char> valid;
-    Vec<S> ctx;
-    policy_->make_prefix_cache(images, policy_->encode_text(instruction), h, valid, ctx, eval_ws_);
-    Mat<S> c = ctx.transpose();
-    ad->gate()->forward(c);
-    return static_cast<double>(ad->gate()->alpha().row(0).mean());
-  }
+  double gate_alpha(const std::uint8_t* images, const std::string& instruction);
 
  private:
   void set_rates() {
@@ -619,5 +584,6 @@ std::unique_ptr<PolicyLearner<S>> make_learner(const std::string& method, const 
 
 }  // namespace lvla
 
-// The definitions of save_state and load_state.
+// The definitions of save_state and load_state, and of the gate diagnostics.
 #include "lvla/lifelong/learner_state.hpp"
+#include "lvla/lifelong/gate_diagnostics.hpp"
