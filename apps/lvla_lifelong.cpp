@@ -845,8 +845,6 @@ int main(int argc, char** argv) {
                methods_arg, want.train_decoder ? " with --train-decoder" : "", " trains none: the dual pathways' rates "
                "are --lr-short / --lr-long, SFT's and the decoder's the backbone rate; leave --lr-lora out");
     LVLA_CHECK(!want.ema_warmup || want.ema_decay > 0, "--ema-warmup warms up the weight average: pass --ema D (e.g. 0.99) too");
-    LVLA_CHECK(want.lr_long < want.lr_short, "--lr-long (eta_lg = ", want.lr_long, ") must be below --lr-short (eta_sh = ",
-               want.lr_short, ")");
     LVLA_CHECK(std::filesystem::exists(backbone), "backbone checkpoint '", backbone,
                "' not found: run lvla_pretrain first (or pass --backbone)");
     const auto header = VlaPolicy<float>::read_checkpoint_header(backbone);
