@@ -201,8 +201,9 @@ void block_bench(benchmark::State& state, bool dual) {
   AdapterContext<S> ctx{&context, t, nullptr};
   BlockCache<S> cache;
   GemmWorkspace<S> ws;
+  AdapterSetCache<S> acache;
   auto step = [&] {
-    set.forward_begin(ctx);
+    set.forward_begin(ctx, acache);
     block_forward(bc, bp, x, 1, nullptr, nullptr, nullptr, y, cache, ctx, ws);
   };
   step();

@@ -114,6 +114,7 @@ int main(int argc, char** argv) {
     actx.context = &context;
     actx.replay = &current;
     AdapterContext<float> none;
+    AdapterSetCache<float> acache;  // the gate's alpha of the batch in flight
     auto make_batch = [&](Mat<float>& xb, Mat<float>& tb) {
       rng.fill_normal(xb);
       block_forward(cfg, teacher.p, xb, o.batch, nullptr, nullptr, nullptr, tb, ct, none, ws);
@@ -124,7 +125,7 @@ int main(int argc, char** argv) {
     Vec<float> weights = Vec<float>::Constant(o.batch, 1.0f / static_cast<float>(o.batch));
     auto val_loss = [&] {
       pool(x_val);
-      adapters.forward_begin(actx);
+      adapters.forward_begin(actx, acache);
       block_forward(cfg, sp, x_val, o.batch, nullptr, nullptr, nullptr, y, cs, actx, ws);
       return mse_loss<float>(y, target_val, weights, nullptr, nullptr);
     };
@@ -144,12 +145,12 @@ int main(int argc, char** argv) {
       make_batch(x, target);
       pool(x);
       student.store.zero_grad();
-      adapters.forward_begin(actx);
+      adapters.forward_begin(actx, acache);
       block_forward(cfg, sp, x, o.batch, nullptr, nullptr, nullptr, y, cs, actx, ws);
       const float loss = mse_loss<float>(y, target, weights, nullptr, &dy);
       dx.setZero();
       block_backward(cfg, sp, x, cs, nullptr, dy, dx, actx, ws);
-      adapters.backward_end();
+      adapters.backward_end(acache);
       clip_grad_norm(student.store, 1.0);
       opt.step(student.store, sched.factor(step));
       if (step % o.log_every == 0 || step == o.steps) {

@@ -30,11 +30,12 @@ int main() {
   AdapterContext<float> ctx{&context, 3, &replay};
   LinearCache<float> cache;
   GemmWorkspace<float> ws;
+  AdapterSetCache<float> acache;
   store.zero_grad();
-  adapters.forward_begin(ctx);
+  adapters.forward_begin(ctx, acache);
   linear_forward(proj, x, y, cache, ctx, ws);
   linear_backward(proj, x, y, &dx, cache, ctx, ws);
-  adapters.backward_end();
+  adapters.backward_end(acache);
   const Vec<float> before = store.group("lora_long").value;
   AdamW<float>(store).step(store);
   const bool moved = (store.group("lora_long").value - before).norm() > 0;

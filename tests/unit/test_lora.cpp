@@ -49,6 +49,7 @@ struct AdaptedLayer {
   GemmWorkspace<S> ws;
   std::vector<unsigned char> replay;
   AdapterContext<S> ctx;
+  AdapterSetCache<S> acache;  // the gate's (router's) per-batch values
 
   AdaptedLayer(const AdapterConfig& cfg, Index in_, Index out_, Index batch, Index tokens,
                std::uint64_t seed, bool bias = true, bool random_b = true)
@@ -82,7 +83,7 @@ struct AdaptedLayer {
   }
 
   double loss() {
-    set->forward_begin(ctx);
+    set->forward_begin(ctx, acache);
     ensure_shape(y, x.rows(), out);
     linear_forward(lin, x, y, cache, ctx, ws);
     return static_cast<double>(weighted_sum(y, wgt));
@@ -93,7 +94,7 @@ struct AdaptedLayer {
     loss();
     dx = Mat<S>::Zero(x.rows(), in);
     linear_backward(lin, x, dy, &dx, cache, ctx, ws);
-    set->backward_end();
+    set->backward_end(acache);
   }
   void backward() { backward(wgt); }
 
@@ -235,7 +236,7 @@ TEST_CASE("lora: fused dual pass equals per-sample materialised weights", "[lora
   AdaptedLayer<double> m(lora_config(AdapterKind::DualLora, 4), 10, 8, 3, 5, 51);
   m.loss();
   const DualLoraAdapter<double>& ad = *m.set->layer(0).dual();
-  const Vec<double> alpha = m.set->gate()->alpha().col(0);
+  const Vec<double> alpha = m.acache.gate.out.values.col(0);
   REQUIRE(std::abs(alpha(0) - alpha(1)) > 1e-3);  // samples really get different alphas
   Mat<double> ref(m.x.rows(), m.out);
   dual_lora_forward_ref(m.lin.w, ad, m.x, alpha, ref);
@@ -269,8 +270,8 @@ TEST_CASE("lora: a fresh gate gives the documented initial alpha for every sampl
     AdapterConfig cfg = lora_config(AdapterKind::DualLora, 2);
     cfg.initial_alpha = a0;
     AdaptedLayer<double> m(cfg, 5, 5, 4, 2, 71, true, /*random_b=*/false);
-    m.set->forward_begin(m.ctx);
-    const Mat<double>& alpha = m.set->gate()->alpha();
+    m.set->forward_begin(m.ctx, m.acache);
+    const Mat<double>& alpha = m.acache.gate.out.values;
     CHECK(alpha.rows() == 4);
     CHECK((alpha.array() - a0).abs().maxCoeff() < 1e-15);
   }
@@ -317,15 +318,13 @@ TEST_CASE("lora: the gate standardises its context before phi (center, per-sampl
     CHECK(std::sqrt(rms) < 1.0);
   }
   CHECK(std::sqrt(z.row(0).squaredNorm() / static_cast<double>(dc)) > 0.99);  // far: unit RMS, not 100
-  gate.forward(far);
-  const Mat<double> a_fit = gate.alpha();
+  const Mat<double> a_fit = gate.alpha(far);
   gate.clear_context_normalization();
   CHECK_FALSE(gate.context_normalized());
   Mat<double> same;
   gate.standardize_context(far, same);
   CHECK(same == far);
-  gate.forward(z);
-  CHECK((gate.alpha() - a_fit).cwiseAbs().maxCoeff() < 1e-14);
+  CHECK((gate.alpha(z) - a_fit).cwiseAbs().maxCoeff() < 1e-14);
   // gradients still match central differences through the standardised context
   m.context = c;
   gate.fit_context_normalization(c);
@@ -365,21 +364,22 @@ TEST_CASE("lora: a gate trained on nearly parallel contexts separates them only 
     gate.init(init);
     if (standardise) gate.fit_context_normalization(c.topRows(n / 2));  // fitted on part of the data
     AdamW<double> opt(store);
+    GateCache<double> gc;
     for (int step = 0; step < 700; ++step) {
       store.zero_grad();
-      gate.forward(c);
-      const Mat<double>& a = gate.alpha();
+      gate.forward(c, gc);
+      const Mat<double>& a = gc.out.values;
       for (Index i = 0; i < n; ++i)
         for (Index l = 0; l < 2; ++l) {  // d/dalpha of -[y log a + (1 - y) log(1 - a)]
           const double y = step < 300 ? 0.9 : (i % 2 ? 1.0 : 0.0);
-          gate.dalpha()(i, l) = (a(i, l) - y) / (a(i, l) * (1.0 - a(i, l))) / n;
+          gc.out.grad(i, l) = (a(i, l) - y) / (a(i, l) * (1.0 - a(i, l))) / n;
         }
-      gate.backward();
+      gate.backward(gc);
       opt.step(store);
     }
-    gate.forward(c);
+    const Mat<double> alpha = gate.alpha(c);
     double a0 = 0, a1 = 0;
-    for (Index i = 0; i < n; ++i) (i % 2 ? a1 : a0) += gate.alpha().row(i).mean() / (n / 2);
+    for (Index i = 0; i < n; ++i) (i % 2 ? a1 : a0) += alpha.row(i).mean() / (n / 2);
     return std::make_pair(a0, a1);
   };
   const auto raw = train(false), std_ = train(true);
@@ -464,7 +464,7 @@ TEST_CASE("lora: one routed backward over a mixed batch equals separate backward
 
 TEST_CASE("lora: the memory path (B * Tm rows) uses the same per-sample alpha", "[lora]") {
   AdaptedLayer<double> m(lora_config(AdapterKind::DualLora, 2), 6, 6, 2, 3, 95);
-  m.set->forward_begin(m.ctx);
+  m.set->forward_begin(m.ctx, m.acache);
   Mat<double> mem(2 * 5, 6);  // Tm = 5 rows per sample although tokens_per_sample is 3
   Rng rng(1);
   rng.fill_normal(mem);
@@ -472,7 +472,7 @@ TEST_CASE("lora: the memory path (B * Tm rows) uses the same per-sample alpha", 
   LinearCache<double> cache;
   linear_forward(m.lin, mem, y, cache, m.ctx, m.ws);
   dual_lora_forward_ref(m.lin.w, *m.set->layer(0).dual(), mem,
-                        Vec<double>(m.set->gate()->alpha().col(0)), ref);
+                        Vec<double>(m.acache.gate.out.values.col(0)), ref);
   CHECK(rel_diff(y, ref) < 1e-13);
 }
 
@@ -522,7 +522,7 @@ TEST_CASE("lora: experts, router and shared adapter gradients; older experts sta
   m.store.group("experts.0").value *= 2.0;
   CHECK(std::abs(m.loss() - l0) > 1e-6);
   // the router's weights are a softmax over the active experts
-  const Mat<double>& pi = m.set->router()->pi();
+  const Mat<double>& pi = m.acache.router.out.values;
   CHECK((pi.leftCols(2).rowwise().sum().array() - 1.0).abs().maxCoeff() < 1e-14);
   CHECK(pi.col(2).cwiseAbs().maxCoeff() == 0.0);
 }
@@ -606,7 +606,8 @@ TEST_CASE("lora: one block switches adapter kind by config; counts per group; W0
     AdapterContext<double> none{};
     BlockCache<double> cache, cache0;
     GemmWorkspace<double> ws;
-    set.forward_begin(ctx);
+    AdapterSetCache<double> acache;
+    set.forward_begin(ctx, acache);
     block_forward(bc, bp, x, batch, nullptr, nullptr, nullptr, y, cache, ctx, ws);
     // a fresh adapter of any kind is a no-op on the whole block
     for (const Named& l : lins) l.l->adapter = nullptr;
@@ -622,12 +623,12 @@ TEST_CASE("lora: one block switches adapter kind by config; counts per group; W0
     if (kind == AdapterKind::None) continue;
     for (const std::string& g : set.groups()) rng.fill_normal(store.group(g).value, 0.3);
     store.zero_grad();
-    set.forward_begin(ctx);
+    set.forward_begin(ctx, acache);
     block_forward(bc, bp, x, batch, nullptr, nullptr, nullptr, y, cache, ctx, ws);
     CHECK(rel_diff(y, y0) > 1e-3);
     Mat<double> dx = Mat<double>::Zero(x.rows(), 8), dy = Mat<double>::Ones(x.rows(), 8);
     block_backward(bc, bp, x, cache, nullptr, dy, dx, ctx, ws);
-    set.backward_end();
+    set.backward_end(acache);
     CHECK(store.group("backbone").grad.cwiseAbs().maxCoeff() == 0.0);
     double adapter_grad = 0.0;
     for (const std::string& g : set.groups()) adapter_grad += store.group(g).grad.cwiseAbs().sum();
@@ -645,12 +646,11 @@ TEST_CASE("lora: invalid ranks, contexts, masks and configs throw lvla::Error", 
   CHECK_THROWS_WITH(LoraAdapter<double>(8, 6, c), Catch::Contains("min(in, out) = 6") && Catch::Contains("7"));
   c.rank = 6;
   CHECK_NOTHROW(LoraAdapter<double>(8, 6, c));
-  GateBank<double> bank(GateConfig{4, 3, 1, 0.5});
   c.rank = 9;
-  CHECK_THROWS_AS(DualLoraAdapter<double>(8, 9, c, &bank, 0), Error);
+  CHECK_THROWS_AS(DualLoraAdapter<double>(8, 9, c, 1, 0), Error);
   c.rank = 2;
-  CHECK_THROWS_AS(DualLoraAdapter<double>(8, 9, c, &bank, 1), Error);  // layer out of range
-  CHECK_THROWS_AS(DualLoraAdapter<double>(8, 9, c, nullptr, 0), Error);
+  CHECK_THROWS_AS(DualLoraAdapter<double>(8, 9, c, 1, 1), Error);  // layer out of range
+  CHECK_THROWS_AS(DualLoraAdapter<double>(8, 9, c, 0, 0), Error);  // a gate without layers
   CHECK_THROWS_AS(GateBank<double>(GateConfig{4, 3, 1, 1.0}), Error);  // initial alpha not in (0, 1)
   CHECK_THROWS_AS(GateBank<double>(GateConfig{0, 3, 1, 0.5}), Error);
 
@@ -670,9 +670,9 @@ TEST_CASE("lora: invalid ranks, contexts, masks and configs throw lvla::Error", 
     wrong.setOnes();
     AdapterContext<double> bad = m.ctx;
     bad.context = &wrong;
-    CHECK_THROWS_WITH(m.set->forward_begin(bad), Catch::Contains("expected 5 columns, got 4"));
-    CHECK_THROWS_AS(m.set->gate()->forward(wrong), Error);
-    m.set->forward_begin(m.ctx);
+    CHECK_THROWS_WITH(m.set->forward_begin(bad, m.acache), Catch::Contains("expected 5 columns, got 4"));
+    CHECK_THROWS_AS(m.set->gate()->alpha(wrong), Error);
+    m.set->forward_begin(m.ctx, m.acache);
     Mat<double> x7(7, 6), y7(7, 5);
     x7.setOnes();
     LinearCache<double> cache;
@@ -685,7 +685,7 @@ TEST_CASE("lora: invalid ranks, contexts, masks and configs throw lvla::Error", 
     CHECK_THROWS_AS(m.loss(), Error);
     m.ctx.replay = nullptr;
     AdapterContext<double> no_ctx;
-    CHECK_THROWS_AS(m.set->forward_begin(no_ctx), Error);
+    CHECK_THROWS_AS(m.set->forward_begin(no_ctx, m.acache), Error);
     CHECK_THROWS_AS(m.set->layer(0).merge(), Error);  // a gated update has no single weight
     Mat<double> x_wrong(6, 4);
     x_wrong.setOnes();
@@ -801,11 +801,44 @@ TEST_CASE("lora: skipping the gate's or router's backward is a clear error, not 
     CHECK_NOTHROW(m.loss());
     m.dx = Mat<double>::Zero(m.x.rows(), m.in);
     linear_backward(m.lin, m.x, m.wgt, &m.dx, m.cache, m.ctx, m.ws);  // ... but no backward_end()
-    CHECK_THROWS_WITH(m.set->forward_begin(m.ctx), Catch::Contains("never backpropagated") &&
-                                                       Catch::Contains("backward_end"));
-    m.set->backward_end();  // the documented order recovers
+    CHECK_THROWS_WITH(m.set->forward_begin(m.ctx, m.acache), Catch::Contains("never backpropagated") &&
+                                                                  Catch::Contains("backward_end"));
+    m.set->backward_end(m.acache);  // the documented order recovers
     CHECK_NOTHROW(m.backward());
     CHECK_NOTHROW(m.loss());
+  }
+}
+
+TEST_CASE("lora: the per-batch values live in the caller's cache, so batches interleave on one model",
+          "[lora]") {
+  for (AdapterKind kind : {AdapterKind::DualLora, AdapterKind::Experts}) {
+    INFO(adapter_kind_name(kind));
+    AdaptedLayer<double> m(lora_config(kind, 2), 6, 5, 2, 3, 141);
+    m.backward();  // the reference: one batch alone
+    std::vector<Vec<double>> grads;
+    for (const auto& g : m.store.groups()) grads.push_back(g.grad);
+    const Mat<double> y_ref = m.y;
+    // another batch (other contexts and inputs) forwarded through a second cache in between
+    Mat<double> c2 = m.context * -0.5, x2 = m.x * 2.0, y2(m.x.rows(), m.out);
+    AdapterContext<double> ctx2 = m.ctx;
+    ctx2.context = &c2;
+    AdapterSetCache<double> cache2;
+    LinearCache<double> lcache2;
+    m.store.zero_grad();
+    m.set->forward_begin(m.ctx, m.acache);
+    linear_forward(m.lin, m.x, m.y, m.cache, m.ctx, m.ws);
+    m.set->forward_begin(ctx2, cache2);
+    linear_forward(m.lin, x2, y2, lcache2, ctx2, m.ws);
+    CHECK(rel_diff(y2, m.y) > 1e-3);  // really another batch
+    m.dx = Mat<double>::Zero(m.x.rows(), m.in);
+    linear_backward(m.lin, m.x, m.wgt, &m.dx, m.cache, m.ctx, m.ws);
+    m.set->backward_end(m.acache);
+    CHECK(m.y == y_ref);
+    for (std::size_t g = 0; g < grads.size(); ++g) CHECK(m.store.groups()[g].grad == grads[g]);
+    // an adapted forward without forward_begin's values is refused
+    AdapterContext<double> bare = m.ctx;
+    bare.batch = nullptr;
+    CHECK_THROWS_WITH(linear_forward(m.lin, m.x, m.y, m.cache, bare, m.ws), Catch::Contains("forward_begin"));
   }
 }
 

@@ -19,7 +19,7 @@ std::vector<std::pair<double, bool>> PolicyLearner<S>::last_step_alphas() {
   std::vector<std::pair<double, bool>> out;
   AdapterSet<S>* ad = policy_->adapters();
   if (!ad || !ad->gate()) return out;
-  const Mat<S>& alpha = ad->gate()->alpha();
+  const Mat<S>& alpha = ws_.adapters.gate.out.values;  // the training workspace's last batch
   for (Index i = 0; i < alpha.rows() && i < static_cast<Index>(batch_.size()); ++i)
     out.emplace_back(static_cast<double>(alpha.row(i).mean()), batch_[static_cast<std::size_t>(i)].replay);
   return out;
@@ -34,11 +34,11 @@ std::map<std::int64_t, double> PolicyLearner<S>::gate_alpha_by_task() {
   const Index n = static_cast<Index>(cache.size());
   Mat<S> c(n, ad->gate()->config().context_dim);
   for (Index i = 0; i < n; ++i) c.row(i) = cache[static_cast<std::size_t>(i)].context.transpose();
-  ad->gate()->forward(c);
+  const Mat<S> alpha = ad->gate()->alpha(c);
   std::map<std::int64_t, std::size_t> count;
   for (Index i = 0; i < n; ++i) {
     const std::int64_t t = cache[static_cast<std::size_t>(i)].task_id;
-    out[t] += static_cast<double>(ad->gate()->alpha().row(i).mean());
+    out[t] += static_cast<double>(alpha.row(i).mean());
     ++count[t];
   }
   for (auto& kv : out) kv.second /= static_cast<double>(count[kv.first]);
@@ -54,8 +54,7 @@ double PolicyLearner<S>::gate_alpha(const std::uint8_t* images, const std::strin
   Vec<S> ctx;
   policy_->make_prefix_cache(images, policy_->encode_text(instruction), h, valid, ctx, eval_ws_);
   Mat<S> c = ctx.transpose();
-  ad->gate()->forward(c);
-  return static_cast<double>(ad->gate()->alpha().row(0).mean());
+  return static_cast<double>(ad->gate()->alpha(c).row(0).mean());
 }
 
 }  // namespace lvla

@@ -74,8 +74,9 @@ struct AdapterRates {
 ///    those groups, named `<module>.<tensor>`;
 ///  - `init(adapter, rng)` initialises one adapter once the store is finalized (an adapter
 ///    should start as a no-op, as LoRA's B = 0).
-/// A kind with per-batch state (like the dual LoRA's gate) keeps it outside the adapters and
-/// must make skipping its backward an error (see GateBank).
+/// A kind with per-batch state (like the dual LoRA's gate) keeps it in a cache owned by the
+/// caller, never in the adapters or the set, and makes skipping its backward an error (see
+/// GateBank, GateCache and AdapterBatch).
 template <class S>
 struct CustomAdapterKind {
   std::string name;  ///< e.g. "ia3"; reported by AdapterSet::kind_name()
@@ -174,11 +175,22 @@ struct AdapterParamCounts {
   Index total() const { return lora + short_term + long_term + gate + experts + custom; }
 };
 
+/// \brief The per-batch state of an AdapterSet: what its gate (dual) or router (experts) computed
+/// for the batch and the gradients the layers collect for it. One per workspace (per thread);
+/// empty and unused for kinds without one.
+template <class S>
+struct AdapterSetCache {
+  GateCache<S> gate;
+  RouterCache<S> router;
+};
+
 /// \brief The adapters of one model, all of the kind config.kind.
 ///
 /// Use: attach() every Linear to adapt (module-path names), register_params(store), finalize the
-/// store, init(rng). Per batch: forward_begin(ctx) (runs the gate or router on ctx.context),
-/// the model's forward and backward (the Linears call their adapters), backward_end().
+/// store, init(rng). Per batch: forward_begin(ctx, cache) (runs the gate or router on
+/// ctx.context into `cache` and points ctx.batch at it), the model's forward and backward with
+/// that ctx (the Linears call their adapters), backward_end(cache). The set itself keeps no
+/// per-batch state: a model can serve several workspaces, each with its own cache.
 template <class S>
 class AdapterSet {
  public:
@@ -275,7 +287,7 @@ class AdapterSet {
           break;
         }
         case AdapterKind::DualLora: {
-          auto a = std::make_unique<DualLoraAdapter<S>>(pend.in, pend.out, cfg_.lora, gate_.get(), i);
+          auto a = std::make_unique<DualLoraAdapter<S>>(pend.in, pend.out, cfg_.lora, n, i);
           a->register_params(store, AdapterGroups::short_term, AdapterGroups::long_term, name);
           ad = std::move(a);
           break;
@@ -310,21 +322,30 @@ class AdapterSet {
     if (router_) router_->init();
   }
 
-  /// \brief Runs the gate (dual) or router (experts) on ctx.context (B, Dc) for this batch.
-  void forward_begin(const AdapterContext<S>& ctx) {
+  /// \brief Runs the gate (dual) or router (experts) on ctx.context (B, Dc) for this batch into
+  /// `cache` and sets ctx.batch to its values (nullptr for kinds without per-batch values).
+  void forward_begin(AdapterContext<S>& ctx, AdapterSetCache<S>& cache) const {
+    ctx.batch = nullptr;
     if (!gate_ && !router_) return;
     LVLA_CHECK(ctx.context != nullptr, "AdapterSet::forward_begin: '",
                adapter_kind_name(cfg_.kind), "' adapters need the per-sample context (B, ",
                cfg_.context_dim, ")");
-    if (gate_) gate_->forward(*ctx.context);
-    if (router_) router_->forward(*ctx.context);
+    if (gate_) {
+      gate_->forward(*ctx.context, cache.gate);
+      ctx.batch = &cache.gate.out;
+    }
+    if (router_) {
+      router_->forward(*ctx.context, cache.router);
+      ctx.batch = &cache.router.out;
+    }
   }
-  /// \brief Backpropagates the dL/dalpha (dL/dpi) the layers collected into the gate (router).
-  /// Required after every backward of a dual-LoRA or experts model: the next forward_begin
-  /// throws if a backward's dL/dalpha was never backpropagated (the gate would silently not learn).
-  void backward_end() {
-    if (gate_) gate_->backward();
-    if (router_) router_->backward();
+  /// \brief Backpropagates the dL/dalpha (dL/dpi) the layers collected in `cache` into the gate
+  /// (router). Required after every backward of a dual-LoRA or experts model: the next
+  /// forward_begin on this cache throws if a backward's dL/dalpha was never backpropagated (the
+  /// gate would silently not learn).
+  void backward_end(AdapterSetCache<S>& cache) {
+    if (gate_) gate_->backward(cache.gate);
+    if (router_) router_->backward(cache.router);
   }
 
   /// \brief Freezes the current expert and makes the next one the trainable one (a new task).
@@ -405,6 +426,7 @@ class AdapterSet {
   GateBank<S>* gate() { return gate_.get(); }
   const GateBank<S>* gate() const { return gate_.get(); }
   ExpertRouter<S>* router() { return router_.get(); }
+  const ExpertRouter<S>* router() const { return router_.get(); }
   static std::string expert_group(Index e) { return AdapterGroups::expert_prefix + std::to_string(e); }
 
  private:

@@ -17,23 +17,26 @@ namespace lvla {
 
 /// \brief The short- and long-term pathways of one gated layer, riding on a frozen Linear.
 ///
-/// alpha for sample b is gate->alpha()(b, layer), so GateBank::forward must run on the batch's
-/// context before the model's forward, and GateBank::backward after its backward. The rows of x
+/// alpha for sample b is ctx.batch->values(b, layer): AdapterSet::forward_begin runs the gate on
+/// the batch's context into the caller's cache before the model's forward, the backward adds
+/// dL/dalpha into ctx.batch->grad, and AdapterSet::backward_end backpropagates it. The rows of x
 /// are the B samples of the context in order, each with the same number of rows (x of the
 /// attention memory path works too). Replay mask (AdapterContext::replay, 1 = replay): the
 /// short-term pathway learns only from rows of samples with 0, the long-term only from rows with
 /// 1, the gate and dL/dx from all. Without a mask (nullptr) both pathways learn from all rows.
-/// Hold by unique_ptr once registered; one thread at a time (backward scratch lives inside).
+/// Hold by unique_ptr once registered. forward_add may run on several threads at once (each with
+/// its own context and caches); backward one thread at a time (its scratch lives inside).
 template <class S>
 class DualLoraAdapter final : public LinearAdapter<S> {
  public:
-  /// \brief Both pathways share `cfg` (rank, scale, init); `layer` indexes gate->alpha()'s columns.
-  DualLoraAdapter(Index in, Index out, const LoraConfig& cfg, GateBank<S>* gate, Index layer)
-      : cfg_(cfg), in_(in), out_(out), gate_(gate), layer_(layer) {
+  /// \brief Both pathways share `cfg` (rank, scale, init); `layer` indexes the columns of the
+  /// gate's alpha (B, layers).
+  DualLoraAdapter(Index in, Index out, const LoraConfig& cfg, Index layers, Index layer)
+      : cfg_(cfg), in_(in), out_(out), layers_(layers), layer_(layer) {
     cfg_.validate("DualLoraAdapter", in, out);
-    LVLA_CHECK(gate != nullptr, "DualLoraAdapter: gate must not be null");
-    LVLA_CHECK(layer >= 0 && layer < gate->layers(), "DualLoraAdapter: layer must be in [0, ",
-               gate->layers(), ") of the gate, got ", layer);
+    LVLA_CHECK(layers > 0, "DualLoraAdapter: the gate must have at least one layer, got ", layers);
+    LVLA_CHECK(layer >= 0 && layer < layers, "DualLoraAdapter: layer must be in [0, ",
+               layers, ") of the gate, got ", layer);
     using detail::RowFilter;
     paths_ = {detail::LoraPath<S>{&sh_, &dsh_, RowFilter::Current},
               detail::LoraPath<S>{&lg_, &dlg_, RowFilter::Replay}};
@@ -68,7 +71,6 @@ class DualLoraAdapter final : public LinearAdapter<S> {
   const LoraParams<S>& long_term() const { return lg_; }
   LoraParams<S>& short_term_grads() { return dsh_; }
   LoraParams<S>& long_term_grads() { return dlg_; }
-  GateBank<S>& gate() const { return *gate_; }
 
   /// y += g ((1 - alpha_b) (x A_sh^T) B_sh^T + alpha_b (x A_lg^T) B_lg^T) per sample b.
   /// cache.act = [u_sh u_lg | v_sh v_lg] (N, 4r), cache.gate = (1 - alpha, alpha) (B, 2).
@@ -76,7 +78,7 @@ class DualLoraAdapter final : public LinearAdapter<S> {
                    LinearAdapterCache<S>& cache, GemmWorkspace<S>& ws) const override {
     check_call("DualLoraAdapter::forward_add", x, ctx);
     check_shape("DualLoraAdapter::forward_add: y", y.rows(), y.cols(), x.rows(), out_);
-    const Mat<S>& alpha = gate_->alpha();  // (B, L)
+    const Mat<S>& alpha = ctx.batch->values;  // (B, L)
     ensure_shape(cache.gate, alpha.rows(), 2);
     cache.gate.col(0) = (S(1) - alpha.col(layer_).array()).matrix();
     cache.gate.col(1) = alpha.col(layer_);
@@ -84,18 +86,19 @@ class DualLoraAdapter final : public LinearAdapter<S> {
   }
 
   /// Adds dL/dx into *dx, routed pathway gradients into the gradient views and dL/dalpha into
-  /// the gate (GateBank::add_dalpha; GateBank::backward must follow).
+  /// ctx.batch->grad (AdapterSet::backward_end must follow).
   void backward(const CRef<S>& x, const CRef<S>& dy, Mat<S>* dx, const AdapterContext<S>& ctx,
                 const LinearAdapterCache<S>& cache, GemmWorkspace<S>& ws) const override {
     check_call("DualLoraAdapter::backward", x, ctx);
     check_shape("DualLoraAdapter::backward: dy", dy.rows(), dy.cols(), x.rows(), out_);
-    LVLA_CHECK(cache.gate.rows() == gate_->samples() && cache.gate.cols() == 2,
+    LVLA_CHECK(cache.gate.rows() == ctx.batch->samples() && cache.gate.cols() == 2,
                "DualLoraAdapter::backward: the cache does not come from forward_add on this batch");
     if (dx) check_shape("DualLoraAdapter::backward: dx", dx->rows(), dx->cols(), x.rows(), in_);
     detail::mixture_backward(paths_, cfg_.rank, scale(), cache.gate, ctx.replay, x, cache.act, dy,
                              dx, dweights_, dv_, ws);
     // w = (1 - alpha, alpha): dL/dalpha = dL/dw_lg - dL/dw_sh
-    gate_->add_dalpha(layer_, dweights_.col(1) - dweights_.col(0));
+    ctx.batch->grad.col(layer_) += dweights_.col(1) - dweights_.col(0);
+    ctx.batch->pending = true;
   }
 
  private:
@@ -103,11 +106,15 @@ class DualLoraAdapter final : public LinearAdapter<S> {
     LVLA_CHECK(sh_.a.data() != nullptr && lg_.a.data() != nullptr, fn,
                ": parameters are not bound (finalize the parameter store)");
     LVLA_CHECK(x.cols() == in_, fn, ": x has ", x.cols(), " features, the layer expects ", in_);
-    const Index b = gate_->samples();
-    LVLA_CHECK(b > 0, fn, ": the gate has no alpha for this batch (call GateBank::forward first)");
+    LVLA_CHECK(ctx.batch != nullptr && ctx.batch->samples() > 0, fn,
+               ": the context carries no gate values for this batch (call AdapterSet::forward_begin(ctx, cache) first)");
+    const Index b = ctx.batch->samples();
+    LVLA_CHECK(ctx.batch->values.cols() == layers_ && ctx.batch->grad.rows() == b &&
+                   ctx.batch->grad.cols() == layers_, fn, ": the context's per-batch values are (", b, ", ",
+               ctx.batch->values.cols(), "), this layer's gate has ", layers_, " layers (another adapter set's cache?)");
     if (ctx.context)
       LVLA_CHECK(ctx.context->rows() == b, fn, ": the context has ", ctx.context->rows(),
-                 " samples but the gate was run on ", b, " (call GateBank::forward on this batch)");
+                 " samples but the gate was run on ", b, " (call AdapterSet::forward_begin on this batch)");
     detail::mixture_rows_per_sample(fn, x.rows(), b);
     detail::mixture_check_mask(fn, ctx.replay, b);
   }
@@ -115,7 +122,7 @@ class DualLoraAdapter final : public LinearAdapter<S> {
 
   LoraConfig cfg_;
   Index in_, out_;
-  GateBank<S>* gate_;
+  Index layers_;  // L, columns of the gate's alpha
   Index layer_;
   LoraParams<S> sh_, dsh_;  // short-term values and gradient views
   LoraParams<S> lg_, dlg_;  // long-term values and gradient views

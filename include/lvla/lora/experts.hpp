@@ -9,6 +9,7 @@
 #include <cmath>
 #include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "lvla/lora/mixture.hpp"
@@ -25,11 +26,23 @@ struct RouterConfig {
   }
 };
 
+/// \brief What ExpertRouter::forward computes for one batch and keeps for its backward (in the
+/// caller's workspace, like GateCache).
+template <class S>
+struct RouterCache {
+  AdapterBatch<S> out;  // pi (B, E) in values; dL/dpi (B, E) in grad, added by the layers
+  Mat<S> context;       // (B, Dc)
+  Mat<S> dlogit;        // (B, E) backward scratch
+  Index active = 0;     // experts active at forward
+  GemmWorkspace<S> ws;
+};
+
 /// \brief pi(b, .) = softmax over the active experts of c_b W_r^T + b_r; inactive experts get 0.
 ///
 /// One router serves all expert layers of a model (like the gate bank): it computes pi (B, E)
-/// once per batch, collects dL/dpi from every layer and backpropagates once. Starts uniform
-/// (W_r = 0, b_r = 0). No gradient reaches the context. One thread at a time.
+/// once per batch into a RouterCache, the layers add dL/dpi into it, and it backpropagates once.
+/// Starts uniform (W_r = 0, b_r = 0). No gradient reaches the context. forward is const;
+/// backward adds into the store's gradients, one thread at a time.
 template <class S>
 class ExpertRouter {
  public:
@@ -65,56 +78,59 @@ class ExpertRouter {
     active_ = n;
   }
 
-  /// \brief pi (B, E) for contexts (B, Dc); clears dL/dpi. Throws if the previous batch's
-  /// dL/dpi was never backpropagated (backward() skipped: the router would silently not learn).
-  void forward(const CRef<S>& context) {
+  /// \brief pi (B, E) for contexts (B, Dc) into cache.out.values; clears dL/dpi
+  /// (cache.out.grad). Throws if the cache still holds a dL/dpi that backward() never
+  /// backpropagated (the router would silently not learn).
+  void forward(const CRef<S>& context, RouterCache<S>& cache) const {
     LVLA_CHECK(weight_.data() != nullptr, "ExpertRouter::forward: parameters are not bound");
-    LVLA_CHECK(!pending_, "ExpertRouter::forward: the previous batch's dL/dpi was never backpropagated into the "
+    LVLA_CHECK(!cache.out.pending, "ExpertRouter::forward: the previous batch's dL/dpi was never backpropagated into the "
                "router; call AdapterSet::backward_end() (ExpertRouter::backward()) after every backward of the model");
     LVLA_CHECK(context.rows() > 0, "ExpertRouter::forward: context must have at least one sample");
     check_cols("ExpertRouter::forward: context (B, Dc)", context.cols(), cfg_.context_dim);
     const Index b = context.rows(), e = active_;
-    context_ = context;
-    ensure_shape(pi_, b, cfg_.max_experts);
-    ensure_shape(dpi_, b, cfg_.max_experts);
-    gemm(false, true, S(1), context_, weight_, S(0), pi_, ws_);  // logits
-    pi_.rowwise() += bias_.transpose();
+    Mat<S>& pi = cache.out.values;
+    cache.context = context;
+    cache.active = e;
+    ensure_shape(pi, b, cfg_.max_experts);
+    ensure_shape(cache.out.grad, b, cfg_.max_experts);
+    gemm(false, true, S(1), cache.context, weight_, S(0), pi, cache.ws);  // logits
+    pi.rowwise() += bias_.transpose();
     for (Index i = 0; i < b; ++i) {
-      const S m = pi_.row(i).head(e).maxCoeff();
-      pi_.row(i).head(e) = (pi_.row(i).head(e).array() - m).exp().matrix();
-      pi_.row(i).head(e) /= pi_.row(i).head(e).sum();
-      pi_.row(i).tail(cfg_.max_experts - e).setZero();
+      const S m = pi.row(i).head(e).maxCoeff();
+      pi.row(i).head(e) = (pi.row(i).head(e).array() - m).exp().matrix();
+      pi.row(i).head(e) /= pi.row(i).head(e).sum();
+      pi.row(i).tail(cfg_.max_experts - e).setZero();
     }
-    dpi_.setZero();
-    forwarded_ = true;
+    cache.out.grad.setZero();
   }
 
-  /// \brief Backpropagates the collected dL/dpi into W_r, b_r.
-  void backward() {
-    LVLA_CHECK(forwarded_, "ExpertRouter::backward: call forward() first");
-    const Index b = pi_.rows(), e = active_;
-    ensure_shape(dlogit_, b, cfg_.max_experts);
-    dlogit_.setZero();
+  /// \brief pi (B, E) of contexts (B, Dc), for evaluation and diagnostics (no backward).
+  Mat<S> pi(const CRef<S>& context) const {
+    RouterCache<S> cache;
+    forward(context, cache);
+    return std::move(cache.out.values);
+  }
+
+  /// \brief Backpropagates the dL/dpi collected in cache.out.grad into W_r, b_r.
+  void backward(RouterCache<S>& cache) {
+    const Index b = cache.out.samples(), e = cache.active;
+    LVLA_CHECK(b > 0 && cache.context.rows() == b, "ExpertRouter::backward: the cache holds no forward (call forward() first)");
+    LVLA_CHECK(e == active_, "ExpertRouter::backward: experts were activated between forward and backward");
+    const Mat<S>& pi = cache.out.values;
+    const Mat<S>& dpi = cache.out.grad;
+    ensure_shape(cache.dlogit, b, cfg_.max_experts);
+    cache.dlogit.setZero();
     // forward: pi = softmax(logits) over the first e columns
     for (Index i = 0; i < b; ++i) {
-      const S dot = pi_.row(i).head(e).dot(dpi_.row(i).head(e));
-      dlogit_.row(i).head(e) =
-          (pi_.row(i).head(e).array() * (dpi_.row(i).head(e).array() - dot)).matrix();
+      const S dot = pi.row(i).head(e).dot(dpi.row(i).head(e));
+      cache.dlogit.row(i).head(e) = (pi.row(i).head(e).array() * (dpi.row(i).head(e).array() - dot)).matrix();
     }
-    gemm(true, false, S(1), dlogit_, context_, S(1), dweight_, ws_);  // dW += dlogit^T c
-    dbias_.noalias() += dlogit_.colwise().sum().transpose();
-    pending_ = false;
+    gemm(true, false, S(1), cache.dlogit, cache.context, S(1), dweight_, cache.ws);  // dW += dlogit^T c
+    dbias_.noalias() += cache.dlogit.colwise().sum().transpose();
+    cache.out.pending = false;
   }
 
   const RouterConfig& config() const { return cfg_; }
-  Index samples() const { return forwarded_ ? pi_.rows() : 0; }
-  const Mat<S>& pi() const { return pi_; }  // (B, E)
-  /// \brief dL/dpi (B, E) collected since forward; writing through it makes backward() due.
-  Mat<S>& dpi() {
-    pending_ = true;
-    return dpi_;
-  }
-  const Mat<S>& dpi() const { return dpi_; }
   MatMap<S>& weight() { return weight_; }
   VecMap<S>& bias() { return bias_; }
   MatMap<S>& weight_grad() { return dweight_; }
@@ -125,11 +141,6 @@ class ExpertRouter {
   Index active_ = 1;
   MatMap<S> weight_{nullptr, 0, 0}, dweight_{nullptr, 0, 0};  // (E, Dc)
   VecMap<S> bias_{nullptr, 0}, dbias_{nullptr, 0};            // (E)
-  Mat<S> context_;                                            // (B, Dc)
-  Mat<S> pi_, dpi_, dlogit_;                                  // (B, E)
-  GemmWorkspace<S> ws_;
-  bool forwarded_ = false;
-  bool pending_ = false;  // a dL/dpi was added since the last backward()
 };
 
 /// \brief E per-task LoRA experts plus a shared LoRA on one frozen Linear.
@@ -184,7 +195,7 @@ class ExpertLoraAdapter final : public LinearAdapter<S> {
     check_shape("ExpertLoraAdapter::forward_add: y", y.rows(), y.cols(), x.rows(), out_);
     const Index e = router_->active();
     refresh_paths(e);
-    const Mat<S>& pi = router_->pi();  // (B, E)
+    const Mat<S>& pi = ctx.batch->values;  // (B, E)
     ensure_shape(cache.gate, pi.rows(), e + 1);
     cache.gate.leftCols(e) = pi.leftCols(e);
     cache.gate.col(e).setOnes();  // the shared adapter, weight 1
@@ -196,22 +207,27 @@ class ExpertLoraAdapter final : public LinearAdapter<S> {
     check_call("ExpertLoraAdapter::backward", x, ctx);
     check_shape("ExpertLoraAdapter::backward: dy", dy.rows(), dy.cols(), x.rows(), out_);
     const Index e = router_->active();
-    LVLA_CHECK(cache.gate.rows() == router_->samples() && cache.gate.cols() == e + 1,
+    LVLA_CHECK(cache.gate.rows() == ctx.batch->samples() && cache.gate.cols() == e + 1,
                "ExpertLoraAdapter::backward: the cache does not come from forward_add on this "
                "batch (or experts were activated in between)");
     if (dx) check_shape("ExpertLoraAdapter::backward: dx", dx->rows(), dx->cols(), x.rows(), in_);
     refresh_paths(e);
     detail::mixture_backward(paths_, cfg_.rank, scale(), cache.gate, nullptr, x, cache.act, dy, dx,
                              dweights_, dv_, ws);
-    router_->dpi().leftCols(e) += dweights_.leftCols(e);
+    ctx.batch->grad.leftCols(e) += dweights_.leftCols(e);
+    ctx.batch->pending = true;
   }
 
  private:
   void check_call(const char* fn, const CRef<S>& x, const AdapterContext<S>& ctx) const {
     LVLA_CHECK(shared_.a.data() != nullptr, fn, ": parameters are not bound (finalize the store)");
     LVLA_CHECK(x.cols() == in_, fn, ": x has ", x.cols(), " features, the layer expects ", in_);
-    const Index b = router_->samples();
-    LVLA_CHECK(b > 0, fn, ": the router has no weights for this batch (call ExpertRouter::forward)");
+    LVLA_CHECK(ctx.batch != nullptr && ctx.batch->samples() > 0, fn,
+               ": the context carries no router weights for this batch (call AdapterSet::forward_begin(ctx, cache) first)");
+    const Index b = ctx.batch->samples(), e = router_->config().max_experts;
+    LVLA_CHECK(ctx.batch->values.cols() == e && ctx.batch->grad.rows() == b && ctx.batch->grad.cols() == e, fn,
+               ": the context's per-batch values are (", b, ", ", ctx.batch->values.cols(), "), the router has ", e,
+               " experts (another adapter set's cache?)");
     if (ctx.context)
       LVLA_CHECK(ctx.context->rows() == b, fn, ": the context has ", ctx.context->rows(),
                  " samples but the router was run on ", b);
@@ -223,19 +239,18 @@ class ExpertLoraAdapter final : public LinearAdapter<S> {
     paths_.clear();
     for (Index i = 0; i < e; ++i)
       paths_.push_back(detail::LoraPath<S>{&experts_[static_cast<std::size_t>(i)],
-                                           i == e - 1 ? const_cast<LoraParams<S>*>(
-                                                            &dexperts_[static_cast<std::size_t>(i)])
-                                                      : nullptr,
+                                           i == e - 1 ? &dexperts_[static_cast<std::size_t>(i)] : nullptr,
                                            detail::RowFilter::All});
-    paths_.push_back(detail::LoraPath<S>{&shared_, const_cast<LoraParams<S>*>(&dshared_),
-                                         detail::RowFilter::All});
+    paths_.push_back(detail::LoraPath<S>{&shared_, &dshared_, detail::RowFilter::All});
   }
 
   LoraConfig cfg_;
   Index in_, out_;
   ExpertRouter<S>* router_;
-  std::vector<LoraParams<S>> experts_, dexperts_;  // E experts: values, gradient views
-  LoraParams<S> shared_, dshared_;                 // shared adapter
+  std::vector<LoraParams<S>> experts_;             // E experts: values
+  mutable std::vector<LoraParams<S>> dexperts_;    // their gradient views into the store (see Linear::dw)
+  LoraParams<S> shared_;                           // shared adapter
+  mutable LoraParams<S> dshared_;
   mutable std::vector<detail::LoraPath<S>> paths_;
   mutable Mat<S> dweights_, dv_;  // (B, e + 1), (N, (e + 1) r) scratch
 };

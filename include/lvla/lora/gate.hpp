@@ -3,8 +3,9 @@
 // the pooled frozen prefix features, given per sample). phi(c) = tanh(W_phi c~ + b_phi) is one
 // lightweight projection shared by all layers, on the context c~ standardised by a fixed
 // centering and scaling when one is set (set_context_normalization; c~ = c otherwise);
-// (w_l, b_l) are per layer. The bank computes every layer's alpha once per batch, collects dL/dalpha from all layers during backward and then
-// backpropagates once into its parameters. It sends no gradient to c and mixes no pathways.
+// (w_l, b_l) are per layer. The bank computes every layer's alpha once per batch into a GateCache,
+// the layers add dL/dalpha into that cache during backward, and the bank then backpropagates once
+// into its parameters. It sends no gradient to c and mixes no pathways.
 //
 // Why phi is shared: every layer sees the same context c, so one (B, Dc) x (Dc, d_phi) product
 // serves all L layers (per-layer projections would cost L of them per batch and L * Dc * d_phi
@@ -16,11 +17,13 @@
 #include <algorithm>
 #include <cmath>
 #include <string>
+#include <utility>
 
 #include "lvla/core/gemm.hpp"
 #include "lvla/core/param_store.hpp"
 #include "lvla/core/rng.hpp"
 #include "lvla/core/tensor.hpp"
+#include "lvla/nn/linear.hpp"
 
 namespace lvla {
 
@@ -51,11 +54,25 @@ struct GateParams {
   VecMap<S> bias{nullptr, 0};           // (L)          b_l (paper b_g^l)
 };
 
-/// \brief The gate of all dual-LoRA layers of a model, with its per-batch state.
+/// \brief What GateBank::forward computes for one batch and keeps for its backward. It lives in
+/// the caller's workspace (AdapterSetCache), so the gate itself holds no per-batch state.
+template <class S>
+struct GateCache {
+  AdapterBatch<S> out;  // alpha (B, L) in values; dL/dalpha (B, L) in grad, added by the layers
+  Mat<S> context;       // (B, Dc) copy of the detached (standardised) context
+  Mat<S> h;             // (B, d_phi) phi(c)
+  Mat<S> dz, dh;        // (B, L), (B, d_phi) backward scratch
+  GemmWorkspace<S> ws;
+};
+
+/// \brief The gate of all dual-LoRA layers of a model: its parameters and context
+/// standardisation, no per-batch state.
 ///
-/// Use: register_params, finalize the store, init; then per batch forward(context) before the
-/// model's forward, the model's backward (each DualLoraAdapter adds its dL/dalpha here), then
-/// backward(). The parameters are shared by current and replay samples. One thread at a time.
+/// Use: register_params, finalize the store, init; then per batch forward(context, cache)
+/// before the model's forward, the model's backward (each DualLoraAdapter adds its dL/dalpha
+/// into cache.out.grad), then backward(cache). The parameters are shared by current and replay
+/// samples. forward is const and may run on several caches at once; backward adds into the
+/// store's gradients, one thread at a time.
 template <class S>
 class GateBank {
  public:
@@ -138,75 +155,60 @@ class GateBank {
     for (Index b = 0; b < out.rows(); ++b) out.row(b) /= std::sqrt(out.row(b).squaredNorm() / dc + s2);
   }
 
-  /// \brief Computes alpha (B, L) for a batch of contexts (B, Dc) and clears dL/dalpha.
-  /// Throws if the previous batch's backward added a dL/dalpha that backward() never
-  /// backpropagated: skipping it would leave the gate untrained without any sign.
-  void forward(const CRef<S>& context) {
+  /// \brief Computes alpha (B, L) for a batch of contexts (B, Dc) into cache.out.values and
+  /// clears dL/dalpha (cache.out.grad). Throws if the cache still holds a dL/dalpha that
+  /// backward() never backpropagated: skipping it would leave the gate untrained without any sign.
+  void forward(const CRef<S>& context, GateCache<S>& cache) const {
     check_bound("GateBank::forward");
-    LVLA_CHECK(!pending_, "GateBank::forward: the previous batch's dL/dalpha was never backpropagated into the gate; "
+    LVLA_CHECK(!cache.out.pending, "GateBank::forward: the previous batch's dL/dalpha was never backpropagated into the gate; "
                "call AdapterSet::backward_end() (GateBank::backward()) after every backward of the model, "
                "otherwise the gate never learns");
     LVLA_CHECK(context.rows() > 0, "GateBank::forward: context must have at least one row (sample)");
     check_cols("GateBank::forward: context (B, Dc)", context.cols(), cfg_.context_dim);
     const Index b = context.rows();
-    standardize_context(context, context_);  // detached: backward reads it, never differentiates it
-    ensure_shape(h_, b, cfg_.projection_dim);
-    ensure_shape(alpha_, b, cfg_.layers);
-    ensure_shape(dalpha_, b, cfg_.layers);
-    gemm(false, true, S(1), context_, p_.phi_weight, S(0), h_, ws_);  // h = tanh(c W_phi^T + b_phi)
-    h_.rowwise() += p_.phi_bias.transpose();
-    h_ = h_.array().tanh().matrix();
-    gemm(false, true, S(1), h_, p_.weight, S(0), alpha_, ws_);  // alpha = sigmoid(h W^T + b)
-    alpha_.rowwise() += p_.bias.transpose();
-    alpha_ = (S(1) / (S(1) + (-alpha_.array()).exp())).matrix();
-    dalpha_.setZero();
-    forwarded_ = true;
+    Mat<S>& alpha = cache.out.values;
+    standardize_context(context, cache.context);  // detached: backward reads it, never differentiates it
+    ensure_shape(cache.h, b, cfg_.projection_dim);
+    ensure_shape(alpha, b, cfg_.layers);
+    ensure_shape(cache.out.grad, b, cfg_.layers);
+    gemm(false, true, S(1), cache.context, p_.phi_weight, S(0), cache.h, cache.ws);  // h = tanh(c W_phi^T + b_phi)
+    cache.h.rowwise() += p_.phi_bias.transpose();
+    cache.h = cache.h.array().tanh().matrix();
+    gemm(false, true, S(1), cache.h, p_.weight, S(0), alpha, cache.ws);  // alpha = sigmoid(h W^T + b)
+    alpha.rowwise() += p_.bias.transpose();
+    alpha = (S(1) / (S(1) + (-alpha.array()).exp())).matrix();
+    cache.out.grad.setZero();
   }
 
-  /// \brief Adds dL/dalpha of one layer, (B), for the batch of the last forward (what each
-  /// DualLoraAdapter::backward does); backward() must follow before the next forward.
-  template <class Derived>
-  void add_dalpha(Index layer, const Eigen::MatrixBase<Derived>& d) {
-    LVLA_CHECK(forwarded_, "GateBank::add_dalpha: call forward() first");
-    LVLA_CHECK(layer >= 0 && layer < cfg_.layers, "GateBank::add_dalpha: layer must be in [0, ", cfg_.layers,
-               "), got ", layer);
-    check_cols("GateBank::add_dalpha: dL/dalpha rows", d.rows(), alpha_.rows());
-    dalpha_.col(layer) += d;
-    pending_ = true;
+  /// \brief alpha (B, L) of contexts (B, Dc), for evaluation and diagnostics (no backward).
+  Mat<S> alpha(const CRef<S>& context) const {
+    GateCache<S> cache;
+    forward(context, cache);
+    return std::move(cache.out.values);
   }
-  /// \brief Whether a dL/dalpha was added since the last backward().
-  bool backward_pending() const { return pending_; }
 
-  /// \brief Backpropagates the dL/dalpha collected since forward into the gate's gradients.
-  void backward() {
-    LVLA_CHECK(forwarded_, "GateBank::backward: call forward() first");
-    const Index b = alpha_.rows();
+  /// \brief Backpropagates the dL/dalpha the layers collected in cache.out.grad since
+  /// forward into the gate's gradients, and marks it consumed.
+  void backward(GateCache<S>& cache) {
+    const Index b = cache.out.samples();
+    LVLA_CHECK(b > 0 && cache.h.rows() == b, "GateBank::backward: the cache holds no forward (call forward() first)");
+    check_shape("GateBank::backward: dL/dalpha", cache.out.grad.rows(), cache.out.grad.cols(), b, cfg_.layers);
+    const Mat<S>& alpha = cache.out.values;
     // forward: alpha = sigmoid(z), z = h W^T + b, h = tanh(c W_phi^T + b_phi)
-    ensure_shape(dz_, b, cfg_.layers);
-    dz_ = (dalpha_.array() * alpha_.array() * (S(1) - alpha_.array())).matrix();
-    gemm(true, false, S(1), dz_, h_, S(1), dp_.weight, ws_);  // dW += dz^T h
-    dp_.bias.noalias() += dz_.colwise().sum().transpose();
-    ensure_shape(dh_, b, cfg_.projection_dim);
-    gemm(false, false, S(1), dz_, p_.weight, S(0), dh_, ws_);  // dh = dz W
-    dh_ = (dh_.array() * (S(1) - h_.array().square())).matrix();  // d(pre-tanh)
-    gemm(true, false, S(1), dh_, context_, S(1), dp_.phi_weight, ws_);  // dW_phi += dpre^T c
-    dp_.phi_bias.noalias() += dh_.colwise().sum().transpose();
-    pending_ = false;
+    ensure_shape(cache.dz, b, cfg_.layers);
+    cache.dz = (cache.out.grad.array() * alpha.array() * (S(1) - alpha.array())).matrix();
+    gemm(true, false, S(1), cache.dz, cache.h, S(1), dp_.weight, cache.ws);  // dW += dz^T h
+    dp_.bias.noalias() += cache.dz.colwise().sum().transpose();
+    ensure_shape(cache.dh, b, cfg_.projection_dim);
+    gemm(false, false, S(1), cache.dz, p_.weight, S(0), cache.dh, cache.ws);  // dh = dz W
+    cache.dh = (cache.dh.array() * (S(1) - cache.h.array().square())).matrix();  // d(pre-tanh)
+    gemm(true, false, S(1), cache.dh, cache.context, S(1), dp_.phi_weight, cache.ws);  // dW_phi += dpre^T c
+    dp_.phi_bias.noalias() += cache.dh.colwise().sum().transpose();
+    cache.out.pending = false;
   }
 
   const GateConfig& config() const { return cfg_; }
   Index layers() const { return cfg_.layers; }
-  /// \brief Samples of the last forward (0 before the first).
-  Index samples() const { return forwarded_ ? alpha_.rows() : 0; }
-  /// \brief alpha of the last forward, (B, L).
-  const Mat<S>& alpha() const { return alpha_; }
-  /// \brief dL/dalpha collected since the last forward, (B, L). Writing through it counts as
-  /// a pending backward, as add_dalpha does.
-  Mat<S>& dalpha() {
-    pending_ = true;
-    return dalpha_;
-  }
-  const Mat<S>& dalpha() const { return dalpha_; }
   GateParams<S>& params() { return p_; }
   GateParams<S>& grads() { return dp_; }
 
@@ -218,16 +220,8 @@ class GateBank {
 
   GateConfig cfg_;
   GateParams<S> p_, dp_;  // values and gradient views
-  Mat<S> context_;        // (B, Dc) copy of the detached (standardised) context
   Vec<S> center_;         // (Dc) standardisation center, empty when none
   S spread_ = S(1);       // standardisation spread
-  Mat<S> h_;              // (B, d_phi) phi(c)
-  Mat<S> alpha_;          // (B, L)
-  Mat<S> dalpha_;         // (B, L)
-  Mat<S> dz_, dh_;        // (B, L), (B, d_phi) scratch
-  GemmWorkspace<S> ws_;
-  bool forwarded_ = false;
-  bool pending_ = false;  // a dL/dalpha was added since the last backward()
 };
 
 }  // namespace lvla

@@ -180,7 +180,7 @@ class LoraAdapter final : public LinearAdapter<S> {
                 const LinearAdapterCache<S>& cache, GemmWorkspace<S>& ws) const override {
     LVLA_CHECK(!merged_, "LoraAdapter::backward: the adapter is merged into its base weight; "
                "unmerge before training");
-    LoraParams<S>* g = dp_.a.data() ? const_cast<LoraParams<S>*>(&dp_) : nullptr;
+    LoraParams<S>* g = dp_.a.data() ? &dp_ : nullptr;
     lora_backward(p_, scale(), x, cache.act, dy, dx, g, du_, ws);
   }
 
@@ -204,7 +204,8 @@ class LoraAdapter final : public LinearAdapter<S> {
  private:
   LoraConfig cfg_;
   Index in_, out_;
-  LoraParams<S> p_, dp_;   // values and gradient views
+  LoraParams<S> p_;          // values
+  mutable LoraParams<S> dp_; // gradient views into the store (see Linear::dw)
   Mat<S> backup_;          // (out, in) W0 while merged
   bool merged_ = false;
   mutable Mat<S> du_;      // (N, r) backward scratch

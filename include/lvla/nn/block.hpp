@@ -33,7 +33,8 @@ struct BlockConfig {
 
 template <class S>
 struct BlockParams {
-  NormParams<S> norm1, norm2, dnorm1, dnorm2;  // values and gradient views
+  NormParams<S> norm1, norm2;                  // values
+  mutable NormParams<S> dnorm1, dnorm2;        // gradient views into the store (see Linear::dw)
   bool norms_trainable = true;
   AttentionParams<S> attn;
   MlpParams<S> mlp;
@@ -99,7 +100,7 @@ template <class S>
 void block_memory_backward(const BlockConfig& cfg, const BlockParams<S>& p, Index batch,
                            BlockMemory<S>& mem, NoDeduce<Mat<S>>* dm, const AdapterContext<S>& actx,
                            GemmWorkspace<S>& ws) {
-  NormParams<S>* g = p.norms_trainable ? const_cast<NormParams<S>*>(&p.dnorm1) : nullptr;
+  NormParams<S>* g = p.norms_trainable ? &p.dnorm1 : nullptr;
   const bool need_dnormed = dm != nullptr || g != nullptr;  // else only k/v parameters learn
   ensure_shape(mem.dnormed, mem.normed.rows(), mem.normed.cols());
   mem.dnormed.setZero();
@@ -145,8 +146,8 @@ void block_backward(const BlockConfig& cfg, const BlockParams<S>& p, const CRef<
   const Index n = x.rows(), c = cfg.dim;
   check_shape("block_backward: dy", dy.rows(), dy.cols(), n, c);
   check_shape("block_backward: dx", dx.rows(), dx.cols(), n, c);
-  NormParams<S>* g1 = p.norms_trainable ? const_cast<NormParams<S>*>(&p.dnorm1) : nullptr;
-  NormParams<S>* g2 = p.norms_trainable ? const_cast<NormParams<S>*>(&p.dnorm2) : nullptr;
+  NormParams<S>* g1 = p.norms_trainable ? &p.dnorm1 : nullptr;
+  NormParams<S>* g2 = p.norms_trainable ? &p.dnorm2 : nullptr;
   // forward: y = h + mlp(norm2(h))
   ensure_shape(cache.dh, n, c);
   cache.dh = dy;

@@ -87,15 +87,30 @@ void linear_backward(const LinearParams<S>& p, const CRef<S>& x, const CRef<S>& 
 
 // ---- the adapter hook -----------------------------------------------------------------------
 
-/// \brief Per-call information an adapter may need: the per-sample gate context and the
-/// replay mask that routes gradients (see lvla/lora). Rows of x are grouped by sample:
-/// rows [b * tokens_per_sample, (b + 1) * tokens_per_sample) belong to sample b.
+/// \brief Per-batch values an adapter set computes once before a model's forward, and the
+/// gradient its adapters collect for them during backward: the dual LoRA gate's alpha (B, L),
+/// one column per gated layer, or the experts router's pi (B, E). It belongs to the caller's
+/// workspace, not to the model, so one model serves any number of workspaces (threads) at once.
+/// AdapterSet::forward_begin fills it and AdapterSet::backward_end backpropagates `grad`.
+template <class S>
+struct AdapterBatch {
+  Mat<S> values;         // (B, K) what the adapters read
+  Mat<S> grad;           // (B, K) dL/dvalues, added by the adapters' backward
+  bool pending = false;  // a backward added into grad that backward_end has not consumed yet
+  Index samples() const { return values.rows(); }
+};
+
+/// \brief Per-call information an adapter may need: the per-sample gate context, the batch's
+/// per-sample adapter values and the replay mask that routes gradients (see lvla/lora). Rows of
+/// x are grouped by sample: rows [b * tokens_per_sample, (b + 1) * tokens_per_sample) belong to
+/// sample b.
 template <class S>
 struct AdapterContext {
   const Mat<S>* context = nullptr;                   // (B, Dc) pooled frozen prefix features
   Index tokens_per_sample = 0;                       // rows of x per sample (0: unknown)
   const std::vector<unsigned char>* replay = nullptr;  // (B) 1 = replay sample, 0 = current
   bool bypass = false;  // true: run the frozen layers only (e.g. the gate's frozen context pass)
+  AdapterBatch<S>* batch = nullptr;  // the gate's (router's) values, set by AdapterSet::forward_begin
   Index samples(Index rows) const {
     return tokens_per_sample > 0 ? rows / tokens_per_sample : 0;
   }
@@ -128,7 +143,9 @@ class LinearAdapter {
 template <class S>
 struct Linear {
   LinearParams<S> w;                     // values
-  LinearParams<S> dw;                    // gradient views
+  /// Gradient views into the parameter store. The gradients are the store's, not the model's
+  /// state, so backward writes them through a const model (hence mutable).
+  mutable LinearParams<S> dw;
   bool trainable = true;                 // false: backward computes dx only
   const LinearAdapter<S>* adapter = nullptr;  // optional correction (not owned)
   Index in() const { return w.in(); }
@@ -162,7 +179,7 @@ template <class S>
 void linear_backward(const Linear<S>& l, const CRef<S>& x, const CRef<S>& dy, NoDeduce<Mat<S>>* dx,
                      const LinearCache<S>& cache, const AdapterContext<S>& ctx,
                      GemmWorkspace<S>& ws) {
-  LinearParams<S>* g = l.trainable ? const_cast<LinearParams<S>*>(&l.dw) : nullptr;
+  LinearParams<S>* g = l.trainable ? &l.dw : nullptr;
   linear_backward(l.w, x, dy, dx, g, ws);
   if (l.adapter && !ctx.bypass) l.adapter->backward(x, dy, dx, ctx, cache.adapter, ws);
 }

@@ -22,7 +22,8 @@ struct TransformerConfig {
 template <class S>
 struct TransformerParams {
   std::vector<BlockParams<S>> blocks;
-  NormParams<S> norm, dnorm;
+  NormParams<S> norm;
+  mutable NormParams<S> dnorm;  // gradient views into the store (see Linear::dw)
   bool norm_trainable = true;
 };
 
@@ -130,7 +131,7 @@ void transformer_backward(const TransformerConfig& cfg, const TransformerParams<
   ensure_shape(cache.dcur, n, c);
   if (cfg.final_norm) {
     cache.dcur.setZero();
-    NormParams<S>* g = p.norm_trainable ? const_cast<NormParams<S>*>(&p.dnorm) : nullptr;
+    NormParams<S>* g = p.norm_trainable ? &p.dnorm : nullptr;
     norm_backward(cfg.block.norm, p.norm, cache.norm, dy, cache.dcur, g);
   } else {
     cache.dcur = dy;

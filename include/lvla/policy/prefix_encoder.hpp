@@ -85,7 +85,8 @@ void VlaPolicy<S>::make_prefix_cache(const std::uint8_t* images, const TextToken
   if (cfg_.adapt_prefix && adapters_) {
     // the adapted prefix of the current model (what replay decodes against)
     ws.context = ctx;
-    adapters_->forward_begin(context_actx(ws, 1, false));
+    ws.actx_prefix = context_actx(ws, 1, false);
+    adapters_->forward_begin(ws.actx_prefix, ws.adapters);
     encode_prefix({images}, {&text}, h_pre, m, ws.prefix_cache, ws, false);
   } else {
     h_pre = ws.h_frozen;
@@ -146,7 +147,7 @@ void VlaPolicy<S>::prepare_prefix(const std::vector<PolicySample<S>>& batch, Pol
     }
   }
   ws.actx_dec = context_actx(ws, b, true);
-  if (adapters_) adapters_->forward_begin(ws.actx_dec);
+  if (adapters_) adapters_->forward_begin(ws.actx_dec, ws.adapters);
   if (grad_prefix) {
     // prefix pass with gradients: adapted prefixes need all B rows for the gate
     if (adapted_prefix && ws.raw < b) {
@@ -158,9 +159,9 @@ void VlaPolicy<S>::prepare_prefix(const std::vector<PolicySample<S>>& batch, Pol
       }
       imgs.swap(all_imgs);
       texts.swap(all_texts);
-      prefix_rows_all_ = true;
+      ws.prefix_rows_all = true;
     } else {
-      prefix_rows_all_ = false;
+      ws.prefix_rows_all = false;
     }
     ws.actx_prefix = ws.actx_dec;
     encode_prefix(imgs, texts, ws.h_raw, ws.raw_valid, ws.prefix_cache, ws, false);
@@ -185,11 +186,11 @@ void VlaPolicy<S>::prepare_prefix(const std::vector<PolicySample<S>>& batch, Pol
 template <class S>
 void VlaPolicy<S>::backward_prefix(PolicyWorkspace<S>& ws) const {
   const Index b = ws.batch, tp = cfg_.prefix_tokens(), c = cfg_.width, ti = cfg_.image_tokens();
-  const Index n = prefix_rows_all_ ? b : ws.raw;
+  const Index n = ws.prefix_rows_all ? b : ws.raw;
   Mat<S> dh = Mat<S>::Zero(n * tp, c);
   for (Index r = 0; r < ws.raw; ++r) {
     const Index i = ws.raw_index[static_cast<std::size_t>(r)];
-    dh.middleRows((prefix_rows_all_ ? i : r) * tp, tp) = ws.d_h_pre.middleRows(i * tp, tp);
+    dh.middleRows((ws.prefix_rows_all ? i : r) * tp, tp) = ws.d_h_pre.middleRows(i * tp, tp);
   }
   ensure_shape(ws.dx_pre, n * tp, c);
   ws.dx_pre.setZero();
@@ -203,11 +204,11 @@ void VlaPolicy<S>::backward_prefix(PolicyWorkspace<S>& ws) const {
   for (Index r = 0; r < n; ++r) {
     d_img.middleRows(r * ti, ti) = ws.dx_pre.middleRows(r * tp, ti);
     d_txt.middleRows(r * l, l) = ws.dx_pre.middleRows(r * tp + ti, l);
-    dpatch_pos_mut() += ws.dx_pre.middleRows(r * tp, ti);
+    dpatch_pos_ += ws.dx_pre.middleRows(r * tp, ti);
   }
   AdapterContext<S> none;
   linear_backward(patch_embed_, ws.patches, d_img, nullptr, ws.c_patch, none, ws.gemm);
-  embedding_backward(ws.ids, d_txt, const_cast<EmbeddingParams<S>&>(dtok_emb_));
+  embedding_backward(ws.ids, d_txt, dtok_emb_);
 }
 
 }  // namespace lvla

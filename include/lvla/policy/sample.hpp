@@ -8,6 +8,7 @@
 
 #include "lvla/core/gemm.hpp"
 #include "lvla/core/tensor.hpp"
+#include "lvla/lora/adapted_linear.hpp"
 #include "lvla/nn/nn.hpp"
 
 namespace lvla {
@@ -61,6 +62,8 @@ struct PolicyWorkspace {
   // backward scratch
   Mat<S> d_act_rows, d_dec_out, d_suffix, d_act_emb, d_cat, d_h_pre, d_state_tok;
   AdapterContext<S> actx_prefix, actx_dec;
+  AdapterSetCache<S> adapters;             // the gate's (router's) values of this batch
+  bool prefix_rows_all = false;            // the prefix pass ran on all B rows (adapted prefix)
 };
 
 }  // namespace lvla

@@ -186,7 +186,7 @@ class VlaPolicy {
     Mat<S> d_act_tok = ws.d_cat.leftCols(c);
     linear_backward(action_in_, ws.x_t, d_act_tok, nullptr, ws.c_ain, none, ws.gemm);
     if (prefix_grad) backward_prefix(ws);
-    if (adapters_) adapters_->backward_end();
+    if (adapters_) adapters_->backward_end(ws.adapters);
   }
 
   /// \brief Mean of the decoder's action-token features per sample (B, C) of the last forward.
@@ -488,7 +488,6 @@ class VlaPolicy {
   }
 
   void backward_prefix(PolicyWorkspace<S>& ws) const;
-  MatMap<S>& dpatch_pos_mut() const { return const_cast<MatMap<S>&>(dpatch_pos_); }
 
   static std::pair<PolicyConfig, WordTokenizer> header_from(const SafetensorsContents& f, const std::string& path);
 
@@ -500,9 +499,11 @@ class VlaPolicy {
   TransformerConfig prefix_cfg_, decoder_cfg_;
   MlpConfig mlp_cfg_;
   Linear<S> patch_embed_;
-  MatMap<S> patch_pos_{nullptr, 0, 0}, dpatch_pos_{nullptr, 0, 0};  // (image tokens, C)
+  MatMap<S> patch_pos_{nullptr, 0, 0};  // (image tokens, C)
+  mutable MatMap<S> dpatch_pos_{nullptr, 0, 0};  // gradient views into the store (see Linear::dw)
   double temperature_ = 1.0;  // scale of act()'s initial noise
-  EmbeddingParams<S> tok_emb_, dtok_emb_;
+  EmbeddingParams<S> tok_emb_;
+  mutable EmbeddingParams<S> dtok_emb_;  // gradient views into the store
   TransformerParams<S> prefix_;
   Linear<S> state_proj_, action_in_, action_out_;
   MlpParams<S> action_mlp_;
@@ -511,7 +512,6 @@ class VlaPolicy {
   Mask dec_mask_;
   bool backbone_trainable_ = false;  // the prefix encoder trains (and the action expert with it)
   bool decoder_trainable_ = false;   // the action expert trains
-  mutable bool prefix_rows_all_ = false;
 };
 
 }  // namespace lvla
