@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdio>
 #include <fstream>
+#include <functional>
 #include <limits>
 #include <set>
 #include <string>
@@ -852,6 +853,76 @@ TEST_CASE("bad dataset files give clear errors", "[sim][io][bad-input]") {
   CHECK_THROWS_WITH(write_demo_dataset(path, ds), Catch::Contains("expected 4"));
   std::remove(path.c_str());
   CHECK_THROWS_AS(write_demo_dataset("/nonexistent/dir/x.hdf5", DemoDataset{}), lvla::Error);
+}
+
+TEST_CASE("crafted dataset files are refused before anything is read or allocated", "[sim][io][bad-input]") {
+  DemoDataset ds;
+  ds.instruction = "x";
+  Demo demo;
+  demo.actions = lvla::Mat<double>::Zero(2, 7);
+  ds.demos.push_back(demo);
+  const std::string path = temp_path("crafted.hdf5");
+  // each case edits a valid file with libhdf5, then reads it back
+  auto crafted = [&](const std::function<void(hid_t)>& edit) {
+    write_demo_dataset(path, ds);
+    const hid_t f = H5Fopen(path.c_str(), H5F_ACC_RDWR, H5P_DEFAULT);
+    REQUIRE(f >= 0);
+    edit(f);
+    H5Fclose(f);
+  };
+  auto dataset = [](hid_t f, const char* name, hid_t type, std::vector<hsize_t> dims) {
+    const hid_t sp = H5Screate_simple(static_cast<int>(dims.size()), dims.data(), nullptr);
+    const hid_t dcpl = H5Pcreate(H5P_DATASET_CREATE);
+    std::vector<hsize_t> chunk(dims.size(), 1);  // chunked: nothing is allocated in the file
+    H5Pset_chunk(dcpl, static_cast<int>(chunk.size()), chunk.data());
+    const hid_t d = H5Dcreate2(f, name, type, sp, H5P_DEFAULT, dcpl, H5P_DEFAULT);
+    REQUIRE(d >= 0);
+    H5Dclose(d);
+    H5Pclose(dcpl);
+    H5Sclose(sp);
+  };
+  // an array of strings where one string is expected (formerly written past a one-string buffer)
+  for (bool variable : {false, true}) {
+    crafted([&](hid_t f) {
+      const hid_t data = H5Gopen2(f, "data", H5P_DEFAULT);
+      H5Adelete(data, "problem_info");
+      const hid_t st = H5Tcopy(H5T_C_S1);
+      H5Tset_size(st, variable ? H5T_VARIABLE : 64);
+      const hsize_t n = 40;
+      const hid_t sp = H5Screate_simple(1, &n, nullptr);
+      const hid_t a = H5Acreate2(data, "problem_info", st, sp, H5P_DEFAULT, H5P_DEFAULT);
+      std::vector<char> fixed(64 * n, 'a');
+      std::vector<const char*> ptrs(n, "{}");
+      H5Awrite(a, st, variable ? static_cast<const void*>(ptrs.data()) : fixed.data());
+      H5Aclose(a);
+      H5Sclose(sp);
+      H5Tclose(st);
+      H5Gclose(data);
+    });
+    INFO("variable-length " << variable);
+    CHECK_THROWS_WITH(read_demo_dataset(path), Catch::Contains("must be one string"));
+  }
+  // shapes that would allocate terabytes, declared by a file of a few kilobytes
+  crafted([&](hid_t f) { dataset(f, "data/demo_0/obs/wide", H5T_IEEE_F64LE, {2, 1u << 20}); });
+  CHECK_THROWS_WITH(read_demo_dataset(path), Catch::Contains("wide") && Catch::Contains("columns (limit"));
+  crafted([&](hid_t f) { dataset(f, "data/demo_0/obs/agentview_rgb", H5T_STD_U8LE, {2, 40000, 4000, 3}); });
+  CHECK_THROWS_WITH(read_demo_dataset(path), Catch::Contains("pixels a side"));
+  DemoReadLimits small;
+  small.max_array_bytes = 1000;
+  crafted([&](hid_t f) { dataset(f, "data/demo_0/obs/agentview_rgb", H5T_STD_U8LE, {2, 20, 20, 3}); });
+  CHECK_THROWS_WITH(read_demo_dataset(path, small), Catch::Contains("max_array_bytes"));
+  // non-finite observations
+  crafted([&](hid_t f) {
+    const hsize_t dims[2] = {2, 3};
+    const hid_t sp = H5Screate_simple(2, dims, nullptr);
+    const hid_t d = H5Dcreate2(f, "data/demo_0/obs/joint_states", H5T_IEEE_F64LE, sp, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT);
+    const double v[6] = {0, 1, std::nan(""), 3, 4, 5};
+    H5Dwrite(d, H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, H5P_DEFAULT, v);
+    H5Dclose(d);
+    H5Sclose(sp);
+  });
+  CHECK_THROWS_WITH(read_demo_dataset(path), Catch::Contains("joint_states") && Catch::Contains("NaN"));
+  std::remove(path.c_str());
 }
 
 TEST_CASE("PNG frames are written atomically", "[sim][io]") {

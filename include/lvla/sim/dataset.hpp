@@ -6,22 +6,30 @@
 // `data.problem_info` (JSON with `language_instruction`), `data.env_args` (JSON), `data.num_demos`
 // and `demo_<i>.num_samples`. The reader accepts files written by LIBERO as well: it checks keys,
 // ranks, shapes and element types and throws lvla::Error naming the file and the offending key.
-// Writes go to a temporary file renamed into place, so a crash never leaves a half-written file.
+// Writes build the file in memory and go through write_file_atomic, so a crash never leaves a
+// half-written file.
+//
+// Files from strangers are untrusted input: every attribute and dataset is checked for class,
+// rank, element count and byte size (DemoReadLimits) before anything is allocated or read, and
+// non-finite numbers are refused. What this cannot cover is libhdf5 itself: Debian's 1.10.8
+// over-reads and can crash inside H5Dread / H5Aexists on some corrupted files (see
+// docs/reliability.md); read demonstrations you did not make in a process you can afford to lose.
 #pragma once
 
 #include <algorithm>
 #include <cstdint>
 #include <cstdio>
+#include <cstring>
 #include <map>
 #include <string>
 #include <vector>
 
 #include <hdf5.h>
 #include <nlohmann/json.hpp>
-#include <unistd.h>
 
 #include "lvla/core/error.hpp"
 #include "lvla/core/tensor.hpp"
+#include "lvla/io/atomic_file.hpp"
 #include "lvla/sim/env.hpp"
 
 namespace lvla {
@@ -51,6 +59,14 @@ struct DemoDataset {
   std::string problem_info = "{}";        ///< the full problem_info JSON
   std::string env_args = "{}";            ///< env_args JSON
   std::vector<Demo> demos;
+};
+
+/// \brief Bounds on what read_demo_dataset allocates from sizes a file declares.
+struct DemoReadLimits {
+  std::uint64_t max_array_bytes = std::uint64_t(1) << 31;  ///< one dataset, after conversion (2 GiB)
+  std::uint64_t max_attribute_bytes = std::uint64_t(1) << 20;  ///< one string attribute (1 MiB)
+  std::uint64_t max_image_side = 4096;  ///< image height and width
+  std::uint64_t max_columns = 4096;     ///< columns of a low-dimensional array
 };
 
 namespace detail {
@@ -119,22 +135,32 @@ inline void h5_attr_int(hid_t loc, const char* name, long long value) {
   H5Awrite(attr.get(), H5T_NATIVE_LLONG, &value);
 }
 
-/// Reads a string attribute (fixed or variable length); returns false when absent.
-inline bool h5_read_attr_string(hid_t loc, const char* name, std::string& out) {
+/// Reads a scalar string attribute (fixed or variable length); returns false when absent.
+/// Throws when it is not one string (an array of strings would not fit the buffer) or is
+/// larger than `max_bytes`.
+inline bool h5_read_attr_string(hid_t loc, const char* name, std::string& out, const std::string& where,
+                                std::uint64_t max_bytes) {
   if (H5Aexists(loc, name) <= 0) return false;
   H5Handle attr(H5Aopen(loc, name, H5P_DEFAULT), H5Aclose);
+  LVLA_CHECK(attr.ok(), where, ": cannot open attribute '", name, "'");
   H5Handle type(H5Aget_type(attr.get()), H5Tclose);
-  if (H5Tget_class(type.get()) != H5T_STRING) return false;
+  LVLA_CHECK(type.ok() && H5Tget_class(type.get()) == H5T_STRING, where, ": attribute '", name, "' must be a string");
+  H5Handle space(H5Aget_space(attr.get()), H5Sclose);
+  LVLA_CHECK(space.ok() && H5Sget_simple_extent_npoints(space.get()) == 1, where, ": attribute '", name,
+             "' must be one string, not an array of ", space.ok() ? H5Sget_simple_extent_npoints(space.get()) : -1);
   if (H5Tis_variable_str(type.get()) > 0) {
     H5Handle mem(H5Tcopy(H5T_C_S1), H5Tclose);
     H5Tset_size(mem.get(), H5T_VARIABLE);
     H5Tset_cset(mem.get(), H5Tget_cset(type.get()));
     char* s = nullptr;
     if (H5Aread(attr.get(), mem.get(), &s) < 0) return false;
-    out = s ? s : "";
+    out = s ? std::string(s, ::strnlen(s, max_bytes + 1)) : "";
     H5free_memory(s);
+    LVLA_CHECK(out.size() <= max_bytes, where, ": attribute '", name, "' is longer than ", max_bytes, " bytes");
   } else {
     const std::size_t n = H5Tget_size(type.get());
+    LVLA_CHECK(n > 0 && n <= max_bytes, where, ": attribute '", name, "' declares ", n, " bytes (limit ", max_bytes,
+               ")");
     std::string buf(n, '\0');
     if (H5Aread(attr.get(), type.get(), &buf[0]) < 0) return false;
     out = buf.substr(0, buf.find('\0'));
@@ -142,13 +168,30 @@ inline bool h5_read_attr_string(hid_t loc, const char* name, std::string& out) {
   return true;
 }
 
-/// Shape of a dataset; throws when it cannot be opened.
-inline std::vector<hsize_t> h5_shape(hid_t ds) {
+/// Shape of a dataset (rank 0 to 8); throws when it has no simple dataspace.
+inline std::vector<hsize_t> h5_shape(hid_t ds, const std::string& where) {
   H5Handle space(H5Dget_space(ds), H5Sclose);
+  LVLA_CHECK(space.ok(), where, ": a dataset has no dataspace");
   const int rank = H5Sget_simple_extent_ndims(space.get());
-  std::vector<hsize_t> dims(static_cast<std::size_t>(std::max(0, rank)));
-  if (rank > 0) H5Sget_simple_extent_dims(space.get(), dims.data(), nullptr);
+  LVLA_CHECK(rank >= 0 && rank <= 8, where, ": a dataset has rank ", rank, " (expected 1 to 4)");
+  std::vector<hsize_t> dims(static_cast<std::size_t>(rank));
+  if (rank > 0) LVLA_CHECK(H5Sget_simple_extent_dims(space.get(), dims.data(), nullptr) == rank, where,
+                           ": cannot read a dataset's shape");
   return dims;
+}
+
+/// Elements of `dims` times `elem_bytes`, checked against `max_bytes` without overflow.
+inline std::size_t h5_checked_bytes(const std::vector<hsize_t>& dims, std::uint64_t elem_bytes,
+                                    std::uint64_t max_bytes, const std::string& where, const std::string& key) {
+  std::uint64_t total = elem_bytes;
+  for (hsize_t d : dims) {
+    LVLA_CHECK(d == 0 || total <= max_bytes / d, where, ": dataset '", key, "' declares more than ", max_bytes,
+               " bytes (DemoReadLimits::max_array_bytes)");
+    total *= d;
+  }
+  LVLA_CHECK(total <= max_bytes, where, ": dataset '", key, "' declares ", total, " bytes, more than ", max_bytes,
+             " (DemoReadLimits::max_array_bytes)");
+  return static_cast<std::size_t>(total);
 }
 
 inline std::string shape_str(const std::vector<hsize_t>& d) {
@@ -157,25 +200,31 @@ inline std::string shape_str(const std::vector<hsize_t>& d) {
   return s + ")";
 }
 
-/// Reads a numeric dataset of rank 1 or 2 with `rows` rows as (rows, D) doubles.
-inline Mat<double> h5_read_matrix(hid_t group, const std::string& key, long rows, const std::string& where) {
+/// Reads a numeric dataset of rank 1 or 2 with `rows` rows as (rows, D) finite doubles.
+inline Mat<double> h5_read_matrix(hid_t group, const std::string& key, long rows, const std::string& where,
+                                  const DemoReadLimits& limits) {
   H5Handle ds(H5Dopen2(group, key.c_str(), H5P_DEFAULT), H5Dclose);
   LVLA_CHECK(ds.ok(), where, ": missing dataset '", key, "'");
   H5Handle type(H5Dget_type(ds.get()), H5Tclose);
   const H5T_class_t cls = H5Tget_class(type.get());
   LVLA_CHECK(cls == H5T_FLOAT || cls == H5T_INTEGER, where, ": dataset '", key,
              "' must hold numbers (float or integer), got HDF5 type class ", static_cast<int>(cls));
-  const std::vector<hsize_t> dims = h5_shape(ds.get());
+  const std::vector<hsize_t> dims = h5_shape(ds.get(), where);
   LVLA_CHECK(dims.size() == 1 || dims.size() == 2, where, ": dataset '", key, "' must be 1-D or 2-D, got shape ",
              shape_str(dims));
   if (rows >= 0)
-    LVLA_CHECK(static_cast<long>(dims[0]) == rows, where, ": dataset '", key, "' has ", dims[0],
+    LVLA_CHECK(dims[0] == static_cast<hsize_t>(rows), where, ": dataset '", key, "' has ", dims[0],
                " rows, expected ", rows, " (one per step)");
+  if (dims.size() == 2)
+    LVLA_CHECK(dims[1] <= limits.max_columns, where, ": dataset '", key, "' has ", dims[1], " columns (limit ",
+               limits.max_columns, ")");
+  h5_checked_bytes(dims, sizeof(double), limits.max_array_bytes, where, key);
   const long cols = dims.size() == 2 ? static_cast<long>(dims[1]) : 1;
   Mat<double> m(static_cast<long>(dims[0]), cols);
   if (m.size() > 0)
     LVLA_CHECK(H5Dread(ds.get(), H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, H5P_DEFAULT, m.data()) >= 0, where,
                ": cannot read dataset '", key, "'");
+  LVLA_CHECK(m.allFinite(), where, ": dataset '", key, "' contains NaN or Inf");
   return m;
 }
 
@@ -227,10 +276,13 @@ inline void write_demo_dataset(const std::string& path, const DemoDataset& datas
                n, " rows");
   }
   detail::H5Quiet quiet;
-  const std::string tmp = path + ".tmp." + std::to_string(static_cast<long>(::getpid()));
+  std::vector<char> image;  // the whole file, built in memory (HDF5's core driver, no backing store)
   {
-    H5Handle file(H5Fcreate(tmp.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT), H5Fclose);
-    LVLA_CHECK(file.ok(), "write_demo_dataset: cannot create '", tmp, "' (does the directory exist and is it writable?)");
+    H5Handle fapl(H5Pcreate(H5P_FILE_ACCESS), H5Pclose);
+    LVLA_CHECK(fapl.ok() && H5Pset_fapl_core(fapl.get(), 1 << 20, 0) >= 0,
+               "write_demo_dataset: cannot set up an in-memory HDF5 file for '", path, "'");
+    H5Handle file(H5Fcreate(path.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, fapl.get()), H5Fclose);
+    LVLA_CHECK(file.ok(), "write_demo_dataset: cannot create an in-memory HDF5 file for '", path, "'");
     H5Handle data(H5Gcreate2(file.get(), "data", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Gclose);
     nlohmann::json info = nlohmann::json::parse(dataset.problem_info.empty() ? "{}" : dataset.problem_info, nullptr, false);
     if (info.is_discarded() || !info.is_object()) info = nlohmann::json::object();
@@ -270,12 +322,14 @@ inline void write_demo_dataset(const std::string& path, const DemoDataset& datas
       }
     }
     detail::h5_attr_int(data.get(), "total", total);
-    LVLA_CHECK(H5Fflush(file.get(), H5F_SCOPE_GLOBAL) >= 0, "write_demo_dataset: cannot flush '", tmp, "'");
+    LVLA_CHECK(H5Fflush(file.get(), H5F_SCOPE_GLOBAL) >= 0, "write_demo_dataset: cannot flush '", path, "'");
+    const ssize_t size = H5Fget_file_image(file.get(), nullptr, 0);
+    LVLA_CHECK(size > 0, "write_demo_dataset: cannot size the file image of '", path, "'");
+    image.resize(static_cast<std::size_t>(size));
+    LVLA_CHECK(H5Fget_file_image(file.get(), image.data(), image.size()) == size,
+               "write_demo_dataset: cannot copy the file image of '", path, "'");
   }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-    std::remove(tmp.c_str());
-    throw Error("write_demo_dataset: cannot rename '" + tmp + "' to '" + path + "'");
-  }
+  write_file_atomic(path, image.data(), image.size(), "write_demo_dataset");
 }
 
 /// \brief Reads a LIBERO / robomimic demonstration file, validating its structure.
@@ -283,8 +337,9 @@ inline void write_demo_dataset(const std::string& path, const DemoDataset& datas
 /// Accepts any float or integer element type for actions and low-dimensional observations
 /// (converted to double) and uint8 images of rank 4 with 1, 3 or 4 channels.
 /// \throws lvla::Error naming the file and key when the file is missing, is not HDF5, lacks
-/// `data` or a demo's `actions`, or has arrays of the wrong rank, shape or type.
-inline DemoDataset read_demo_dataset(const std::string& path) {
+/// `data` or a demo's `actions`, has arrays of the wrong rank, shape or type, arrays larger than
+/// `limits` allow, or non-finite numbers.
+inline DemoDataset read_demo_dataset(const std::string& path, const DemoReadLimits& limits = {}) {
   using detail::H5Handle;
   detail::H5Quiet quiet;
   FILE* probe = std::fopen(path.c_str(), "rb");
@@ -299,7 +354,8 @@ inline DemoDataset read_demo_dataset(const std::string& path) {
   LVLA_CHECK(data.ok(), "read_demo_dataset: '", path, "': 'data' is not a group");
   DemoDataset out;
   std::string s;
-  if (detail::h5_read_attr_string(data.get(), "problem_info", s)) {
+  const std::string where_data = "read_demo_dataset: '" + path + "' data";
+  if (detail::h5_read_attr_string(data.get(), "problem_info", s, where_data, limits.max_attribute_bytes)) {
     out.problem_info = s;
     const nlohmann::json info = nlohmann::json::parse(s, nullptr, false);
     LVLA_CHECK(!info.is_discarded() && info.is_object(), "read_demo_dataset: '", path,
@@ -307,15 +363,16 @@ inline DemoDataset read_demo_dataset(const std::string& path) {
     if (info.contains("language_instruction") && info["language_instruction"].is_string())
       out.instruction = info["language_instruction"].get<std::string>();
   }
-  if (detail::h5_read_attr_string(data.get(), "env_args", s)) out.env_args = s;
+  if (detail::h5_read_attr_string(data.get(), "env_args", s, where_data, limits.max_attribute_bytes)) out.env_args = s;
 
   // demo_<i>, in numeric order
   std::vector<std::pair<long, std::string>> demos;
   for (const std::string& name : detail::h5_children(data.get())) {
     if (name.rfind("demo_", 0) != 0) continue;
     const std::string num = name.substr(5);
-    LVLA_CHECK(!num.empty() && std::all_of(num.begin(), num.end(), ::isdigit), "read_demo_dataset: '", path,
-               "': unexpected group name 'data/", name, "' (expected demo_<integer>)");
+    LVLA_CHECK(!num.empty() && num.size() <= 9 && std::all_of(num.begin(), num.end(), ::isdigit),
+               "read_demo_dataset: '", path, "': unexpected group name 'data/", name,
+               "' (expected demo_<integer> below 10^9)");
     demos.emplace_back(std::stol(num), name);
   }
   std::sort(demos.begin(), demos.end());
@@ -325,45 +382,50 @@ inline DemoDataset read_demo_dataset(const std::string& path) {
     H5Handle g(H5Gopen2(data.get(), entry.second.c_str(), H5P_DEFAULT), H5Gclose);
     LVLA_CHECK(g.ok(), where, " is not a group");
     Demo demo;
-    demo.actions = detail::h5_read_matrix(g.get(), "actions", -1, where);
+    demo.actions = detail::h5_read_matrix(g.get(), "actions", -1, where, limits);
     const long n = demo.actions.rows();
     LVLA_CHECK(demo.actions.cols() == 7, where, ": actions must be (N, 7), got (", n, ", ", demo.actions.cols(), ")");
     LVLA_CHECK(demo.actions.allFinite(), where, ": actions contain NaN or Inf");
     if (detail::h5_exists(g.get(), "rewards")) {
-      const Mat<double> r = detail::h5_read_matrix(g.get(), "rewards", n, where);
+      const Mat<double> r = detail::h5_read_matrix(g.get(), "rewards", n, where, limits);
       demo.rewards.assign(r.data(), r.data() + r.size());
     }
     if (detail::h5_exists(g.get(), "dones")) {
-      const Mat<double> r = detail::h5_read_matrix(g.get(), "dones", n, where);
+      const Mat<double> r = detail::h5_read_matrix(g.get(), "dones", n, where, limits);
       demo.dones.assign(r.data(), r.data() + r.size());
     }
-    if (detail::h5_exists(g.get(), "states")) demo.states = detail::h5_read_matrix(g.get(), "states", n, where);
+    if (detail::h5_exists(g.get(), "states")) demo.states = detail::h5_read_matrix(g.get(), "states", n, where, limits);
     LVLA_CHECK(detail::h5_exists(g.get(), "obs"), where, ": missing group 'obs'");
     H5Handle obs(H5Gopen2(g.get(), "obs", H5P_DEFAULT), H5Gclose);
     LVLA_CHECK(obs.ok(), where, ": 'obs' is not a group");
     for (const std::string& key : detail::h5_children(obs.get())) {
       H5Handle ds(H5Dopen2(obs.get(), key.c_str(), H5P_DEFAULT), H5Dclose);
       LVLA_CHECK(ds.ok(), where, ": obs/", key, " is not a dataset");
-      const std::vector<hsize_t> dims = detail::h5_shape(ds.get());
+      const std::vector<hsize_t> dims = detail::h5_shape(ds.get(), where);
       H5Handle type(H5Dget_type(ds.get()), H5Tclose);
+      LVLA_CHECK(type.ok(), where, ": obs/", key, " has no element type");
       if (dims.size() == 4) {
         LVLA_CHECK(H5Tget_class(type.get()) == H5T_INTEGER && H5Tget_size(type.get()) == 1, where, ": obs/", key,
                    " is an image array and must be uint8");
         LVLA_CHECK(static_cast<long>(dims[0]) == n, where, ": obs/", key, " has ", dims[0], " frames, expected ", n);
         LVLA_CHECK(dims[3] == 1 || dims[3] == 3 || dims[3] == 4, where, ": obs/", key,
                    " must be (N, H, W, C) with C in {1, 3, 4}, got shape ", detail::shape_str(dims));
+        LVLA_CHECK(dims[1] >= 1 && dims[2] >= 1 && dims[1] <= limits.max_image_side && dims[2] <= limits.max_image_side,
+                   where, ": obs/", key, " images must be 1 to ", limits.max_image_side, " pixels a side, got shape ",
+                   detail::shape_str(dims));
+        const std::size_t bytes = detail::h5_checked_bytes(dims, 1, limits.max_array_bytes, where, "obs/" + key);
         ImageSequence im;
         im.n = static_cast<int>(dims[0]);
         im.height = static_cast<int>(dims[1]);
         im.width = static_cast<int>(dims[2]);
         im.channels = static_cast<int>(dims[3]);
-        im.data.resize(static_cast<std::size_t>(dims[0] * dims[1] * dims[2] * dims[3]));
+        im.data.resize(bytes);
         if (!im.data.empty())
           LVLA_CHECK(H5Dread(ds.get(), H5T_NATIVE_UINT8, H5S_ALL, H5S_ALL, H5P_DEFAULT, im.data.data()) >= 0, where,
                      ": cannot read obs/", key);
         demo.images[key] = std::move(im);
       } else {
-        demo.lowdim[key] = detail::h5_read_matrix(obs.get(), key, n, where + "/obs");
+        demo.lowdim[key] = detail::h5_read_matrix(obs.get(), key, n, where + "/obs", limits);
       }
     }
     out.demos.push_back(std::move(demo));
