@@ -90,10 +90,17 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.method = j.at("method").get<std::string>();
   r.seed = j.at("seed").get<std::uint64_t>();
   r.order = j.at("order").get<std::vector<std::string>>();
-  r.completed = j.at("completed_tasks").get<int>();
+  LVLA_CHECK(static_cast<Index>(r.order.size()) == tasks, "its order has ", r.order.size(), " tasks, expected ", tasks);
+  const nlohmann::json& done = j.at("completed_tasks");
+  LVLA_CHECK(done.is_number_integer() && done.get<long long>() >= 0 && done.get<long long>() <= tasks,
+             "completed_tasks must be an integer in [0, ", tasks, "], got ", done.dump());
+  r.completed = done.get<int>();
   r.settings = read_run_settings(j);
   r.acc = AccuracyMatrix(tasks);
   const auto& a = j.at("accuracy");
+  LVLA_CHECK(a.is_array() && static_cast<Index>(a.size()) == tasks, "accuracy must be ", tasks, " rows");
+  for (const auto& row : a)
+    LVLA_CHECK(row.is_array() && static_cast<Index>(row.size()) == tasks, "accuracy rows must have ", tasks, " entries");
   for (Index t = 0; t < tasks; ++t)
     for (Index i = 0; i < tasks; ++i)
       if (!a.at(static_cast<std::size_t>(t)).at(static_cast<std::size_t>(i)).is_null())
@@ -105,7 +112,56 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.paraphrase_success = j.value("paraphrase_success", std::vector<double>{});
   r.gate_alpha = number_rows(j, "gate_alpha");
   r.gate_train_alpha = number_rows(j, "gate_train_alpha");
+  for (Index t = 0; t < tasks; ++t)
+    for (Index i = 0; i <= t; ++i)
+      if (r.acc.evaluated(t, i))
+        LVLA_CHECK(r.acc.at(t, i) >= 0.0 && r.acc.at(t, i) <= 1.0, "accuracy[", t, "][", i, "] = ", r.acc.at(t, i),
+                   " is not a success rate in [0, 1]");
   return r;
+}
+
+// A run record read from `path` (run.json, or the one inside a snapshot); every defect is an
+// lvla::Error naming the file.
+RunResult read_run_record(const std::string& path, Index tasks) {
+  std::ifstream f(path);
+  LVLA_CHECK(f.good(), "cannot read the run record '", path, "'");
+  try {
+    nlohmann::json j;
+    f >> j;
+    return run_from_json(j, tasks);
+  } catch (const nlohmann::json::exception& e) {
+    throw Error(detail::cat("the run record '", path, "' is malformed: ", e.what()));
+  } catch (const Error& e) {
+    throw Error(detail::cat("the run record '", path, "' is malformed: ", e.what()));
+  }
+}
+
+// A run's state after `completed` finished tasks: <run>/state/task-<completed>, one snapshot each.
+std::string snapshot_dir(const std::string& run_dir, int completed) {
+  char b[32];
+  std::snprintf(b, sizeof b, "task-%04d", completed);
+  return run_dir + "/state/" + b;
+}
+
+// The newest complete snapshot of a run (its task count; 0: none). Damaged or incomplete ones
+// are reported and skipped, so a resume falls back to the one before.
+int latest_snapshot(const std::string& run_dir, Index tasks, const std::string& tag) {
+  for (int k = static_cast<int>(tasks); k >= 1; --k) {
+    const std::string d = snapshot_dir(run_dir, k);
+    if (!std::filesystem::exists(d)) continue;
+    std::string why;
+    if (snapshot_valid(d, &why)) return k;
+    std::printf("%s note: skipping snapshot %s: %s\n", tag.c_str(), d.c_str(), why.c_str());
+  }
+  return 0;
+}
+
+// Keeps the newest two snapshots (the current one and a fallback), removes the older ones.
+void prune_snapshots(const std::string& run_dir, int completed) {
+  for (int k = completed - 2; k >= 1; --k) {
+    std::error_code ec;
+    std::filesystem::remove_all(snapshot_dir(run_dir, k), ec);
+  }
 }
 
 std::string pct(double v) {
@@ -555,11 +611,44 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   r.order = order;
   LVLA_CHECK(!o.final_eval || std::filesystem::exists(run_file), "--final-eval: ", run_file,
              " not found: run the stream first (the same command without --final-eval), or pass its --out");
-  if (o.resume && std::filesystem::exists(run_file)) {
-    std::ifstream f(run_file);
-    nlohmann::json j;
-    f >> j;
-    r = run_from_json(j, T);
+  const bool any_state = std::filesystem::exists(run_dir + "/state");
+  if (o.resume && (std::filesystem::exists(run_file) || any_state)) {
+    for (const std::string& dir : {run_dir, run_dir + "/state"})
+      for (const std::string& name : remove_stale_temporaries(dir))
+        std::printf("%s removed %s/%s, a temporary file of an interrupted process\n", tag.c_str(), dir.c_str(), name.c_str());
+    // The newest complete snapshot decides where the stream stands; its run record is the one
+    // written with it. run.json beside it is a copy written afterwards (and may hold what was
+    // evaluated after the stream): it is used when it agrees with the snapshot.
+    const int snap = latest_snapshot(run_dir, T, tag);
+    bool top_stale = false;  // run.json is behind the snapshot (interrupted in between): rewritten below
+    if (snap > 0) {
+      r = read_run_record(snapshot_dir(run_dir, snap) + "/run.json", T);
+      LVLA_CHECK(r.completed == snap, "--resume: the snapshot ", snapshot_dir(run_dir, snap), " records ", r.completed,
+                 " finished tasks");
+      if (std::filesystem::exists(run_file)) {
+        try {
+          RunResult top = read_run_record(run_file, T);
+          if (top.completed == r.completed) r = std::move(top);
+          else top_stale = true;
+        } catch (const Error& e) {
+          std::printf("%s note: %s; using the snapshot's copy\n", tag.c_str(), e.what());
+          top_stale = true;
+        }
+      } else {
+        top_stale = true;
+      }
+    } else if (std::filesystem::exists(run_file)) {
+      r = read_run_record(run_file, T);
+      if (r.completed > 0 && r.completed < T) {
+        std::printf("%s note: %s says %d tasks are finished but no complete snapshot of them is left; "
+                    "the stream starts over\n", tag.c_str(), run_file.c_str(), r.completed);
+        RunResult fresh = setup.record;
+        fresh.seed = seed;
+        fresh.order = order;
+        fresh.settings = r.settings;  // still checked below
+        r = fresh;
+      }
+    }
     LVLA_CHECK(r.order == order, "--resume: ", run_file, " was run with another task order");
     // (the evaluation's settings may differ only for --final-eval, which exists to try other
     // sampler settings on the same policy)
@@ -574,14 +663,19 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     const bool finished = r.completed == T;
     LVLA_CHECK(!o.final_eval || finished, "--final-eval: ", run_file, " has finished ", r.completed, " of ", T,
                " tasks; finish the stream with --resume first");
-    if (r.completed > 0 && (!finished || want_final || o.final_eval || (o.paraphrases && r.paraphrase_success.empty()))) {
-      learner->load_state(run_dir + "/state");
-      if (finished && learner->tasks_done() != stages) {  // older runs kept no state after the last task
-        std::printf("%s note: no state after the last task; evaluating final_policy.safetensors with a fresh sampler\n",
-                    tag.c_str());
-        learner->policy().load(run_dir + "/final_policy.safetensors");
-      }
+    const std::string final_policy = run_dir + "/final_policy.safetensors";
+    const bool need_final_file = finished && !std::filesystem::exists(final_policy);
+    if (r.completed > 0 &&
+        (!finished || want_final || o.final_eval || need_final_file || (o.paraphrases && r.paraphrase_success.empty()))) {
+      LVLA_CHECK(snap == r.completed, "--resume: ", run_dir, " holds no complete snapshot after task ", r.completed,
+                 " (written by an older version, or damaged); run the stream again into another --out");
+      learner->load_state(snapshot_dir(run_dir, snap));
+      LVLA_CHECK(learner->tasks_done() == (finished ? stages : r.completed), "--resume: the snapshot ",
+                 snapshot_dir(run_dir, snap), " holds ", learner->tasks_done(), " finished stages, its run record ",
+                 r.completed, " tasks");
+      if (need_final_file) learner->policy().save(final_policy);  // interrupted between the snapshot and its copy
     }
+    if (top_stale) write_text_atomic(run_file, run_json(r).dump(2));
     if (!o.final_eval) {
       // a Joint learner trains on the finished tasks' data again; a finished stream trains no
       // more (its tables, paraphrases or video need the policy only), so no data is collected
@@ -737,9 +831,12 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     r.replay_bytes.push_back(it == bytes.end() ? 0.0 : static_cast<double>(it->second));
     r.trainable = L.trainable_parameters();
     r.completed = static_cast<int>(t + 1);
-    L.save_state(run_dir + "/state");
+    // one snapshot per finished task, the run record inside it: it appears whole or not at all
+    const std::string record = run_json(r).dump(2);
+    L.save_state(snapshot_dir(run_dir, r.completed), {{"run.json", record}});
+    prune_snapshots(run_dir, r.completed);
     if (t + 1 == T) L.policy().save(run_dir + "/final_policy.safetensors");  // before run.json says 'finished'
-    write_text_atomic(run_file, run_json(r).dump(2));
+    write_text_atomic(run_file, record);
   }
   if (o.paraphrases && r.paraphrase_success.empty()) {
     for (Index i = 0; i < T; ++i) {
@@ -859,7 +956,9 @@ int main(int argc, char** argv) {
     const WordTokenizer& vocab = header.second;
     LVLA_CHECK(!final_eval || std::filesystem::is_directory(out), "--final-eval: results directory '", out,
                "' not found: run the stream first, or pass its --out");
-    std::filesystem::create_directories(out);
+    prepare_output_dir(out);
+    for (const std::string& name : remove_stale_temporaries(out))
+      std::printf("lvla_lifelong: removed %s/%s, a temporary file of an interrupted process\n", out.c_str(), name.c_str());
     std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task, %s layouts, %s drawer "
                 "approach, %s state), methods %s, %zu seed(s)\n",
                 P.name.c_str(), P.demos_per_task, P.steps_per_task, P.eval_episodes, sim::layout_spread_name(P.layout),
@@ -1010,5 +1109,8 @@ int main(int argc, char** argv) {
   } catch (const nlohmann::json::exception& e) {
     std::cerr << "\nlvla_lifelong: bad results file: " << e.what() << "\n";
     return 2;
+  } catch (const std::exception& e) {  // not an lvla::Error: a defect of ours, or the system's (memory, files)
+    std::cerr << "\nlvla_lifelong: unexpected failure: " << e.what() << "\n";
+    return 3;
   }
 }

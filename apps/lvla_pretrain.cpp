@@ -187,5 +187,8 @@ int main(int argc, char** argv) {
   } catch (const Error& e) {
     std::cerr << "lvla_pretrain: " << e.what() << "\n";
     return 2;
+  } catch (const std::exception& e) {  // not an lvla::Error: a defect of ours, or the system's (memory, files)
+    std::cerr << "lvla_pretrain: unexpected failure: " << e.what() << "\n";
+    return 3;
   }
 }

@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cerrno>
 #include <cmath>
 #include <cstring>
 #include <cstdio>
@@ -43,6 +44,20 @@ struct Preset {
   /// how that expert gets behind the drawer handle to open the drawer (sim::DrawerApproach)
   sim::DrawerApproach drawer_approach = sim::DrawerApproach::Gap;
 };
+
+/// Makes `dir` the output folder (creating it), or throws lvla::Error saying why it cannot be:
+/// empty, an existing file, not creatable or not writable.
+inline void prepare_output_dir(const std::string& dir) {
+  LVLA_CHECK(!dir.empty(), "--out must not be empty");
+  std::error_code ec;
+  LVLA_CHECK(!std::filesystem::exists(dir, ec) || std::filesystem::is_directory(dir, ec), "--out '", dir,
+             "' is a file, not a folder");
+  std::filesystem::create_directories(dir, ec);
+  LVLA_CHECK(std::filesystem::is_directory(dir), "cannot create the folder --out '", dir, "'",
+             ec ? ": " + ec.message() : std::string());
+  LVLA_CHECK(::access(dir.c_str(), W_OK | X_OK) == 0, "the folder --out '", dir, "' is not writable: ",
+             std::strerror(errno));
+}
 
 inline Preset preset(const std::string& name) {
   Preset p;

@@ -173,7 +173,7 @@ train_decoder() {
 object_loss() {
   "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods joint_offline,er --object-loss 0.5 --backbone "$W/backbone.safetensors" --out "$W/objects" > "$W/objects.log" &&
   grep -q 'objects [0-9][.][0-9]' "$W/objects.log" && grep -q '"object_loss": 0.5' "$W/objects/runs/joint_offline_seed0/run.json" &&
-  test -f "$W/objects/runs/er_seed0/state/aux_head.safetensors" &&
+  test -f "$W/objects/runs/er_seed0/state/task-0002/aux_head.safetensors" &&
   { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --backbone "$W/backbone.safetensors" --out "$W/objects" --resume > "$W/objects_resume.log" 2>&1; } &&
   grep -q 'was run with --object-loss 0.5 (this call: 0)' "$W/objects_resume.log"
 }

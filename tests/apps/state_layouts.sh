@@ -27,7 +27,7 @@ resume_refuses_other_state() {
 object_loss_targets_objects_tcp() {
   "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --object-loss 0.5 --object-loss-targets objects_tcp --backbone "$W/gripper.safetensors" --out "$W/tcp_run" > "$W/tcp_run.log" &&
   grep -q '"object_loss_targets": "objects_tcp"' "$W/tcp_run/runs/er_seed0/run.json" &&
-  grep -a -q '"shape":\[13,' "$W/tcp_run/runs/er_seed0/state/aux_head.safetensors" &&
+  grep -a -q '"shape":\[13,' "$W/tcp_run/runs/er_seed0/state/task-0002/aux_head.safetensors" &&
   { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --object-loss 0.5 --backbone "$W/gripper.safetensors" --out "$W/tcp_run" --resume > "$W/tcp_resume.log" 2>&1; } &&
   grep -q 'was run with --object-loss-targets objects_tcp (this call: objects)' "$W/tcp_resume.log"
 }
@@ -36,7 +36,7 @@ object_loss_targets_objects_tcp() {
 object_loss_targets_tcp() {
   "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods er --object-loss 0.5 --object-loss-targets tcp --backbone "$W/gripper.safetensors" --out "$W/tcp_only" > "$W/tcp_only.log" &&
   grep -q ' tcp [0-9][.][0-9]' "$W/tcp_only.log" && grep -q ' objects_tcp [0-9][.][0-9]' "$W/tcp_run.log" &&
-  grep -a -q '"shape":\[3,' "$W/tcp_only/runs/er_seed0/state/aux_head.safetensors" &&
+  grep -a -q '"shape":\[3,' "$W/tcp_only/runs/er_seed0/state/task-0001/aux_head.safetensors" &&
   { ! "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods er --object-loss-targets tcp --backbone "$W/gripper.safetensors" --out "$W/tcp_noweight" > "$W/tcp_noweight.log" 2>&1; } &&
   grep -q 'object-loss-targets sets what the object loss regresses: pass --object-loss W' "$W/tcp_noweight.log"
 }

@@ -20,6 +20,7 @@
 #include "lvla/core/param_store.hpp"
 #include "lvla/core/rng.hpp"
 #include "lvla/io/params_io.hpp"
+#include "lvla/io/snapshot.hpp"
 #include "lvla/optim/optim.hpp"
 
 namespace fs = std::filesystem;
@@ -432,6 +433,75 @@ TEST_CASE("safetensors: writes are atomic and leave no temporary file", "[io][ba
   CHECK(lvla::safetensors_load(path).find("w") == nullptr);
 
   CHECK(dir.entries() == std::vector<std::string>{"ckpt.safetensors", "taken"});
+}
+
+TEST_CASE("snapshots appear whole or not at all, and a damaged one is refused saying what is wrong", "[io][bad-input]") {
+  TempDir dir;
+  const std::string snap = dir.file("state/task-0001");
+  {  // an uncommitted writer leaves nothing behind
+    lvla::SnapshotWriter w(snap, "test");
+    lvla::write_file_atomic(w.file("a.bin"), std::string("half"));
+  }
+  CHECK(!fs::exists(snap));
+  CHECK(fs::is_empty(dir.path / "state"));
+  auto make = [&](const std::string& a, const std::string& b) {
+    lvla::SnapshotWriter w(snap, "test");
+    lvla::write_file_atomic(w.file("a.bin"), a);
+    lvla::write_file_atomic(w.file("b.json"), b);
+    w.commit({{"tasks_done", 1}});
+  };
+  make("0123456789", "{}");
+  CHECK(lvla::snapshot_verify(snap).at("tasks_done") == 1);
+  make("abcdefghij", "[]");  // replacing one: the new content, no leftover beside it
+  CHECK(read_bytes(snap + "/a.bin")[0] == 'a');
+  CHECK(lvla::snapshot_valid(snap));
+  CHECK(fs::is_empty(dir.path / "state") == false);
+  std::vector<std::string> names;
+  for (const auto& e : fs::directory_iterator(dir.path / "state")) names.push_back(e.path().filename().string());
+  CHECK(names == std::vector<std::string>{"task-0001"});
+  // damage of every kind
+  std::vector<std::uint8_t> bytes = read_bytes(snap + "/a.bin");
+  bytes[3] ^= 1;
+  write_bytes(snap + "/a.bin", bytes);
+  CHECK_THROWS_WITH(lvla::snapshot_verify(snap), Contains("a.bin") && Contains("damaged"));
+  bytes[3] ^= 1;
+  bytes.pop_back();
+  write_bytes(snap + "/a.bin", bytes);
+  CHECK_THROWS_WITH(lvla::snapshot_verify(snap), Contains("9 bytes") && Contains("10 bytes"));
+  fs::remove(snap + "/a.bin");
+  CHECK_THROWS_WITH(lvla::snapshot_verify(snap), Contains("lacks 'a.bin'"));
+  make("0123456789", "{}");
+  write_bytes(snap + "/manifest.json", {'{', '"'});
+  CHECK_THROWS_WITH(lvla::snapshot_verify(snap), Contains("not valid JSON"));
+  fs::remove(snap + "/manifest.json");
+  std::string why;
+  CHECK_FALSE(lvla::snapshot_valid(snap, &why));
+  CHECK_THAT(why, Contains("not a complete snapshot"));
+  CHECK_THROWS_WITH(lvla::snapshot_verify(dir.file("none")), Contains("no snapshot at"));
+  // a staging folder may hold plain files only
+  {
+    lvla::SnapshotWriter w(dir.file("other"), "test");
+    fs::create_directories(w.staging() + "/sub");
+    CHECK_THROWS_WITH(w.commit(), Contains("plain files only"));
+  }
+  CHECK(!fs::exists(dir.file("other")));
+}
+
+TEST_CASE("remove_stale_temporaries removes what dead processes left, nothing else", "[io]") {
+  TempDir dir;
+  const std::string dead = "999999999";  // above any pid_max: no such process
+  const std::string mine = std::to_string(::getpid());
+  write_bytes(dir.file(".run.json.tmp-" + dead + "-3"), {1});
+  fs::create_directories(dir.path / (".task-0002.staging-" + dead + "-1"));
+  write_bytes(dir.file(".task-0002.staging-" + dead + "-1/policy.safetensors"), {1});
+  write_bytes(dir.file(".run.json.tmp-" + mine + "-1"), {1});  // this process's: in flight
+  write_bytes(dir.file("run.json"), {1});
+  write_bytes(dir.file(".hidden"), {1});
+  std::vector<std::string> removed = lvla::remove_stale_temporaries(dir.path.string());
+  std::sort(removed.begin(), removed.end());
+  CHECK(removed == std::vector<std::string>{".run.json.tmp-" + dead + "-3", ".task-0002.staging-" + dead + "-1"});
+  CHECK(dir.entries() == std::vector<std::string>{".hidden", ".run.json.tmp-" + mine + "-1", "run.json"});
+  CHECK(lvla::remove_stale_temporaries(dir.file("missing")).empty());
 }
 
 // ============================================================================================

@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
 #include <numeric>
 
 #include "lvla/lifelong/learner.hpp"
@@ -720,6 +721,24 @@ TEST_CASE("lifelong: the auxiliary loss (aux_weight) against finite differences;
   off.aux_weight = 0;
   PolicyLearner<float> r0(method_spec("er"), stream_policy(), tok, off);
   REQUIRE_THROWS_WITH(r0.load_state(dir), Catch::Contains("auxiliary loss"));
+  // a torn file of the snapshot is refused before anything is loaded, naming the file
+  {
+    std::fstream f(dir + "/aux_optimizer.safetensors", std::ios::in | std::ios::out | std::ios::binary);
+    f.seekp(-1, std::ios::end);
+    f.put('\x7f');
+  }
+  PolicyLearner<float> torn(method_spec("er"), stream_policy(), tok, cfg);
+  REQUIRE_THROWS_WITH(torn.load_state(dir), Catch::Contains("aux_optimizer.safetensors") && Catch::Contains("damaged"));
+  CHECK(torn.tasks_done() == 0);
+  // the run record a caller adds is part of the snapshot; it may not take a learner file's name
+  const std::string dir2 = dir + "_extra";
+  REQUIRE_THROWS_WITH(r0.save_state(dir2, {{"policy.safetensors", "x"}}), Catch::Contains("would replace"));
+  REQUIRE_THROWS_WITH(r0.save_state(dir2, {{"../run.json", "x"}}), Catch::Contains("plain file name"));
+  CHECK(!std::filesystem::exists(dir2));
+  r0.save_state(dir2, {{"run.json", "{\"completed_tasks\": 0}"}});
+  CHECK(snapshot_valid(dir2));
+  CHECK(std::filesystem::file_size(dir2 + "/run.json") == 22);
+  std::filesystem::remove_all(dir2);
   std::filesystem::remove_all(dir);
   // off: no head and no loss, the targets ignored
   PolicyLearner<float> o(method_spec("er"), stream_policy(), tok, off);

@@ -10,12 +10,58 @@
 #include <atomic>
 #include <cerrno>
 #include <cstdint>
+#include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <string>
 
 #include "lvla/core/error.hpp"
 
 namespace lvla {
+
+namespace detail {
+
+/// Exit status of a process killed by an injected fault.
+inline constexpr int kFaultExitCode = 75;
+
+/// The fault-injection hook of every durable write (write_file_atomic and a snapshot's
+/// publication), for the crash tests (docs/reliability.md). Off unless the environment sets
+///  - LVLA_FAULT_AT_WRITE=N: the N-th durable write of the process (1-based) ends the process
+///    midway (half of the bytes in the temporary, nothing renamed, exit status 75), as a kill
+///    or a power cut would; LVLA_FAULT_AT_WRITE=N:enospc fails it with ENOSPC instead (a full
+///    disk: the write throws lvla::Error and the process goes on);
+///  - LVLA_FAULT_LOG=path: every durable write appends "<n> <target>" to `path` (to count them).
+/// Returns 0 (go on), 1 (die midway) or 2 (fail with ENOSPC).
+inline int fault_point(const std::string& target) {
+  struct Plan {
+    long at = 0;
+    bool enospc = false;
+    const char* log = nullptr;
+  };
+  static const Plan plan = [] {
+    Plan p;
+    if (const char* a = std::getenv("LVLA_FAULT_AT_WRITE")) {
+      char* end = nullptr;
+      p.at = std::strtol(a, &end, 10);
+      p.enospc = end && std::strcmp(end, ":enospc") == 0;
+    }
+    p.log = std::getenv("LVLA_FAULT_LOG");
+    return p;
+  }();
+  if (plan.at <= 0 && !plan.log) return 0;
+  static std::atomic<long> writes{0};
+  const long n = ++writes;
+  if (plan.log) {
+    if (std::FILE* f = std::fopen(plan.log, "a")) {
+      std::fprintf(f, "%ld %s\n", n, target.c_str());
+      std::fclose(f);
+    }
+  }
+  if (n != plan.at) return 0;
+  return plan.enospc ? 2 : 1;
+}
+
+}  // namespace detail
 
 /// \brief Writes `size` bytes from `data` to `path` atomically.
 ///
@@ -50,6 +96,15 @@ inline void write_file_atomic(const std::string& path, const void* data, std::si
   };
   const char* bytes = static_cast<const char*>(data);
   std::size_t done = 0;
+  const int fault = detail::fault_point(path);
+  if (fault == 1) {  // an injected crash: half the bytes, no rename (the temporary stays behind)
+    if (::write(fd, bytes, size / 2) < 0) {}
+    ::_exit(detail::kFaultExitCode);
+  }
+  if (fault == 2) {
+    errno = ENOSPC;
+    fail("write");
+  }
   while (done < size) {
     const ssize_t w = ::write(fd, bytes + done, size - done);
     if (w < 0) {

@@ -1,5 +1,6 @@
 // Umbrella header of lvla's io module: everything that touches files or JSON. The atomic file
-// writer, safetensors, adapter files, replay-buffer files and metrics export. Depends on core only; core itself
+// writer, snapshots (directories published whole), safetensors, adapter files, replay-buffer files
+// and metrics export. Depends on core only; core itself
 // includes no JSON and no POSIX header.
 #pragma once
 
@@ -9,3 +10,4 @@
 #include "lvla/io/params_io.hpp"
 #include "lvla/io/replay_io.hpp"
 #include "lvla/io/safetensors.hpp"
+#include "lvla/io/snapshot.hpp"

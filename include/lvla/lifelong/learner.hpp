@@ -64,8 +64,11 @@ class Learner {
   virtual VlaPolicy<S>& policy() = 0;
   /// \brief Tasks finished (end_task calls, or restored by load_state).
   virtual int tasks_done() const = 0;
-  /// \brief Writes / restores everything needed to continue the stream bit-identically.
-  virtual void save_state(const std::string& dir) const = 0;
+  /// \brief Writes / restores everything needed to continue the stream bit-identically, as one
+  /// snapshot directory (io/snapshot.hpp): `extra_files` (name -> contents, e.g. the caller's run
+  /// record) become part of it, covered by the same manifest.
+  virtual void save_state(const std::string& dir, const std::map<std::string, std::string>& extra_files) const = 0;
+  void save_state(const std::string& dir) const { save_state(dir, {}); }
   virtual void load_state(const std::string& dir) = 0;
   /// \brief Hands a finished task's data back to a resumed learner (Joint trains on it again;
   /// other methods ignore it).
@@ -307,14 +310,19 @@ class PolicyLearner final : public Learner<S> {
     return memory_.bytes_by_task();
   }
 
-  /// \brief Writes everything needed to continue the stream bit-identically into `dir` (between
-  /// tasks): policy, teacher, optimizer, replay memory, EWC state and the generators. Each file
-  /// is written atomically; the small `learner.json` is written last and marks a complete state
-  /// (learner_state.hpp).
-  void save_state(const std::string& dir) const override;
+  /// \brief Writes everything needed to continue the stream bit-identically as the snapshot
+  /// directory `dir` (between tasks): policy, teacher, optimizer, replay memory, EWC state, the
+  /// generators (learner.json) and `extra_files`. The directory appears whole or not at all: it
+  /// is staged beside `dir`, its manifest of sizes and checksums is written last and one rename
+  /// publishes it (SnapshotWriter; learner_state.hpp). A failed save leaves an existing `dir`
+  /// as it was.
+  void save_state(const std::string& dir, const std::map<std::string, std::string>& extra_files) const override;
+  using Learner<S>::save_state;
   /// \brief Restores a state written by save_state into a learner built with the same method,
-  /// policy config and learner config. The data of already finished tasks is not needed again
-  /// (except by Joint, which must be handed every seen task again through restore_seen_task).
+  /// policy config and learner config, after checking the snapshot's manifest (a torn or
+  /// incomplete snapshot is refused with what is missing or damaged). The data of already
+  /// finished tasks is not needed again (except by Joint, which must be handed every seen task
+  /// again through restore_seen_task).
   void load_state(const std::string& dir) override;
 
   /// \brief Adds a task's data to a Joint learner's training set: a finished task's data handed

@@ -1,6 +1,7 @@
-// The learner's state on disk (PolicyLearner::save_state / load_state): the files of one
-// snapshot between tasks (policy, teacher, optimizer, replay memory, EWC, auxiliary head, and
-// learner.json with the generators, written last). See docs/checkpoints.md.
+// The learner's state on disk (PolicyLearner::save_state / load_state): one snapshot directory
+// between tasks (policy, teacher, optimizer, replay memory, EWC, auxiliary head, learner.json with
+// the generators, the caller's extra files and the manifest), published whole. See
+// docs/checkpoints.md.
 #pragma once
 
 #include <cstring>
@@ -12,6 +13,7 @@
 
 #include "lvla/io/atomic_file.hpp"
 #include "lvla/io/safetensors.hpp"
+#include "lvla/io/snapshot.hpp"
 #include "lvla/lifelong/learner.hpp"
 
 namespace lvla {
@@ -42,9 +44,20 @@ inline Rng::State rng_from_json(const nlohmann::json& j) {
 }  // namespace detail
 
 template <class S>
-void PolicyLearner<S>::save_state(const std::string& dir) const {
+void PolicyLearner<S>::save_state(const std::string& target,
+                                  const std::map<std::string, std::string>& extra_files) const {
   LVLA_CHECK(current_ == nullptr, "Learner::save_state: only between tasks (end_task first)");
-  std::filesystem::create_directories(dir);
+  static const char* const own[] = {"policy.safetensors", "teacher.safetensors", "optimizer.safetensors",
+                                    "replay.safetensors", "ewc.safetensors", "aux_head.safetensors",
+                                    "aux_optimizer.safetensors", "learner.json", kSnapshotManifest};
+  for (const auto& kv : extra_files) {
+    LVLA_CHECK(!kv.first.empty() && kv.first[0] != '.' && kv.first.find('/') == std::string::npos, "Learner::save_state: "
+               "extra file name '", kv.first, "' must be a plain file name");
+    for (const char* o : own)
+      LVLA_CHECK(kv.first != o, "Learner::save_state: extra file '", kv.first, "' would replace the learner's own");
+  }
+  SnapshotWriter snap(target, "Learner::save_state");
+  const std::string& dir = snap.staging();
   policy_->save(dir + "/policy.safetensors");
   if (teacher_) teacher_->save(dir + "/teacher.safetensors");
   opt_->save_state(dir + "/optimizer.safetensors");
@@ -64,11 +77,14 @@ void PolicyLearner<S>::save_state(const std::string& dir) const {
   j["rng"] = detail::rng_json(rng_.state());
   j["eval_rng"] = detail::rng_json(eval_rng_.state());
   write_file_atomic(dir + "/learner.json", j.dump(2), "Learner::save_state");
+  for (const auto& kv : extra_files) write_file_atomic(dir + "/" + kv.first, kv.second, "Learner::save_state");
+  snap.commit({{"method", method_.name}, {"tasks_done", tasks_done_}});
 }
 
 template <class S>
 void PolicyLearner<S>::load_state(const std::string& dir) {
   LVLA_CHECK(current_ == nullptr && tasks_done_ == 0, "Learner::load_state: load into a fresh learner");
+  snapshot_verify(dir, "Learner::load_state");
   std::ifstream f(dir + "/learner.json");
   LVLA_CHECK(f.good(), "Learner::load_state: no complete learner state in '", dir, "' (learner.json missing)");
   nlohmann::json j;
@@ -79,16 +95,24 @@ void PolicyLearner<S>::load_state(const std::string& dir) {
   }
   LVLA_CHECK(j.value("method", std::string()) == method_.name, "Learner::load_state: '", dir, "' holds method '",
              j.value("method", std::string()), "', this learner is '", method_.name, "'");
-  const int done = j.at("tasks_done").get<int>();
+  LVLA_CHECK(j.is_object() && j.contains("tasks_done") && j["tasks_done"].is_number_integer() &&
+                 j["tasks_done"].get<long long>() >= 0 && j["tasks_done"].get<long long>() <= 1000000 &&
+                 j.contains("normalizers_fitted") && j["normalizers_fitted"].is_boolean() && j.contains("rng") &&
+                 j.contains("eval_rng"),
+             "Learner::load_state: ", dir, "/learner.json lacks tasks_done (an integer >= 0), normalizers_fitted, rng or eval_rng");
+  const int done = j["tasks_done"].get<int>();
+  if (method_.new_expert_per_task)
+    LVLA_CHECK(done <= policy_->adapters()->config().max_experts, "Learner::load_state: ", dir, " has ", done,
+               " finished tasks, more than the policy's ", policy_->adapters()->config().max_experts, " experts");
   if (method_.new_expert_per_task)
     for (int t = 1; t < done; ++t) policy_->adapters()->activate_next_expert(policy_->params());
   policy_->load(dir + "/policy.safetensors");
   if (teacher_) teacher_->load(dir + "/teacher.safetensors");
   opt_->load_state(dir + "/optimizer.safetensors");
-  memory_.load(dir + "/replay.safetensors");
+  memory_.load(dir + "/replay.safetensors", policy_->config());
   ewc_.load_tensors(safetensors_load(dir + "/ewc.safetensors").tensors);
   const bool has_aux = std::filesystem::exists(dir + "/aux_head.safetensors");
-  LVLA_CHECK(has_aux == (cfg_.aux_weight > 0) || (!has_aux && j.at("tasks_done").get<int>() == 0),
+  LVLA_CHECK(has_aux == (cfg_.aux_weight > 0) || (!has_aux && done == 0),
              "Learner::load_state: '", dir, "' was ", has_aux ? "" : "not ", "trained with an auxiliary loss, this "
              "learner has aux_weight = ", cfg_.aux_weight, "; build it with the settings of that run");
   if (has_aux) {
