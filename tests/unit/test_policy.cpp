@@ -3,6 +3,9 @@
 // zero-initialised adapters, decoding from a cached prefix, checkpoints, a learning check and
 // invalid input.
 #include <catch2/catch.hpp>
+#include <limits>
+#include <cstring>
+#include <functional>
 
 #include <algorithm>
 #include <chrono>
@@ -462,6 +465,72 @@ TEST_CASE("policy: a checkpoint of a retired action frame is refused with a clea
     j["action_frame"] = retired;
     CHECK_THROWS_WITH(PolicyConfig::from_json(j), Catch::Contains("was retired") && Catch::Contains(retired));
   }
+}
+
+TEST_CASE("policy: configs read from files are strict and bounded", "[policy][io][bad-input]") {
+  const nlohmann::json good = tiny_config(AdapterKind::Lora).to_json();
+  CHECK(PolicyConfig::from_json(good).to_json() == good);
+  auto with = [&](const char* key, const nlohmann::json& v) {
+    nlohmann::json j = good;
+    j[key] = v;
+    return j;
+  };
+  CHECK_THROWS_WITH(PolicyConfig::from_json(with("mlp", 99)), Catch::Contains("'mlp' must be in [0, 3]"));
+  CHECK_THROWS_WITH(PolicyConfig::from_json(with("width", 8.9)), Catch::Contains("'width' must be an integer"));
+  CHECK_THROWS_WITH(PolicyConfig::from_json(with("width", (1ll << 32) + 5)), Catch::Contains("'width' must be in"));
+  CHECK_THROWS_WITH(PolicyConfig::from_json(with("image_size", 9e98)), Catch::Contains("must be an integer"));
+  CHECK_THROWS_WITH(PolicyConfig::from_json(with("width", 1 << 20)), Catch::Contains("width 1048576 is above the limit"));
+  CHECK_THROWS_WITH(PolicyConfig::from_json(with("vocab_size", -3)), Catch::Contains("'vocab_size' must be in"));
+  CHECK_THROWS_WITH(PolicyConfig::from_json(with("adapt_prefix", 1)), Catch::Contains("must be true or false"));
+  nlohmann::json wide = with("width", 16384);
+  wide["mlp_hidden"] = 65536;
+  wide["heads"] = 8;
+  CHECK_THROWS_WITH(PolicyConfig::from_json(wide), Catch::Contains("parameters, above the limit"));
+  nlohmann::json norm;
+  norm["kind"] = "zscore";
+  norm["offset"] = {1e300};
+  norm["scale"] = {1.0};
+  CHECK_THROWS_WITH(Normalizer::from_json(norm), Catch::Contains("offsets must be finite"));
+  norm["offset"] = {0.0};
+  norm["scale"] = {"x"};
+  CHECK_THROWS_WITH(Normalizer::from_json(norm), Catch::Contains("scales must be numbers"));
+}
+
+TEST_CASE("policy: a checkpoint that fails to load leaves the policy as it was", "[policy][io][bad-input]") {
+  const std::string dir = (std::filesystem::temp_directory_path() / "lvla_policy_bad_ckpt").string();
+  std::filesystem::create_directories(dir);
+  VlaPolicy<float> p(tiny_config(AdapterKind::Lora), tiny_vocab(), 1);
+  Rng rng(4);
+  randomize(p, rng, 0.2);
+  p.save(dir + "/good.safetensors");
+  const SafetensorsContents good = safetensors_load(dir + "/good.safetensors");
+  VlaPolicy<float> q(tiny_config(AdapterKind::Lora), tiny_vocab(), 7);
+  const Vec<float> before = q.params().group("backbone").value;
+  auto crafted = [&](const std::function<void(SafetensorsContents&)>& edit) {
+    SafetensorsContents f = good;
+    edit(f);
+    safetensors_save(dir + "/bad.safetensors", f.tensors, f.metadata);
+    return dir + "/bad.safetensors";
+  };
+  // no normalisers; normalisers that overflow act(); a NaN weight
+  CHECK_THROWS_WITH(q.load(crafted([](SafetensorsContents& f) { f.metadata.erase("lvla.normalizers"); })),
+                    Catch::Contains("no 'lvla.normalizers'"));
+  CHECK_THROWS_WITH(q.load(crafted([](SafetensorsContents& f) {
+                      nlohmann::json n = nlohmann::json::parse(f.metadata["lvla.normalizers"]);
+                      n["state"]["offset"][0] = 1e300;
+                      f.metadata["lvla.normalizers"] = n.dump();
+                    })),
+                    Catch::Contains("bad normaliser metadata") && Catch::Contains("offsets must be finite"));
+  CHECK_THROWS_WITH(q.load(crafted([](SafetensorsContents& f) {
+                      NamedTensor& t = f.tensors.front();
+                      const float nan = std::numeric_limits<float>::quiet_NaN();
+                      std::memcpy(t.bytes.data() + 4, &nan, 4);
+                    })),
+                    Catch::Contains("holds NaN or Inf") && Catch::Contains(good.tensors.front().name));
+  CHECK(q.params().group("backbone").value == before);  // nothing of the failed loads stayed
+  q.load(dir + "/good.safetensors");
+  CHECK(q.params().group("backbone").value == p.params().group("backbone").value);
+  std::filesystem::remove_all(dir);
 }
 
 TEST_CASE("policy: the gate's context standardisation is saved, loaded and copied", "[policy][io]") {

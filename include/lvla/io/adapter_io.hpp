@@ -6,12 +6,24 @@
 // `<module>.experts.<e>.*`, `<module>.shared.*` and `lora_router.*`. No backbone weights.
 #pragma once
 
+#include <algorithm>
+#include <cmath>
+#include <cstdlib>
 #include <string>
 
 #include "lvla/io/params_io.hpp"
 #include "lvla/lora/adapted_linear.hpp"
 
 namespace lvla {
+
+namespace detail {
+// A decimal integer metadata value, all of it ("2abc" is refused, not read as 2).
+inline long long adapter_meta_integer(const std::string& s, const char* key, const std::string& path) {
+  LVLA_CHECK(!s.empty() && s.size() <= 18 && std::all_of(s.begin(), s.end(), ::isdigit), "load_adapters(", path,
+             "): ", key, " must be a non-negative integer, got '", s, "'");
+  return std::stoll(s);
+}
+}  // namespace detail
 
 /// \brief Saves the adapter groups of `set` from `store` to `path` (atomically), as `dtype`.
 /// Metadata: format=pt, lvla.adapter_kind, lvla.rank, lvla.lora_alpha, lvla.rslora, and for
@@ -50,17 +62,25 @@ LoadParamsReport load_adapters(const std::string& path, AdapterSet<S>& set, Para
                "): the file holds '", kind, "' adapters, the model has '",
                adapter_kind_name(set.kind()), "'");
   }
+  // The rank and scale the file declares must be the model's (its tensors' shapes say the rank too).
+  if (const auto r = file.metadata.find("lvla.rank"); r != file.metadata.end())
+    LVLA_CHECK(detail::adapter_meta_integer(r->second, "lvla.rank", path) == set.config().lora.rank, "load_adapters(",
+               path, "): the file's adapters have rank ", r->second, ", the model's ", set.config().lora.rank);
+  if (const auto al = file.metadata.find("lvla.lora_alpha"); al != file.metadata.end()) {
+    char* end = nullptr;
+    const double v = std::strtod(al->second.c_str(), &end);
+    LVLA_CHECK(!al->second.empty() && end && *end == '\0' && std::isfinite(v), "load_adapters(", path,
+               "): lvla.lora_alpha must be a number, got '", al->second, "'");
+    LVLA_CHECK(std::abs(v - set.config().lora.alpha) <= 1e-9 * std::max(1.0, std::abs(v)), "load_adapters(", path,
+               "): the file's lora_alpha is ", al->second, ", the model's ", set.config().lora.alpha,
+               " (the scale alpha / r would differ)");
+  }
   Index active = 0;
   if (set.router()) {
     auto a = file.metadata.find("lvla.active_experts");
     LVLA_CHECK(a != file.metadata.end(), "load_adapters(", path,
                "): an experts file needs metadata lvla.active_experts");
-    try {
-      active = static_cast<Index>(std::stoll(a->second));
-    } catch (const std::exception&) {
-      throw Error(detail::cat("load_adapters(", path, "): lvla.active_experts must be an integer, got '",
-                              a->second, "'"));
-    }
+    active = static_cast<Index>(detail::adapter_meta_integer(a->second, "lvla.active_experts", path));
     LVLA_CHECK(active >= 1 && active <= set.config().max_experts, "load_adapters(", path,
                "): lvla.active_experts must be in [1, ", set.config().max_experts, "], got ", active);
     LVLA_CHECK(set.router()->active() <= active, "load_adapters(", path, "): the file has ", active,

@@ -5,6 +5,7 @@
 #pragma once
 
 #include <algorithm>
+#include <cmath>
 #include <set>
 #include <string>
 #include <vector>
@@ -21,6 +22,7 @@ struct LoadParamsOptions {
   bool allow_missing = false;       ///< model tensors absent from the file keep their values
   bool allow_extra = false;         ///< file tensors the model does not have are ignored
   std::vector<std::string> groups;  ///< load only tensors of these groups (empty: all groups)
+  bool allow_non_finite = false;    ///< accept NaN / Inf values (refused by default, naming the tensor)
 };
 
 /// \brief What load_params did.
@@ -127,11 +129,21 @@ LoadParamsReport params_from_tensors(const SafetensorsContents& file, ParamStore
   LVLA_CHECK(options.allow_missing || report.missing.empty(), where, ": tensor ",
              report.missing.empty() ? std::string() : detail::list_names(report.missing),
              " of the model is missing from the file (set allow_missing to keep its value)");
-  for (const auto& job : todo) {
-    S* dst = store.groups()[job.second->group].value.data() + job.second->offset;
-    detail::decode_values(job.first->bytes.data(), static_cast<std::size_t>(job.first->numel()),
-                          job.first->dtype, dst, where + ": tensor '" + job.first->name + "'");
-    report.loaded.push_back(job.first->name);
+  // decoded (and checked for NaN / Inf) in full before the store is touched
+  std::vector<std::vector<S>> values(todo.size());
+  for (std::size_t k = 0; k < todo.size(); ++k) {
+    const NamedTensor& t = *todo[k].first;
+    values[k].resize(static_cast<std::size_t>(t.numel()));
+    detail::decode_values(t.bytes.data(), values[k].size(), t.dtype, values[k].data(), where + ": tensor '" + t.name + "'");
+    if (!options.allow_non_finite)
+      for (S v : values[k])
+        LVLA_CHECK(std::isfinite(static_cast<double>(v)), where, ": tensor '", t.name,
+                   "' holds NaN or Inf (set allow_non_finite to load it anyway)");
+  }
+  for (std::size_t k = 0; k < todo.size(); ++k) {
+    S* dst = store.groups()[todo[k].second->group].value.data() + todo[k].second->offset;
+    std::copy(values[k].begin(), values[k].end(), dst);
+    report.loaded.push_back(todo[k].first->name);
   }
   return report;
 }

@@ -52,14 +52,29 @@ class OnlineEwc {
     }
     return out;
   }
-  /// \brief Restores tensors() (other names are ignored).
+  /// \brief Restores tensors() (all-or-nothing): names must be fisher.<group> / anchor.<group>
+  /// in pairs of one size, values finite (Fisher values >= 0); throws lvla::Error naming the
+  /// tensor otherwise, leaving the state as it was.
   void load_tensors(const TensorDict& tensors) {
+    std::map<std::string, Vec<S>> fisher, anchor;
     for (const NamedTensor& t : tensors) {
+      const bool f = t.name.rfind("fisher.", 0) == 0, a = t.name.rfind("anchor.", 0) == 0;
+      LVLA_CHECK((f || a) && t.name.size() > 7, "EwcState: unexpected tensor '", t.name,
+                 "' (expected fisher.<group> and anchor.<group>)");
       const std::vector<S> v = tensor_values<S>(t);
       Vec<S> x = Eigen::Map<const Vec<S>>(v.data(), static_cast<Index>(v.size()));
-      if (t.name.rfind("fisher.", 0) == 0) fisher_[t.name.substr(7)] = x;
-      else if (t.name.rfind("anchor.", 0) == 0) anchor_[t.name.substr(7)] = x;
+      LVLA_CHECK(x.allFinite() && (!f || x.minCoeff() >= S(0) || x.size() == 0), "EwcState: tensor '", t.name,
+                 "' holds ", f ? "negative, " : "", "NaN or Inf values");
+      (f ? fisher : anchor)[t.name.substr(7)] = std::move(x);
     }
+    for (const auto& kv : fisher) {
+      const auto it = anchor.find(kv.first);
+      LVLA_CHECK(it != anchor.end() && it->second.size() == kv.second.size(), "EwcState: fisher.", kv.first,
+                 " has no anchor of its size");
+    }
+    LVLA_CHECK(fisher.size() == anchor.size(), "EwcState: every anchor needs its fisher tensor");
+    fisher_ = std::move(fisher);
+    anchor_ = std::move(anchor);
   }
 
  private:

@@ -99,9 +99,47 @@ class ReplayMemory {
     if (kind_ == ReplayKind::Prefix) save_replay(path, prefix_);
     if (kind_ == ReplayKind::Raw) save_replay(path, raw_);
   }
-  void load(const std::string& path) {
-    if (kind_ == ReplayKind::Prefix) prefix_ = load_prefix_cache<S>(path);
-    if (kind_ == ReplayKind::Raw) raw_ = load_raw_replay<S>(path);
+  /// \brief Loads a file written by save, after checking every entry against the policy config
+  /// `pc` it will be replayed into (image count and size, token count and ids, state, action
+  /// chunk, prefix tokens and context widths, finite values): an entry of another shape would be
+  /// read past its end. The memory is unchanged when it throws.
+  void load(const std::string& path, const PolicyConfig& pc) {
+    const std::string where = "ReplayMemory::load('" + path + "')";
+    if (kind_ == ReplayKind::Prefix) {
+      ReservoirBuffer<PrefixCacheEntry<S>> b = load_prefix_cache<S>(path);
+      for (std::size_t i = 0; i < b.size(); ++i) {
+        const PrefixCacheEntry<S>& e = b[i];
+        LVLA_CHECK(e.h_pre.rows == pc.prefix_tokens() && e.h_pre.cols == pc.width &&
+                       static_cast<Index>(e.prefix_mask.size()) == pc.prefix_tokens() && e.context.size() == pc.width &&
+                       e.state.size() == pc.state_dim && e.actions.rows() == pc.horizon && e.actions.cols() == pc.action_dim,
+                   where, ": entry ", i, " has prefix (", e.h_pre.rows, ", ", e.h_pre.cols, "), context ", e.context.size(),
+                   ", state ", e.state.size(), ", actions (", e.actions.rows(), ", ", e.actions.cols(),
+                   "); the policy needs prefix (", pc.prefix_tokens(), ", ", pc.width, "), context ", pc.width, ", state ",
+                   pc.state_dim, ", actions (", pc.horizon, ", ", pc.action_dim, ")");
+        LVLA_CHECK(e.context.allFinite() && e.state.allFinite() && e.actions.allFinite(), where, ": entry ", i,
+                   " holds NaN or Inf");
+      }
+      prefix_ = std::move(b);
+    }
+    if (kind_ == ReplayKind::Raw) {
+      ReservoirBuffer<RawSampleEntry<S>> b = load_raw_replay<S>(path);
+      for (std::size_t i = 0; i < b.size(); ++i) {
+        const RawSampleEntry<S>& e = b[i];
+        const RawSampleShape want{pc.cameras, pc.image_size, pc.image_size, pc.state_dim, pc.horizon, pc.action_dim};
+        LVLA_CHECK(e.shape() == want && static_cast<Index>(e.instruction_ids.size()) == pc.max_text_tokens, where,
+                   ": entry ", i, " is ", e.shape().to_string(), " with ", e.instruction_ids.size(),
+                   " instruction tokens; the policy needs ", want.to_string(), " with ", pc.max_text_tokens);
+        for (const RgbImage& im : e.images)
+          LVLA_CHECK(im.height == pc.image_size && im.width == pc.image_size &&
+                         im.pixels.size() == static_cast<std::size_t>(3 * im.height * im.width),
+                     where, ": entry ", i, " has an image of another size");
+        for (std::int32_t id : e.instruction_ids)
+          LVLA_CHECK(id >= 0 && id < pc.vocab_size, where, ": entry ", i, " has token id ", id, " outside the vocabulary of ",
+                     pc.vocab_size);
+        LVLA_CHECK(e.state.allFinite() && e.actions.allFinite(), where, ": entry ", i, " holds NaN or Inf");
+      }
+      raw_ = std::move(b);
+    }
   }
 
  private:

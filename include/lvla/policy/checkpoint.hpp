@@ -52,41 +52,57 @@ void VlaPolicy<S>::load(const std::string& path, bool backbone_only) {
   }
   LVLA_CHECK(header.second.words() == tokenizer_.words(), "VlaPolicy::load(", path,
              "): the checkpoint's vocabulary differs from this model's");
+  // Everything is read and checked before anything is assigned: a failed load leaves the policy
+  // as it was.
+  const auto norms = f.metadata.find("lvla.normalizers");
+  LVLA_CHECK(norms != f.metadata.end(), "VlaPolicy::load(", path, "): no 'lvla.normalizers' in its metadata");
+  Normalizer sn, an;
+  try {
+    const nlohmann::json n = nlohmann::json::parse(norms->second);
+    LVLA_CHECK(n.is_object() && n.contains("state") && n.contains("action"), "VlaPolicy::load(", path,
+               "): lvla.normalizers must hold state and action");
+    sn = Normalizer::from_json(n.at("state"));
+    an = Normalizer::from_json(n.at("action"));
+  } catch (const nlohmann::json::exception& e) {
+    throw Error(detail::cat("VlaPolicy::load(", path, "): bad normaliser metadata: ", e.what()));
+  } catch (const Error& e) {
+    throw Error(detail::cat("VlaPolicy::load(", path, "): bad normaliser metadata: ", e.what()));
+  }
+  LVLA_CHECK(sn.dim() == cfg_.state_dim && an.dim() == cfg_.action_dim, "VlaPolicy::load(", path,
+             "): normaliser sizes do not match the config");
+  // The gate's context standardisation (absent: the gate reads raw contexts, as older files).
+  bool gate_norm = false;
+  Vec<S> center;
+  S spread = S(1);
+  const auto gc = f.metadata.find("lvla.gate_context");
+  if (!backbone_only && gate() && gc != f.metadata.end()) {
+    try {
+      const nlohmann::json n = nlohmann::json::parse(gc->second);
+      const std::vector<double> c = n.at("center").get<std::vector<double>>();
+      LVLA_CHECK(static_cast<Index>(c.size()) == cfg_.width, "VlaPolicy::load(", path, "): the gate context center has ",
+                 c.size(), " values, the config's width is ", cfg_.width);
+      center.resize(static_cast<Index>(c.size()));
+      for (std::size_t i = 0; i < c.size(); ++i) center(static_cast<Index>(i)) = static_cast<S>(c[i]);
+      spread = static_cast<S>(n.at("spread").get<double>());
+      LVLA_CHECK(center.allFinite() && std::isfinite(static_cast<double>(spread)) && spread > S(0), "VlaPolicy::load(",
+                 path, "): the gate context standardisation's spread must be finite and > 0, its center finite");
+      gate_norm = true;
+    } catch (const nlohmann::json::exception& e) {
+      throw Error(detail::cat("VlaPolicy::load(", path, "): bad gate context metadata: ", e.what()));
+    }
+  }
   LoadParamsOptions opt;
   if (backbone_only) {
     opt.groups = {kBackbone};
     opt.allow_extra = true;
   }
-  params_from_tensors(f, store_, opt, path);
-  try {
-    const nlohmann::json n = nlohmann::json::parse(f.metadata.at("lvla.normalizers"));
-    Normalizer sn = Normalizer::from_json(n.at("state")), an = Normalizer::from_json(n.at("action"));
-    LVLA_CHECK(sn.dim() == cfg_.state_dim && an.dim() == cfg_.action_dim, "VlaPolicy::load(", path,
-               "): normaliser sizes do not match the config");
-    state_norm_ = sn;
-    action_norm_ = an;
-  } catch (const nlohmann::json::exception& e) {
-    throw Error(detail::cat("VlaPolicy::load(", path, "): bad normaliser metadata: ", e.what()));
-  }
+  params_from_tensors(f, store_, opt, path);  // checks every tensor (finite included) before it writes one
+  state_norm_ = sn;
+  action_norm_ = an;
   if (backbone_only) return;
-  // The gate's context standardisation (absent: the gate reads raw contexts, as older files).
   if (GateBank<S>* g = gate()) {
-    const auto it = f.metadata.find("lvla.gate_context");
-    if (it == f.metadata.end()) {
-      g->clear_context_normalization();
-    } else {
-      try {
-        const nlohmann::json n = nlohmann::json::parse(it->second);
-        const std::vector<double> c = n.at("center").get<std::vector<double>>();
-        LVLA_CHECK(static_cast<Index>(c.size()) == cfg_.width, "VlaPolicy::load(", path, "): the gate context center has ",
-                   c.size(), " values, the config's width is ", cfg_.width);
-        Vec<S> center(static_cast<Index>(c.size()));
-        for (std::size_t i = 0; i < c.size(); ++i) center(static_cast<Index>(i)) = static_cast<S>(c[i]);
-        g->set_context_normalization(center, static_cast<S>(n.at("spread").get<double>()));
-      } catch (const nlohmann::json::exception& e) {
-        throw Error(detail::cat("VlaPolicy::load(", path, "): bad gate context metadata: ", e.what()));
-      }
-    }
+    if (gate_norm) g->set_context_normalization(center, spread);
+    else g->clear_context_normalization();
   }
 }
 

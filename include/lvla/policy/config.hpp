@@ -80,9 +80,39 @@ struct PolicyConfig {
     return b;
   }
 
+  static constexpr Index kMaxSize = Index(1) << 20;          ///< bound of any one size field in a file
+  static constexpr double kMaxParameters = double(1 << 30);  ///< scalars a config may ask for (4 GiB as float)
+
+  /// \brief Scalars of the backbone and the action expert this config asks for, adapters aside
+  /// (an estimate from the layer shapes, exact to within the norms and biases).
+  double parameter_estimate() const {
+    const double w = static_cast<double>(width), m = static_cast<double>(mlp_hidden);
+    const double per_block = 4.0 * w * w + 3.0 * w * m + 8.0 * w;
+    return static_cast<double>(prefix_layers + decoder_layers) * per_block + static_cast<double>(vocab_size) * w +
+           static_cast<double>(image_tokens()) * w + static_cast<double>(patch * patch * 3) * w +
+           4.0 * w * w + static_cast<double>(state_dim + action_dim) * w;
+  }
+
   void validate() const {
+    auto bounded = [](const char* name, Index v, Index hi) {
+      LVLA_CHECK(v <= hi, "PolicyConfig: ", name, " ", v, " is above the limit ", hi);
+    };
+    bounded("image_size", image_size, 4096);
+    bounded("width", width, 16384);
+    bounded("mlp_hidden", mlp_hidden, 65536);
+    bounded("max_text_tokens", max_text_tokens, 4096);
+    bounded("vocab_size", vocab_size, Index(1) << 22);
+    bounded("prefix_layers", prefix_layers, 256);
+    bounded("decoder_layers", decoder_layers, 256);
+    bounded("horizon", horizon, 4096);
+    bounded("state_dim", state_dim, 4096);
+    bounded("action_dim", action_dim, 4096);
     LVLA_CHECK(image_size > 0 && patch > 0 && image_size % patch == 0, "PolicyConfig: image_size ",
                image_size, " must be a positive multiple of patch ", patch);
+    bounded("prefix tokens", prefix_tokens(), 65536);
+    LVLA_CHECK(parameter_estimate() <= kMaxParameters, "PolicyConfig: the model would have about ",
+               parameter_estimate(), " parameters, above the limit of ", kMaxParameters, " (width ", width,
+               ", mlp_hidden ", mlp_hidden, ", ", prefix_layers + decoder_layers, " layers, vocabulary ", vocab_size, ")");
     LVLA_CHECK(cameras == 1 || cameras == 2, "PolicyConfig: cameras must be 1 or 2, got ", cameras);
     LVLA_CHECK(max_text_tokens > 0, "PolicyConfig: max_text_tokens must be > 0, got ", max_text_tokens);
     LVLA_CHECK(vocab_size >= 2, "PolicyConfig: vocab_size must be >= 2, got ", vocab_size);
@@ -143,24 +173,41 @@ struct PolicyConfig {
     return j;
   }
 
+  /// \brief Reads to_json's output strictly: integers must be JSON integers (8.9 or 2^32 + 5
+  /// are refused, not truncated), enums in range, flags booleans; then validate() bounds every
+  /// size, so a file cannot make the model allocate what it declares.
   static PolicyConfig from_json(const nlohmann::json& j) {
+    auto integer = [](const nlohmann::json& o, const char* key, long long lo, long long hi) -> long long {
+      LVLA_CHECK(o.is_object() && o.contains(key), "PolicyConfig: missing field '", key, "'");
+      const nlohmann::json& v = o.at(key);
+      LVLA_CHECK(v.is_number_integer(), "PolicyConfig: '", key, "' must be an integer, got ", v.dump());
+      const long long x = v.get<long long>();
+      LVLA_CHECK(x >= lo && x <= hi, "PolicyConfig: '", key, "' must be in [", lo, ", ", hi, "], got ", v.dump());
+      return x;
+    };
+    auto boolean = [](const nlohmann::json& o, const char* key) {
+      LVLA_CHECK(o.is_object() && o.contains(key) && o.at(key).is_boolean(), "PolicyConfig: '", key,
+                 "' must be true or false");
+      return o.at(key).get<bool>();
+    };
     try {
       PolicyConfig c;
-      for (const auto& f : size_fields()) c.*f.second = j.at(f.first).get<Index>();
-      for (const auto& f : flag_fields()) c.*f.second = j.at(f.first).get<bool>();
+      for (const auto& f : size_fields()) c.*f.second = static_cast<Index>(integer(j, f.first, 0, kMaxSize));
+      for (const auto& f : flag_fields()) c.*f.second = boolean(j, f.first);
       // Files from before the field, and the frame every policy has now, are "delta"; the goal
       // and waypoint frames were retired (docs/experiments/goal-position-actions.md and
       // waypoint-actions.md; commit 5277d53 still reads them).
       const std::string frame = j.value("action_frame", std::string("delta"));
       LVLA_CHECK(frame == "delta", "PolicyConfig: action_frame '", frame, "' was retired; this version reads ",
                  "delta-action checkpoints only (commit 5277d53 reads the others)");
-      c.mlp = static_cast<MlpKind>(j.at("mlp").get<int>());
-      c.norm = static_cast<NormKind>(j.at("norm").get<int>());
+      c.mlp = static_cast<MlpKind>(integer(j, "mlp", 0, static_cast<int>(MlpKind::SwiGLU)));
+      c.norm = static_cast<NormKind>(integer(j, "norm", 0, static_cast<int>(NormKind::RMSNorm)));
       const nlohmann::json& s = j.at("scheduler");
       c.scheduler.kind = scheduler_kind_from_name(s.at("kind").get<std::string>());
-      c.scheduler.inference_steps = s.at("inference_steps").get<int>();
-      c.scheduler.train_steps = s.at("train_steps").get<int>();
-      c.scheduler.beta_schedule = static_cast<BetaSchedule>(s.at("beta_schedule").get<int>());
+      c.scheduler.inference_steps = static_cast<int>(integer(s, "inference_steps", 1, 100000));
+      c.scheduler.train_steps = static_cast<int>(integer(s, "train_steps", 1, 1000000));
+      c.scheduler.beta_schedule =
+          static_cast<BetaSchedule>(integer(s, "beta_schedule", 0, static_cast<int>(BetaSchedule::Cosine)));
       c.scheduler.beta_start = s.at("beta_start").get<double>();
       c.scheduler.beta_end = s.at("beta_end").get<double>();
       c.scheduler.ddim_eta = s.at("ddim_eta").get<double>();
@@ -168,13 +215,14 @@ struct PolicyConfig {
       c.action_normalization = normalization_from_name(j.at("action_normalization").get<std::string>());
       const nlohmann::json& a = j.at("adapter");
       c.adapter.kind = adapter_kind_from_name(a.at("kind").get<std::string>());
-      c.adapter.lora.rank = a.at("rank").get<Index>();
+      c.adapter.lora.rank = static_cast<Index>(integer(a, "rank", 0, kMaxSize));
       c.adapter.lora.alpha = a.at("alpha").get<double>();
-      c.adapter.lora.rslora = a.at("rslora").get<bool>();
-      c.adapter.gate_projection_dim = a.at("gate_projection_dim").get<Index>();
+      c.adapter.lora.rslora = boolean(a, "rslora");
+      c.adapter.gate_projection_dim = static_cast<Index>(integer(a, "gate_projection_dim", 0, kMaxSize));
       c.adapter.initial_alpha = a.at("initial_alpha").get<double>();
-      c.adapter.max_experts = a.at("max_experts").get<Index>();
+      c.adapter.max_experts = static_cast<Index>(integer(a, "max_experts", 0, 1024));
       c.gate_pool = gate_pool_from_name(j.value("gate_pool", std::string("all")));  // older files: all
+      c.validate();
       return c;
     } catch (const nlohmann::json::exception& e) {
       throw Error(detail::cat("PolicyConfig: invalid or incomplete JSON: ", e.what()));

@@ -6,6 +6,7 @@
 #include <nlohmann/json.hpp>
 
 #include <algorithm>
+#include <cmath>
 #include <string>
 #include <vector>
 
@@ -97,15 +98,26 @@ class Normalizer {
   nlohmann::json to_json() const {
     return nlohmann::json{{"kind", normalization_name(kind_)}, {"offset", offset_}, {"scale", scale_}};
   }
+  static constexpr double kMaxMagnitude = 1e6;  ///< largest |offset| and scale a file may hold
+  static constexpr double kMinScale = 1e-9;      ///< smallest scale a file may hold
   static Normalizer from_json(const nlohmann::json& j) {
-    LVLA_CHECK(j.is_object() && j.contains("kind") && j.contains("offset") && j.contains("scale"),
-               "Normalizer: JSON must hold kind, offset and scale");
+    LVLA_CHECK(j.is_object() && j.contains("kind") && j.contains("offset") && j.contains("scale") &&
+                   j["kind"].is_string() && j["offset"].is_array() && j["scale"].is_array(),
+               "Normalizer: JSON must hold kind (a string), offset and scale (arrays of numbers)");
     Normalizer z;
     z.kind_ = normalization_from_name(j.at("kind").get<std::string>());
+    for (const auto& v : j["offset"]) LVLA_CHECK(v.is_number(), "Normalizer: offsets must be numbers");
+    for (const auto& v : j["scale"]) LVLA_CHECK(v.is_number(), "Normalizer: scales must be numbers");
     z.offset_ = j.at("offset").get<std::vector<double>>();
     z.scale_ = j.at("scale").get<std::vector<double>>();
     LVLA_CHECK(z.offset_.size() == z.scale_.size(), "Normalizer: offset and scale differ in size");
-    for (double s : z.scale_) LVLA_CHECK(s > 0 && std::isfinite(s), "Normalizer: scales must be finite and > 0");
+    // Bounds that keep (x - offset) / scale finite in float for any physical state or action.
+    for (double o : z.offset_)
+      LVLA_CHECK(std::isfinite(o) && std::abs(o) <= kMaxMagnitude, "Normalizer: offsets must be finite and within +-",
+                 kMaxMagnitude, ", got ", o);
+    for (double s : z.scale_)
+      LVLA_CHECK(std::isfinite(s) && s >= kMinScale && s <= kMaxMagnitude, "Normalizer: scales must be in [", kMinScale,
+                 ", ", kMaxMagnitude, "], got ", s);
     return z;
   }
 

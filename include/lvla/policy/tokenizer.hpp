@@ -90,6 +90,8 @@ class WordTokenizer {
     LVLA_CHECK(tok.words_[0] == "<pad>" && tok.words_[1] == "<unk>",
                "WordTokenizer: vocabulary must start with <pad>, <unk>");
     tok.rebuild_index();
+    LVLA_CHECK(tok.index_.size() == tok.words_.size(), "WordTokenizer: the vocabulary lists a word twice (",
+               tok.words_.size() - tok.index_.size(), " duplicate(s)); ids would be ambiguous");
     return tok;
   }
 
