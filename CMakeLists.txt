@@ -12,6 +12,7 @@ option(LVLA_BUILD_APPS "Build the reproduction programs (apps/) and the diagnost
 option(LVLA_BUILD_BENCHMARKS "Build the lvla benchmarks" ${PROJECT_IS_TOP_LEVEL})
 option(LVLA_BUILD_SIM "Build the MuJoCo xArm7 environment target lvla::sim (needs libmujoco-dev)" ON)
 option(LVLA_SANITIZE "Build tests with AddressSanitizer + UndefinedBehaviorSanitizer" OFF)
+option(LVLA_BUILD_FUZZERS "Build the libFuzzer targets of tests/fuzz (clang; see scripts/fuzz.sh)" OFF)
 option(LVLA_NATIVE "Compile examples, tests and benchmarks with -march=native" ON)
 
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)

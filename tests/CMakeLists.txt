@@ -58,6 +58,7 @@ endif()
 if(NOT LVLA_SANITIZE)
   add_subdirectory(docs)
 endif()
+add_subdirectory(fuzz)
 
 # Installs the package into a temporary prefix and builds a consumer project against it.
 if(NOT LVLA_SANITIZE)
