@@ -866,8 +866,9 @@ int main(int argc, char** argv) {
   std::string preset_name = "small";
   std::string backbone = "data/backbone.safetensors";
   std::string out = "results/small";
-  std::vector<std::uint64_t> seeds{0};
+  std::vector<long long> seed_args{0};
   std::string order_arg = "canonical";
+  // the overrides: 0 (not given) keeps the preset's value; a given value must be >= 1
   int demos = 0, steps = 0, offline_steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1, replan = 0;
   bool final_eval = false, resume = false, paraphrases = false;
   RunSettings want;  // every setting that changes results: its options come from run_settings.hpp
@@ -881,15 +882,16 @@ int main(int argc, char** argv) {
   app.add_option("--preset", preset_name, "small (default: minutes per method), paper (50 demos, 50 episodes), tiny (smoke test)")->multi_option_policy(last);
   app.add_option("--backbone", backbone, "pretrained backbone checkpoint (from lvla_pretrain)")->multi_option_policy(last);
   app.add_option("--out", out, "results directory")->multi_option_policy(last);
-  app.add_option("--seeds", seeds, "seeds (several give mean and standard deviation)");
+  app.add_option("--seeds", seed_args, "seeds, integers >= 0 (several give mean and standard deviation)")
+      ->check(CLI::Range(0LL, (1LL << 53)));
   app.add_option("--order", order_arg, "task order: canonical, reverse, or shuffle (per seed)")
       ->check(CLI::IsMember({"canonical", "reverse", "shuffle"}));
   add_run_setting_options(app, want);
-  app.add_option("--demos", demos, "override: demonstrations per task")->check(CLI::NonNegativeNumber);
-  app.add_option("--steps", steps, "override: training steps per task")->check(CLI::NonNegativeNumber);
+  app.add_option("--demos", demos, "override: demonstrations per task")->check(CLI::Range(1, 1 << 30));
+  app.add_option("--steps", steps, "override: training steps per task")->check(CLI::Range(1, 1 << 30));
   app.add_option("--offline-steps", offline_steps, "override: joint_offline's training steps (default: 2 x tasks x the "
-                 "steps per task; the paper preset's 40,000 are the paper's Joint steps)")->check(CLI::NonNegativeNumber);
-  app.add_option("--eval-episodes", eval_episodes, "override: closed-loop episodes per task")->check(CLI::NonNegativeNumber);
+                 "steps per task; the paper preset's 40,000 are the paper's Joint steps)")->check(CLI::Range(1, 1 << 30));
+  app.add_option("--eval-episodes", eval_episodes, "override: closed-loop episodes per task")->check(CLI::Range(1, 1 << 30));
   app.add_option("--tasks", tasks_limit, "use only the first N tasks of the order (0: all 10)")->check(CLI::NonNegativeNumber);
   app.add_option("--jobs", jobs, "runs (method x seed) trained at once, one thread each; results do not depend on it")
       ->check(CLI::PositiveNumber)->multi_option_policy(last);
@@ -905,6 +907,10 @@ int main(int argc, char** argv) {
   CLI11_PARSE(app, argc, argv);
 
   try {
+    const std::vector<std::uint64_t> seeds(seed_args.begin(), seed_args.end());
+    std::set<std::uint64_t> distinct(seeds.begin(), seeds.end());
+    LVLA_CHECK(!seeds.empty() && distinct.size() == seeds.size(), "--seeds: give each seed once (got ", seeds.size(),
+               " values, ", distinct.size(), " distinct)");
     Preset P = preset(preset_name);
     if (demos) P.demos_per_task = demos;
     if (steps) P.steps_per_task = steps;
@@ -976,7 +982,9 @@ int main(int argc, char** argv) {
         Rng orng(seed * 7919 + 1);
         orng.shuffle(order);
       }
-      if (tasks_limit > 0 && tasks_limit < static_cast<int>(order.size())) order.resize(static_cast<std::size_t>(tasks_limit));
+      LVLA_CHECK(tasks_limit <= static_cast<int>(order.size()), "--tasks ", tasks_limit, ": the suite has ", order.size(),
+                 " tasks (0: all of them)");
+      if (tasks_limit > 0) order.resize(static_cast<std::size_t>(tasks_limit));
       seed_data.push_back(std::make_unique<SeedData>(seed, order, P, pc, aux_targets_from_name(want.object_loss_targets)));
     }
     struct Job {

@@ -32,7 +32,7 @@ command -v clang++ >/dev/null && san_cxx=(-DCMAKE_CXX_COMPILER=clang++)
 cmake -S . -B build/sanitize "${san_cxx[@]}" -DCMAKE_BUILD_TYPE=Sanitize -DCMAKE_CXX_FLAGS_SANITIZE="-O1 -g1" -DLVLA_SANITIZE=ON \
   -DLVLA_BUILD_TESTS=ON -DLVLA_BUILD_EXAMPLES=OFF -DLVLA_BUILD_BENCHMARKS=OFF \
   -DLVLA_BUILD_SIM=OFF "${launcher[@]}" >/dev/null
-cmake --build build/sanitize -j"$jobs" --target lvla_tests lvla_fuzz_replay
+cmake --build build/sanitize -j"$jobs" --target lvla_tests lvla_fuzz_corpus
 export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1:halt_on_error=1
 export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
 echo "== built in ${SECONDS} s; running the tests under the sanitizers"

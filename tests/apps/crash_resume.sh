@@ -105,7 +105,16 @@ bad_out_folders() {
   fi
 }
 
-checks=(reference killed_at_every_write full_disk damaged_snapshot_falls_back bad_run_records bad_out_folders)
+# command-line values that once wrapped, were clamped or were silently ignored are refused
+bad_options() {
+  { ! "$BIN/lvla_lifelong" --seeds -1 --out "$W/opt" > "$W/opt.log" 2>&1; } && grep -q -- "--seeds" "$W/opt.log" &&
+  { ! "$BIN/lvla_lifelong" --seeds 3 3 --preset tiny --out "$W/opt" > "$W/opt.log" 2>&1; } && grep -q "give each seed once" "$W/opt.log" &&
+  { ! "$BIN/lvla_lifelong" --demos 0 --out "$W/opt" > "$W/opt.log" 2>&1; } && grep -q -- "--demos" "$W/opt.log" &&
+  { ! "$BIN/lvla_lifelong" --eval-episodes 0 --out "$W/opt" > "$W/opt.log" 2>&1; } && grep -q -- "--eval-episodes" "$W/opt.log" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 99 --methods sft --backbone "$W/backbone.safetensors" --out "$W/opt" > "$W/opt.log" 2>&1; } && grep -q -- "--tasks 99: the suite has 10 tasks" "$W/opt.log"
+}
+
+checks=(reference killed_at_every_write full_disk damaged_snapshot_falls_back bad_run_records bad_out_folders bad_options)
 [ $# -gt 0 ] && checks=("$@")
 source "$(dirname "$0")/check_runner.sh"
 run_checks "$W" "${checks[@]}"

@@ -1,7 +1,7 @@
 // Replays the committed fuzz corpus (tests/fuzz/corpus/<target>/*: seeds and every input a fuzzer
 // ever found failing) through the harnesses, with any compiler: each file must load or give an
-// lvla::Error; seed_* files must load and regress_* files (one known defect each) must be refused. `lvla_fuzz_replay CORPUS_DIR` runs every target whose folder exists;
-// `lvla_fuzz_replay --seeds CORPUS_DIR` (re)writes the seed files (valid inputs) first.
+// lvla::Error; seed_* files must load and regress_* files (one known defect each) must be refused. `lvla_fuzz_corpus CORPUS_DIR` runs every target whose folder exists;
+// `lvla_fuzz_corpus --seeds CORPUS_DIR` (re)writes the seed files (valid inputs) first.
 #include <algorithm>
 #include <cstdio>
 #include <iostream>
@@ -108,7 +108,7 @@ int main(int argc, char** argv) {
     const bool seeds = !args.empty() && args[0] == "--seeds";
     if (seeds) args.erase(args.begin());
     if (args.size() != 1) {
-      std::cerr << "usage: lvla_fuzz_replay [--seeds] CORPUS_DIR\n";
+      std::cerr << "usage: lvla_fuzz_corpus [--seeds] CORPUS_DIR\n";
       return 2;
     }
     const std::string root = args[0];
@@ -129,11 +129,11 @@ int main(int argc, char** argv) {
         const std::string name = std::filesystem::path(in).filename().string();
         // seeds are valid inputs; regression inputs each hold one defect the loader must refuse
         if (name.rfind("seed_", 0) == 0 && r != 0) {
-          std::cerr << "lvla_fuzz_replay: " << in << " is a seed (valid) but was refused\n";
+          std::cerr << "lvla_fuzz_corpus: " << in << " is a seed (valid) but was refused\n";
           return 1;
         }
         if (name.rfind("regress_", 0) == 0 && r != 1) {
-          std::cerr << "lvla_fuzz_replay: " << in << " holds a defect but was loaded\n";
+          std::cerr << "lvla_fuzz_corpus: " << in << " holds a defect but was loaded\n";
           return 1;
         }
         ++(r == 0 ? loaded : refused);
@@ -144,13 +144,13 @@ int main(int argc, char** argv) {
       ++targets;
     }
     if (targets == 0) {
-      std::cerr << "lvla_fuzz_replay: no corpus folder under " << root << "\n";
+      std::cerr << "lvla_fuzz_corpus: no corpus folder under " << root << "\n";
       return 2;
     }
     std::printf("%zu inputs of %zu targets replayed\n", files, targets);
     return 0;
   } catch (const std::exception& e) {
-    std::cerr << "lvla_fuzz_replay: an input escaped with a non-lvla exception: " << e.what() << "\n";
+    std::cerr << "lvla_fuzz_corpus: an input escaped with a non-lvla exception: " << e.what() << "\n";
     return 1;
   }
 }
