@@ -557,6 +557,34 @@ TEST_CASE("replay files: corrupt or inconsistent files name the entry", "[replay
     write(c);
     CHECK_THROWS_WITH(load(), Contains("'lvla.replay.kind' is missing"));
   }
+  {  // what the entry constructors refuse, the loader refuses too (and sizes it could not hold)
+    lvla::SafetensorsContents c = good;
+    std::fill(tensor(c, "replay.0.prefix_mask").bytes.begin(), tensor(c, "replay.0.prefix_mask").bytes.end(), 0);
+    write(c);
+    CHECK_THROWS_WITH(load(), Contains("entry 0") && Contains("marks no token as real"));
+    c = good;
+    tensor(c, "replay.1.state") = lvla::NamedTensor{"replay.1.state", lvla::Dtype::F32, {0}, {}};
+    write(c);
+    CHECK_THROWS_WITH(load(), Contains("entry 1") && Contains("must be non-empty"));
+    c = good;
+    tensor(c, "replay.2.actions") = lvla::NamedTensor{"replay.2.actions", lvla::Dtype::F32, {0, ~std::uint64_t(0)}, {}};
+    write(c);
+    CHECK_THROWS_WITH(load(), Contains("entry 2") && Contains("two sizes in [1, 2^20]"));
+    c = good;
+    const std::vector<float> huge = {3e38f, 1.0f, 1.0f, 1.0f};  // finite, but 127 times it is not
+    tensor(c, "replay.3.h_pre_scale") = lvla::make_tensor("replay.3.h_pre_scale", {4}, huge.data());
+    write(c);
+    CHECK_THROWS_WITH(load(), Contains("entry 3") && Contains("127 times it is finite"));
+    c = good;
+    c.metadata["lvla.replay.task_ids"] = "0,1,2,9223372036854775808";
+    write(c);
+    CHECK_THROWS_WITH(load(), Contains("above the largest task id"));
+    c = good;
+    c.metadata["lvla.replay.capacity"] = "1000000000000000000";
+    c.metadata["lvla.replay.offered"] = "4";
+    write(c);
+    CHECK_THROWS_WITH(load(), Contains("lvla.replay.capacity must be in [1, 16777216]"));
+  }
   // Saving is atomic: a failed save leaves nothing behind and the old file intact.
   write(good);
   const auto before = fs::file_size(path);

@@ -11,9 +11,11 @@
 // atomic (temporary file + rename). See docs/replay.md.
 #pragma once
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <map>
 #include <set>
 #include <string>
@@ -29,6 +31,8 @@ namespace lvla {
 namespace detail {
 
 constexpr const char* kReplayFormatVersion = "1";
+/// \brief The largest reservoir capacity M a replay file may declare (entries).
+constexpr std::size_t kMaxReplayCapacity = std::size_t(1) << 24;
 
 inline std::string replay_name(std::size_t i, const char* field) {
   return "replay." + std::to_string(i) + "." + field;
@@ -108,7 +112,8 @@ inline ReplayHeader parse_replay_header(const SafetensorsContents& file, const c
       parse_replay_u64(replay_meta(file.metadata, "lvla.replay.offered", where), "lvla.replay.offered", where);
   h.size = static_cast<std::size_t>(
       parse_replay_u64(replay_meta(file.metadata, "lvla.replay.size", where), "lvla.replay.size", where));
-  LVLA_CHECK(h.state.capacity > 0, where, ": lvla.replay.capacity must be > 0, got 0");
+  LVLA_CHECK(h.state.capacity > 0 && h.state.capacity <= kMaxReplayCapacity, where, ": lvla.replay.capacity must be in [1, ",
+             kMaxReplayCapacity, "], got ", h.state.capacity);
   const std::uint64_t expected = h.state.offered < h.state.capacity
                                      ? h.state.offered
                                      : static_cast<std::uint64_t>(h.state.capacity);
@@ -119,8 +124,11 @@ inline ReplayHeader parse_replay_header(const SafetensorsContents& file, const c
   while (h.size > 0 && pos <= ids.size()) {
     const std::size_t comma = ids.find(',', pos);
     const std::string one = ids.substr(pos, comma == std::string::npos ? std::string::npos : comma - pos);
-    h.task_ids.push_back(static_cast<std::int64_t>(
-        parse_replay_u64(one, "entry " + std::to_string(h.task_ids.size()) + " of lvla.replay.task_ids", where)));
+    const std::uint64_t id =
+        parse_replay_u64(one, "entry " + std::to_string(h.task_ids.size()) + " of lvla.replay.task_ids", where);
+    LVLA_CHECK(id <= static_cast<std::uint64_t>(std::numeric_limits<std::int64_t>::max()), where, ": entry ",
+               h.task_ids.size(), " of lvla.replay.task_ids is ", id, ", above the largest task id 2^63 - 1");
+    h.task_ids.push_back(static_cast<std::int64_t>(id));
     if (comma == std::string::npos) break;
     pos = comma + 1;
   }
@@ -177,6 +185,8 @@ Vec<S> replay_vector(const NamedTensor& t, const std::string& where) {
 template <class S>
 Mat<S> replay_matrix(const NamedTensor& t, const std::string& where) {
   replay_check_rank(t, 2, where);
+  LVLA_CHECK(t.shape[0] > 0 && t.shape[1] > 0 && t.shape[0] <= (1u << 20) && t.shape[1] <= (1u << 20), where,
+             ": tensor '", t.name, "' has shape ", shape_str(t.shape), ", expected two sizes in [1, 2^20]");
   const std::vector<S> v = tensor_values<S>(t);
   Mat<S> out(static_cast<Index>(t.shape[0]), static_cast<Index>(t.shape[1]));
   for (std::size_t i = 0; i < v.size(); ++i) {
@@ -269,8 +279,8 @@ ReservoirBuffer<PrefixCacheEntry<S>> prefix_cache_from_contents(const Safetensor
     e.task_id = hdr.task_ids[i];
     const NamedTensor& h = detail::replay_tensor(index, used, detail::replay_name(i, "h_pre"), {h_dtype}, ew);
     detail::replay_check_rank(h, 2, ew);
-    LVLA_CHECK(h.shape[0] > 0 && h.shape[1] > 0, ew, ": tensor '", h.name, "' has empty shape ",
-               detail::shape_str(h.shape));
+    LVLA_CHECK(h.shape[0] > 0 && h.shape[1] > 0 && h.shape[0] <= (1u << 20) && h.shape[1] <= (1u << 20), ew,
+               ": tensor '", h.name, "' has shape ", detail::shape_str(h.shape), ", expected two sizes in [1, 2^20]");
     e.h_pre.precision = precision;
     e.h_pre.rows = static_cast<Index>(h.shape[0]);
     e.h_pre.cols = static_cast<Index>(h.shape[1]);
@@ -282,8 +292,10 @@ ReservoirBuffer<PrefixCacheEntry<S>> prefix_cache_from_contents(const Safetensor
                  "' has shape ", detail::shape_str(sc.shape), ", expected [", h.shape[0], "]");
       e.h_pre.scale = tensor_values<float>(sc);
       for (std::size_t r = 0; r < e.h_pre.scale.size(); ++r)
-        LVLA_CHECK(std::isfinite(e.h_pre.scale[r]) && e.h_pre.scale[r] >= 0.0f, ew, ": tensor '",
-                   sc.name, "' value ", r, " must be finite and >= 0, got ", e.h_pre.scale[r]);
+        LVLA_CHECK(std::isfinite(e.h_pre.scale[r]) && e.h_pre.scale[r] >= 0.0f &&
+                       e.h_pre.scale[r] <= std::numeric_limits<float>::max() / 128.0f,
+                   ew, ": tensor '", sc.name, "' value ", r,
+                   " must be finite and >= 0, and small enough that 127 times it is finite, got ", e.h_pre.scale[r]);
     } else {
       Mat<S> decoded;
       decode_tokens(e.h_pre, decoded);
@@ -299,12 +311,16 @@ ReservoirBuffer<PrefixCacheEntry<S>> prefix_cache_from_contents(const Safetensor
     for (std::size_t r = 0; r < e.prefix_mask.size(); ++r)
       LVLA_CHECK(e.prefix_mask[r] <= 1, ew, ": tensor '", m.name, "' value ", r,
                  " must be 0 or 1, got ", static_cast<int>(e.prefix_mask[r]));
+    LVLA_CHECK(std::find(e.prefix_mask.begin(), e.prefix_mask.end(), 1) != e.prefix_mask.end(), ew, ": tensor '",
+               m.name, "' marks no token as real (an all-padding prefix attends to nothing)");
     e.state = detail::replay_vector<S>(
         detail::replay_tensor(index, used, detail::replay_name(i, "state"), real, ew), ew);
     e.actions = detail::replay_matrix<S>(
         detail::replay_tensor(index, used, detail::replay_name(i, "actions"), real, ew), ew);
     e.context = detail::replay_vector<S>(
         detail::replay_tensor(index, used, detail::replay_name(i, "context"), real, ew), ew);
+    LVLA_CHECK(e.state.size() > 0 && e.actions.size() > 0 && e.context.size() > 0, ew,
+               ": state, actions and context must be non-empty");
     if (!items.empty())
       LVLA_CHECK(e.shape() == items.front().shape(), ew, ": shape ", e.shape().to_string(),
                  " differs from entry 0's ", items.front().shape().to_string());
