@@ -32,7 +32,7 @@ for t in "${targets[@]}"; do
   log=build/fuzz/$t.log
   # -rss_limit_mb: a loader must refuse what it cannot hold, not allocate it (limits in docs/reliability.md)
   build/fuzz/tests/fuzz/lvla_fuzz_$t "build/fuzz/corpus/$t" "tests/fuzz/corpus/$t" -max_total_time="$secs" \
-    -rss_limit_mb=2048 -max_len=65536 -timeout=20 -artifact_prefix="tests/fuzz/corpus/$t/crash-" -print_final_stats=1 \
+    -rss_limit_mb=2048 -max_len=65536 -timeout=20 -artifact_prefix="tests/fuzz/corpus/$t/" -print_final_stats=1 \
     > "$log" 2>&1
   rc=$?
   runs=$(grep -m1 'stat::number_of_executed_units' "$log" | awk '{print $2}')

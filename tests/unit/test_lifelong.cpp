@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <numeric>
@@ -770,3 +771,36 @@ TEST_CASE("lifelong: the auxiliary loss (aux_weight) against finite differences;
   REQUIRE_THROWS_WITH(j.restore_seen_task(odd[1]), Catch::Contains("non-finite"));
 }
 
+
+TEST_CASE("lifelong: the EWC state loads all or nothing and refuses stray or damaged tensors", "[lifelong][bad-input]") {
+  ParamStore<float> store;
+  Linear<float> lin;
+  store.add_group("g", {});
+  linear_register(store, "g", "lin", 3, 2, true, lin);
+  store.finalize();
+  store.group("g").value.setConstant(0.5f);
+  OnlineEwc<float> ewc;
+  ewc.absorb({{"g", Vec<float>::Ones(store.count("g"))}}, store, 0.9);
+  const TensorDict good = ewc.tensors();
+  REQUIRE(good.size() == 2);
+  OnlineEwc<float> r;
+  r.load_tensors(good);
+  auto same = [&](const OnlineEwc<float>& e) {
+    const TensorDict t = e.tensors();
+    if (t.size() != good.size()) return false;
+    for (std::size_t i = 0; i < t.size(); ++i)
+      if (t[i].name != good[i].name || t[i].bytes != good[i].bytes) return false;
+    return true;
+  };
+  CHECK(same(r));
+  const float one = 1.0f, neg = -1.0f;
+  TensorDict stray = good;
+  stray.push_back(make_tensor<float>("stray", {1}, &one));
+  CHECK_THROWS_WITH(r.load_tensors(stray), Catch::Contains("unexpected tensor 'stray'"));
+  CHECK_THROWS_WITH(r.load_tensors({good[0]}), Catch::Contains("anchor"));
+  TensorDict negative = good;
+  for (NamedTensor& t : negative)
+    if (t.name.rfind("fisher.", 0) == 0) std::memcpy(t.bytes.data(), &neg, 4);
+  CHECK_THROWS_WITH(r.load_tensors(negative), Catch::Contains("negative"));
+  CHECK(same(r));  // every refused load left the state as it was
+}

@@ -59,20 +59,20 @@ class OnlineEwc {
     std::map<std::string, Vec<S>> fisher, anchor;
     for (const NamedTensor& t : tensors) {
       const bool f = t.name.rfind("fisher.", 0) == 0, a = t.name.rfind("anchor.", 0) == 0;
-      LVLA_CHECK((f || a) && t.name.size() > 7, "EwcState: unexpected tensor '", t.name,
+      LVLA_CHECK((f || a) && t.name.size() > 7, "OnlineEwc::load_tensors: unexpected tensor '", t.name,
                  "' (expected fisher.<group> and anchor.<group>)");
       const std::vector<S> v = tensor_values<S>(t);
       Vec<S> x = Eigen::Map<const Vec<S>>(v.data(), static_cast<Index>(v.size()));
-      LVLA_CHECK(x.allFinite() && (!f || x.minCoeff() >= S(0) || x.size() == 0), "EwcState: tensor '", t.name,
+      LVLA_CHECK(x.allFinite() && (!f || x.minCoeff() >= S(0) || x.size() == 0), "OnlineEwc::load_tensors: tensor '", t.name,
                  "' holds ", f ? "negative, " : "", "NaN or Inf values");
       (f ? fisher : anchor)[t.name.substr(7)] = std::move(x);
     }
     for (const auto& kv : fisher) {
       const auto it = anchor.find(kv.first);
-      LVLA_CHECK(it != anchor.end() && it->second.size() == kv.second.size(), "EwcState: fisher.", kv.first,
+      LVLA_CHECK(it != anchor.end() && it->second.size() == kv.second.size(), "OnlineEwc::load_tensors: fisher.", kv.first,
                  " has no anchor of its size");
     }
-    LVLA_CHECK(fisher.size() == anchor.size(), "EwcState: every anchor needs its fisher tensor");
+    LVLA_CHECK(fisher.size() == anchor.size(), "OnlineEwc::load_tensors: every anchor needs its fisher tensor");
     fisher_ = std::move(fisher);
     anchor_ = std::move(anchor);
   }

@@ -93,14 +93,17 @@ void PolicyLearner<S>::load_state(const std::string& dir) {
   } catch (const std::exception& e) {
     throw Error(detail::cat("Learner::load_state: ", dir, "/learner.json is not valid JSON: ", e.what()));
   }
-  LVLA_CHECK(j.value("method", std::string()) == method_.name, "Learner::load_state: '", dir, "' holds method '",
-             j.value("method", std::string()), "', this learner is '", method_.name, "'");
+  LVLA_CHECK(j.is_object() && j.contains("method") && j["method"].is_string(), "Learner::load_state: ", dir,
+             "/learner.json is not a learner state (an object naming its method)");
+  LVLA_CHECK(j["method"].get<std::string>() == method_.name, "Learner::load_state: '", dir, "' holds method '",
+             j["method"].get<std::string>(), "', this learner is '", method_.name, "'");
   LVLA_CHECK(j.is_object() && j.contains("tasks_done") && j["tasks_done"].is_number_integer() &&
                  j["tasks_done"].get<long long>() >= 0 && j["tasks_done"].get<long long>() <= 1000000 &&
                  j.contains("normalizers_fitted") && j["normalizers_fitted"].is_boolean() && j.contains("rng") &&
                  j.contains("eval_rng"),
              "Learner::load_state: ", dir, "/learner.json lacks tasks_done (an integer >= 0), normalizers_fitted, rng or eval_rng");
   const int done = j["tasks_done"].get<int>();
+  const Rng::State rng_state = detail::rng_from_json(j["rng"]), eval_rng_state = detail::rng_from_json(j["eval_rng"]);
   if (method_.new_expert_per_task)
     LVLA_CHECK(done <= policy_->adapters()->config().max_experts, "Learner::load_state: ", dir, " has ", done,
                " finished tasks, more than the policy's ", policy_->adapters()->config().max_experts, " experts");
@@ -126,8 +129,8 @@ void PolicyLearner<S>::load_state(const std::string& dir) {
     aux_->store().group(AuxHead<S>::kGroup).value = Eigen::Map<const Vec<S>>(v.data(), static_cast<Index>(v.size()));
     aux_->optimizer().load_state(dir + "/aux_optimizer.safetensors");
   }
-  rng_.set_state(detail::rng_from_json(j.at("rng")));
-  eval_rng_.set_state(detail::rng_from_json(j.at("eval_rng")));
+  rng_.set_state(rng_state);
+  eval_rng_.set_state(eval_rng_state);
   normalizers_fitted_ = j.at("normalizers_fitted").get<bool>();
   tasks_done_ = done;
 }
