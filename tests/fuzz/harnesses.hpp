@@ -226,7 +226,9 @@ inline int hdf5(const std::uint8_t* d, std::size_t n) {
   const std::string path = as_file(d, n, ".hdf5");
   int result = 0;
   try {
-    (void)sim::read_demo_dataset(path);
+    sim::DemoReadLimits limits;  // smaller than the defaults, so that a valid large file stays under the fuzzer's memory limit
+    limits.max_array_bytes = limits.max_chunk_bytes = std::uint64_t(64) << 20;
+    (void)sim::read_demo_dataset(path, limits);
   } catch (const Error&) {
     result = 1;
   }

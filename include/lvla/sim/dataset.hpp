@@ -67,6 +67,8 @@ struct DemoReadLimits {
   std::uint64_t max_attribute_bytes = std::uint64_t(1) << 20;  ///< one string attribute (1 MiB)
   std::uint64_t max_image_side = 4096;  ///< image height and width
   std::uint64_t max_columns = 4096;     ///< columns of a low-dimensional array
+  std::uint64_t max_chunk_bytes = std::uint64_t(1) << 28;  ///< one storage chunk, which libhdf5 reads whole (256 MiB)
+  std::uint64_t max_group_members = 100000;  ///< demos in data/, keys in obs/
 };
 
 namespace detail {
@@ -180,6 +182,27 @@ inline std::vector<hsize_t> h5_shape(hid_t ds, const std::string& where) {
   return dims;
 }
 
+/// Checks what libhdf5 itself would allocate to read a dataset: the element size the file
+/// declares (numbers are at most 16 bytes) and, for a chunked layout, the bytes of one chunk
+/// (libhdf5 allocates a whole chunk per read, whatever the dataspace says).
+inline void h5_check_storage(hid_t ds, hid_t type, const std::string& where, const std::string& key,
+                             std::uint64_t max_bytes) {
+  const std::size_t elem = H5Tget_size(type);
+  LVLA_CHECK(elem >= 1 && elem <= 16, where, ": dataset '", key, "' declares ", elem, "-byte elements (numbers have 1 to 16)");
+  H5Handle dcpl(H5Dget_create_plist(ds), H5Pclose);
+  LVLA_CHECK(dcpl.ok(), where, ": dataset '", key, "' has no creation properties");
+  if (H5Pget_layout(dcpl.get()) != H5D_CHUNKED) return;
+  hsize_t chunk[32];
+  const int rank = H5Pget_chunk(dcpl.get(), 32, chunk);
+  LVLA_CHECK(rank >= 1 && rank <= 32, where, ": dataset '", key, "' has a chunk of rank ", rank);
+  std::uint64_t bytes = elem;
+  for (int i = 0; i < rank; ++i) {
+    LVLA_CHECK(chunk[i] >= 1 && bytes <= max_bytes / chunk[i], where, ": dataset '", key,
+               "' declares chunks of more than ", max_bytes, " bytes");
+    bytes *= chunk[i];
+  }
+}
+
 /// Elements of `dims` times `elem_bytes`, checked against `max_bytes` without overflow.
 inline std::size_t h5_checked_bytes(const std::vector<hsize_t>& dims, std::uint64_t elem_bytes,
                                     std::uint64_t max_bytes, const std::string& where, const std::string& key) {
@@ -219,6 +242,7 @@ inline Mat<double> h5_read_matrix(hid_t group, const std::string& key, long rows
     LVLA_CHECK(dims[1] <= limits.max_columns, where, ": dataset '", key, "' has ", dims[1], " columns (limit ",
                limits.max_columns, ")");
   h5_checked_bytes(dims, sizeof(double), limits.max_array_bytes, where, key);
+  h5_check_storage(ds.get(), type.get(), where, key, limits.max_chunk_bytes);
   const long cols = dims.size() == 2 ? static_cast<long>(dims[1]) : 1;
   Mat<double> m(static_cast<long>(dims[0]), cols);
   if (m.size() > 0)
@@ -230,14 +254,17 @@ inline Mat<double> h5_read_matrix(hid_t group, const std::string& key, long rows
 
 inline bool h5_exists(hid_t loc, const std::string& name) { return H5Lexists(loc, name.c_str(), H5P_DEFAULT) > 0; }
 
-/// Names of the links of a group.
-inline std::vector<std::string> h5_children(hid_t group) {
+/// Names of the links of a group (at most `max_links`; a corrupted group can declare billions).
+inline std::vector<std::string> h5_children(hid_t group, const std::string& where, std::uint64_t max_links) {
   std::vector<std::string> names;
   H5G_info_t info;
   if (H5Gget_info(group, &info) < 0) return names;
+  LVLA_CHECK(info.nlinks <= max_links, where, ": a group declares ", info.nlinks, " members (limit ", max_links,
+             ", DemoReadLimits::max_group_members)");
   for (hsize_t i = 0; i < info.nlinks; ++i) {
     const ssize_t n = H5Lget_name_by_idx(group, ".", H5_INDEX_NAME, H5_ITER_INC, i, nullptr, 0, H5P_DEFAULT);
     if (n < 0) continue;
+    LVLA_CHECK(n <= 4096, where, ": a member name of ", n, " bytes");
     std::string s(static_cast<std::size_t>(n) + 1, '\0');
     H5Lget_name_by_idx(group, ".", H5_INDEX_NAME, H5_ITER_INC, i, &s[0], s.size(), H5P_DEFAULT);
     s.resize(static_cast<std::size_t>(n));
@@ -367,7 +394,7 @@ inline DemoDataset read_demo_dataset(const std::string& path, const DemoReadLimi
 
   // demo_<i>, in numeric order
   std::vector<std::pair<long, std::string>> demos;
-  for (const std::string& name : detail::h5_children(data.get())) {
+  for (const std::string& name : detail::h5_children(data.get(), where_data, limits.max_group_members)) {
     if (name.rfind("demo_", 0) != 0) continue;
     const std::string num = name.substr(5);
     LVLA_CHECK(!num.empty() && num.size() <= 9 && std::all_of(num.begin(), num.end(), ::isdigit),
@@ -398,7 +425,7 @@ inline DemoDataset read_demo_dataset(const std::string& path, const DemoReadLimi
     LVLA_CHECK(detail::h5_exists(g.get(), "obs"), where, ": missing group 'obs'");
     H5Handle obs(H5Gopen2(g.get(), "obs", H5P_DEFAULT), H5Gclose);
     LVLA_CHECK(obs.ok(), where, ": 'obs' is not a group");
-    for (const std::string& key : detail::h5_children(obs.get())) {
+    for (const std::string& key : detail::h5_children(obs.get(), where + "/obs", limits.max_group_members)) {
       H5Handle ds(H5Dopen2(obs.get(), key.c_str(), H5P_DEFAULT), H5Dclose);
       LVLA_CHECK(ds.ok(), where, ": obs/", key, " is not a dataset");
       const std::vector<hsize_t> dims = detail::h5_shape(ds.get(), where);
@@ -414,6 +441,7 @@ inline DemoDataset read_demo_dataset(const std::string& path, const DemoReadLimi
                    where, ": obs/", key, " images must be 1 to ", limits.max_image_side, " pixels a side, got shape ",
                    detail::shape_str(dims));
         const std::size_t bytes = detail::h5_checked_bytes(dims, 1, limits.max_array_bytes, where, "obs/" + key);
+        detail::h5_check_storage(ds.get(), type.get(), where, "obs/" + key, limits.max_chunk_bytes);
         ImageSequence im;
         im.n = static_cast<int>(dims[0]);
         im.height = static_cast<int>(dims[1]);
