@@ -4,6 +4,8 @@
 // adaptation, on the 10 lifelong tasks (as the paper starts from pi0 before LIBERO-10).
 #include <CLI/CLI.hpp>
 
+#include <cmath>
+#include <cstdlib>
 #include <iostream>
 
 #include "pipeline.hpp"
@@ -17,7 +19,7 @@ int main(int argc, char** argv) {
   std::string init = "";
   int demos = 20, steps = 3000, batch = 32, eval_episodes = 10, replan = 4;
   double lr = 3e-4;
-  std::uint64_t seed = 1;
+  long long seed_arg = 1;
   std::string layout_arg = "narrow", drawer_arg = "gap", state_arg = "pose";
   bool canonical_only = false, wrist_camera = false;
   int image_size = 0, patch = 0;
@@ -25,12 +27,18 @@ int main(int argc, char** argv) {
   app.add_option("--out", out, "checkpoint to write (atomically)");
   app.add_option("--report", report, "JSON report of the success rates (default: <out>.json)");
   app.add_option("--init", init, "continue from this checkpoint (same architecture) instead of a random init");
-  app.add_option("--demos", demos, "expert demonstrations per pretraining task")->check(CLI::PositiveNumber);
-  app.add_option("--steps", steps, "optimisation steps")->check(CLI::PositiveNumber);
-  app.add_option("--batch", batch, "samples per step")->check(CLI::PositiveNumber);
-  app.add_option("--lr", lr, "peak learning rate (cosine schedule, 5% warmup)")->check(CLI::PositiveNumber);
-  app.add_option("--eval-episodes", eval_episodes, "closed-loop episodes per task (0: skip)")->check(CLI::NonNegativeNumber);
-  app.add_option("--replan", replan, "actions executed from each predicted chunk")->check(CLI::PositiveNumber);
+  app.add_option("--demos", demos, "expert demonstrations per pretraining task")->check(CLI::Range(1, 1 << 20));
+  app.add_option("--steps", steps, "optimisation steps")->check(CLI::Range(1, 1 << 30));
+  app.add_option("--batch", batch, "samples per step")->check(CLI::Range(1, 1 << 16));
+  app.add_option("--lr", lr, "peak learning rate (cosine schedule, 5% warmup), in (0, 1]")
+      ->check(CLI::Validator(
+          [](std::string& v) {
+            const double x = std::strtod(v.c_str(), nullptr);
+            return std::isfinite(x) && x > 0.0 && x <= 1.0 ? std::string() : "must be a number in (0, 1], got " + v;
+          },
+          "(0, 1]"));
+  app.add_option("--eval-episodes", eval_episodes, "closed-loop episodes per task (0: skip)")->check(CLI::Range(0, 1 << 20));
+  app.add_option("--replan", replan, "actions executed from each predicted chunk, 1 to the horizon")->check(CLI::Range(1, 1 << 10));
   app.add_option("--layout", layout_arg, "initial-state spread of the episodes: narrow (LIBERO-like) or wide");
   app.add_option("--drawer-approach", drawer_arg, drawer_approach_help())->check(CLI::IsMember({"gap", "contact"}));
   app.add_option("--state", state_arg,
@@ -48,8 +56,10 @@ int main(int argc, char** argv) {
   app.add_option("--patch", patch, "side of the image patches in pixels, one prefix token each (default 8; e.g. "
                  "--image-size 128 --patch 16 keeps the 64 tokens of 64 / 8 with four times the pixels)")
       ->check(CLI::PositiveNumber);
-  app.add_option("--seed", seed, "seed of initialisation, data and training");
+  app.add_option("--seed", seed_arg, "seed of initialisation, data and training, an integer in [0, 2^53]")
+      ->check(CLI::Range(0LL, 1LL << 53));
   CLI11_PARSE(app, argc, argv);
+  const std::uint64_t seed = static_cast<std::uint64_t>(seed_arg);
   if (report.empty()) report = out + ".json";
   try {
     const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
@@ -60,6 +70,8 @@ int main(int argc, char** argv) {
     if (image_size > 0) pc.image_size = image_size;
     if (patch > 0) pc.patch = patch;
     pc.validate();
+    LVLA_CHECK(replan <= pc.horizon, "--replan ", replan, " is more than the policy's chunk of ", pc.horizon,
+               " actions");
     const WordTokenizer vocab = task_vocabulary();
     VlaPolicy<float> policy(pc, vocab, seed);
     if (!init.empty()) {

@@ -111,7 +111,13 @@ bad_options() {
   { ! "$BIN/lvla_lifelong" --seeds 3 3 --preset tiny --out "$W/opt" > "$W/opt.log" 2>&1; } && grep -q "give each seed once" "$W/opt.log" &&
   { ! "$BIN/lvla_lifelong" --demos 0 --out "$W/opt" > "$W/opt.log" 2>&1; } && grep -q -- "--demos" "$W/opt.log" &&
   { ! "$BIN/lvla_lifelong" --eval-episodes 0 --out "$W/opt" > "$W/opt.log" 2>&1; } && grep -q -- "--eval-episodes" "$W/opt.log" &&
-  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 99 --methods sft --backbone "$W/backbone.safetensors" --out "$W/opt" > "$W/opt.log" 2>&1; } && grep -q -- "--tasks 99: the suite has 10 tasks" "$W/opt.log"
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 99 --methods sft --backbone "$W/backbone.safetensors" --out "$W/opt" > "$W/opt.log" 2>&1; } && grep -q -- "--tasks 99: the suite has 10 tasks" "$W/opt.log" &&
+  { ! "$BIN/lvla_pretrain" --seed -1 --out "$W/opt/b.safetensors" > "$W/opt.log" 2>&1; } && grep -q -- "--seed" "$W/opt.log" &&
+  { ! "$BIN/lvla_pretrain" --lr nan --out "$W/opt/b.safetensors" > "$W/opt.log" 2>&1; } && grep -q -- "--lr" "$W/opt.log" &&
+  { ! "$BIN/lvla_pretrain" --batch 0 --out "$W/opt/b.safetensors" > "$W/opt.log" 2>&1; } && grep -q -- "--batch" "$W/opt.log" &&
+  { ! "$BIN/lvla_pretrain" --steps 5000000000 --out "$W/opt/b.safetensors" > "$W/opt.log" 2>&1; } && grep -q -- "--steps" "$W/opt.log" &&
+  { ! "$BIN/lvla_pretrain" --replan 99 --demos 1 --steps 1 --eval-episodes 0 --out "$W/opt/b.safetensors" > "$W/opt.log" 2>&1; } &&
+  grep -q -- "--replan 99 is more than" "$W/opt.log" && [ ! -e "$W/opt/b.safetensors" ]
 }
 
 checks=(reference killed_at_every_write full_disk damaged_snapshot_falls_back bad_run_records bad_out_folders bad_options)

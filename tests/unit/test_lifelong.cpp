@@ -804,3 +804,109 @@ TEST_CASE("lifelong: the EWC state loads all or nothing and refuses stray or dam
   CHECK_THROWS_WITH(r.load_tensors(negative), Catch::Contains("negative"));
   CHECK(same(r));  // every refused load left the state as it was
 }
+
+namespace {
+// A copy of snapshot `from` at `to`, published like a real one (manifest and checksums), with
+// file `name` replaced by `content`: a state whose every file is intact but one is wrong.
+void restage_with(const std::string& from, const std::string& to, const std::string& name, const std::string& content) {
+  std::filesystem::remove_all(to);
+  SnapshotWriter w(to, "test");
+  for (const auto& e : std::filesystem::directory_iterator(from)) {
+    const std::string f = e.path().filename().string();
+    if (f == kSnapshotManifest) continue;
+    if (f == name) {
+      std::ofstream(w.file(f), std::ios::binary) << content;
+    } else {
+      std::filesystem::copy_file(e.path(), w.file(f));
+    }
+  }
+  w.commit();
+}
+std::string file_text(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(f), {});
+}
+}  // namespace
+
+TEST_CASE("lifelong: load_state is all or nothing; generator words are strict decimals", "[lifelong][bad-input]") {
+  Rng rng(5);
+  const std::vector<TaskData<float>> tasks = make_stream(rng, 4);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  const LearnerConfig cfg = small_batches(2);
+  PolicyLearner<float> l(method_spec("lifelong_vla"), stream_policy(), tok, cfg);
+  for (int t = 0; t < 2; ++t) {
+    l.begin_task(tasks[static_cast<std::size_t>(t)]);
+    l.train_step();
+    l.end_task();
+  }
+  const std::string tmp = std::filesystem::temp_directory_path().string();
+  const std::string good = tmp + "/lvla_txn_good", bad = tmp + "/lvla_txn_bad";
+  l.save_state(good);
+  // a teacher from another config: the policy has loaded by then and must be put back
+  PolicyLearner<float> other(method_spec("er"), stream_policy(), tok, cfg);
+  other.policy().save(tmp + "/lvla_txn_er.safetensors");
+  restage_with(good, bad, "teacher.safetensors", file_text(tmp + "/lvla_txn_er.safetensors"));
+  REQUIRE(snapshot_valid(bad));
+  PolicyLearner<float> fresh(method_spec("lifelong_vla"), stream_policy(), tok, cfg);
+  PolicyLearner<float> r(method_spec("lifelong_vla"), stream_policy(), tok, cfg);
+  auto same_values = [](PolicyLearner<float>& a, PolicyLearner<float>& b) {
+    for (std::size_t g = 0; g < a.policy().params().groups().size(); ++g)
+      if (a.policy().params().groups()[g].value != b.policy().params().groups()[g].value) return false;
+    return true;
+  };
+  REQUIRE(!same_values(l, fresh));
+  REQUIRE_THROWS_WITH(r.load_state(bad), Catch::Contains("teacher.safetensors") && Catch::Contains("another config"));
+  CHECK(same_values(r, fresh));  // the policy's load was undone
+  CHECK(r.tasks_done() == 0);
+  // a replay file that does not fit the policy: refused before any policy changes
+  PolicyConfig wide = stream_policy();
+  wide.image_size = 12;
+  PolicyLearner<float> w(method_spec("lifelong_vla"), wide, tok, cfg);
+  Rng wr(3);
+  std::vector<TaskData<float>> wide_tasks = make_stream(wr, 2);
+  for (TaskData<float>& td : wide_tasks)
+    for (LifelongSample<float>& s : td.samples) s.images.assign(static_cast<std::size_t>(3 * 12 * 12), 100);
+  w.begin_task(wide_tasks[0]);
+  w.train_step();
+  w.end_task();
+  w.save_state(tmp + "/lvla_txn_wide");
+  restage_with(good, bad, "replay.safetensors", file_text(tmp + "/lvla_txn_wide/replay.safetensors"));
+  CHECK_THROWS_AS(r.load_state(bad), Error);
+  CHECK(same_values(r, fresh));
+  CHECK(r.tasks_done() == 0);
+  // the same learner then loads the good state and continues as the original
+  r.load_state(good);
+  CHECK(r.tasks_done() == 2);
+  CHECK(same_values(r, l));
+  l.begin_task(tasks[2]);
+  r.begin_task(tasks[2]);
+  CHECK(l.train_step().total == r.train_step().total);
+  // generator words: decimal digits only, four of them, not all zero
+  const std::string json = file_text(good + "/learner.json");
+  const nlohmann::json j = nlohmann::json::parse(json);
+  const std::string w0 = j["rng"]["s"][0].get<std::string>();
+  struct Case {
+    std::string word;
+    const char* error;
+  };
+  for (const Case& c : {Case{"-1", "decimal integer"}, Case{"12abc", "decimal integer"}, Case{"", "decimal integer"},
+                        Case{" 12", "decimal integer"}, Case{"99999999999999999999", "bad generator state"}}) {
+    nlohmann::json k = j;
+    k["rng"]["s"][0] = c.word;
+    restage_with(good, bad, "learner.json", k.dump());
+    PolicyLearner<float> x(method_spec("lifelong_vla"), stream_policy(), tok, cfg);
+    CHECK_THROWS_WITH(x.load_state(bad), Catch::Contains(c.error));
+    CHECK(x.tasks_done() == 0);
+  }
+  nlohmann::json zero = j;
+  for (int i = 0; i < 4; ++i) zero["rng"]["s"][static_cast<std::size_t>(i)] = "0";
+  restage_with(good, bad, "learner.json", zero.dump());
+  CHECK_THROWS_WITH(fresh.load_state(bad), Catch::Contains("all four words are 0"));
+  nlohmann::json three = j;
+  three["eval_rng"]["s"].erase(3);
+  restage_with(good, bad, "learner.json", three.dump());
+  CHECK_THROWS_WITH(fresh.load_state(bad), Catch::Contains("array of 4 words"));
+  CHECK(w0.find_first_not_of("0123456789") == std::string::npos);
+  for (const std::string& d : {good, bad, tmp + "/lvla_txn_wide", tmp + "/lvla_txn_er.safetensors"})
+    std::filesystem::remove_all(d);
+}

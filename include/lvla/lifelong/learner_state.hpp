@@ -4,6 +4,7 @@
 // docs/checkpoints.md.
 #pragma once
 
+#include <cmath>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -29,13 +30,28 @@ inline nlohmann::json rng_json(const Rng::State& st) {
   j["spare_bits"] = std::to_string(bits);
   return j;
 }
+// A 64-bit word written by rng_json: decimal digits only, all of them ("-1" and "12abc" are refused).
+inline std::uint64_t rng_word(const nlohmann::json& j) {
+  const std::string text = j.get<std::string>();
+  LVLA_CHECK(!text.empty() && text.size() <= 20 && text.find_first_not_of("0123456789") == std::string::npos,
+             "Learner::load_state: bad generator state: a word must be a decimal integer in [0, 2^64), got '", text, "'");
+  return std::stoull(text);  // out of range (> 2^64 - 1) throws, reported below
+}
 inline Rng::State rng_from_json(const nlohmann::json& j) {
   Rng::State st{};
   try {
-    for (int i = 0; i < 4; ++i) st.s[i] = std::stoull(j.at("s").at(static_cast<std::size_t>(i)).get<std::string>());
+    LVLA_CHECK(j.is_object() && j.contains("s") && j["s"].is_array() && j["s"].size() == 4,
+               "Learner::load_state: bad generator state: 's' must be an array of 4 words");
+    for (int i = 0; i < 4; ++i) st.s[i] = rng_word(j.at("s").at(static_cast<std::size_t>(i)));
+    LVLA_CHECK(st.s[0] != 0 || st.s[1] != 0 || st.s[2] != 0 || st.s[3] != 0,
+               "Learner::load_state: bad generator state: all four words are 0 (not a state this generator reaches)");
     st.has_spare = j.at("has_spare").get<bool>();
-    const std::uint64_t bits = std::stoull(j.at("spare_bits").get<std::string>());
+    const std::uint64_t bits = rng_word(j.at("spare_bits"));
     std::memcpy(&st.spare, &bits, sizeof bits);
+    LVLA_CHECK(!st.has_spare || std::isfinite(st.spare),
+               "Learner::load_state: bad generator state: the spare normal draw is not finite");
+  } catch (const Error&) {
+    throw;
   } catch (const std::exception& e) {
     throw Error(detail::cat("Learner::load_state: bad generator state: ", e.what()));
   }
@@ -107,28 +123,53 @@ void PolicyLearner<S>::load_state(const std::string& dir) {
   if (method_.new_expert_per_task)
     LVLA_CHECK(done <= policy_->adapters()->config().max_experts, "Learner::load_state: ", dir, " has ", done,
                " finished tasks, more than the policy's ", policy_->adapters()->config().max_experts, " experts");
-  if (method_.new_expert_per_task)
-    for (int t = 1; t < done; ++t) policy_->adapters()->activate_next_expert(policy_->params());
-  policy_->load(dir + "/policy.safetensors");
-  if (teacher_) teacher_->load(dir + "/teacher.safetensors");
-  opt_->load_state(dir + "/optimizer.safetensors");
-  memory_.load(dir + "/replay.safetensors", policy_->config());
-  ewc_.load_tensors(safetensors_load(dir + "/ewc.safetensors").tensors);
   const bool has_aux = std::filesystem::exists(dir + "/aux_head.safetensors");
   LVLA_CHECK(has_aux == (cfg_.aux_weight > 0) || (!has_aux && done == 0),
              "Learner::load_state: '", dir, "' was ", has_aux ? "" : "not ", "trained with an auxiliary loss, this "
              "learner has aux_weight = ", cfg_.aux_weight, "; build it with the settings of that run");
+
+  // Transactional: every part is read and checked into staging copies first; the learner changes
+  // only once all of them loaded. The two policies load last (each load is itself all-or-nothing)
+  // and the first is restored from an in-memory copy if the second fails.
+  AdamW<S> opt(*opt_);
+  opt.load_state(dir + "/optimizer.safetensors");
+  ReplayMemory<S> memory(memory_);
+  memory.load(dir + "/replay.safetensors", policy_->config());
+  OnlineEwc<S> ewc(ewc_);
+  ewc.load_tensors(safetensors_load(dir + "/ewc.safetensors").tensors);
+  std::unique_ptr<AuxHead<S>> aux;
   if (has_aux) {
     const SafetensorsContents h = safetensors_load(dir + "/aux_head.safetensors");
     const Index c = policy_->config().width;
     LVLA_CHECK(h.tensors.size() == 1 && h.tensors[0].shape.size() == 2 && h.tensors[0].shape[0] > 0 &&
+                   h.tensors[0].shape[0] <= (std::uint64_t(1) << 20) &&
                    h.tensors[0].shape[1] == static_cast<std::uint64_t>(c + 1),
                "Learner::load_state: ", dir, "/aux_head.safetensors is not an auxiliary head of width ", c);
     const std::vector<S> v = tensor_values<S>(h.tensors[0]);
-    aux_ = std::make_unique<AuxHead<S>>(static_cast<Index>(h.tensors[0].shape[0]), c, cfg_.lr_lora);
-    aux_->store().group(AuxHead<S>::kGroup).value = Eigen::Map<const Vec<S>>(v.data(), static_cast<Index>(v.size()));
-    aux_->optimizer().load_state(dir + "/aux_optimizer.safetensors");
+    aux = std::make_unique<AuxHead<S>>(static_cast<Index>(h.tensors[0].shape[0]), c, cfg_.lr_lora);
+    aux->store().group(AuxHead<S>::kGroup).value = Eigen::Map<const Vec<S>>(v.data(), static_cast<Index>(v.size()));
+    aux->optimizer().load_state(dir + "/aux_optimizer.safetensors");
   }
+  if (teacher_) {
+    VlaPolicy<S> before(policy_->config(), policy_->tokenizer(), cfg_.seed);
+    before.copy_from(*policy_);
+    policy_->load(dir + "/policy.safetensors");
+    try {
+      teacher_->load(dir + "/teacher.safetensors");
+    } catch (...) {
+      policy_->copy_from(before);
+      throw;
+    }
+  } else {
+    policy_->load(dir + "/policy.safetensors");
+  }
+  // Nothing below can fail.
+  if (method_.new_expert_per_task)
+    for (int t = 1; t < done; ++t) policy_->adapters()->activate_next_expert(policy_->params());
+  *opt_ = std::move(opt);
+  memory_ = std::move(memory);
+  ewc_ = std::move(ewc);
+  if (aux) aux_ = std::move(aux);
   rng_.set_state(rng_state);
   eval_rng_.set_state(eval_rng_state);
   normalizers_fitted_ = j.at("normalizers_fitted").get<bool>();
