@@ -4,10 +4,11 @@
 //
 // For each adapter kind (none = frozen backbone alone, single LoRA r=16 alpha=16, dual gated LoRA
 // r=16) it times: the prefix encoder alone (encode_prefix); one denoising step of the suffix
-// against the cached prefix keys/values (sample_from_prefix of a 1-step copy of the policy); a
-// whole action chunk (act: prefix, gate, decoder memory and 10 steps); and one training step at
-// batch 32 (train_step: forward, weighted MSE, backward). "none+backbone" is the training step of
-// the kind-none model with the backbone trainable (full fine-tuning).
+// against the cached prefix keys/values (denoise_step after begin_sampling); a whole action chunk
+// (act: prefix, gate, decoder memory and 10 steps); the chunks of 16 observations, batched
+// (act_batch) and as 16 calls of act; and one training step at batch 32 (train_step: forward,
+// weighted MSE, backward). "none+backbone" is the training step of the kind-none model with the
+// backbone trainable (full fine-tuning).
 //
 // FLOPs are counted analytically (PolicyFlops below): 2 m n k per matrix product of every linear,
 // LoRA factor, attention score and attention-weighted sum, masked entries included (the products
@@ -15,7 +16,8 @@
 // counted. A backward counts only the products the gradients need (dL/dx where something upstream
 // learns, dL/dW of trainable weights), the same count for any implementation, so GFLOP/s compare
 // implementations on equal work. At exit it prints median CPU times, GFLOP/s and the derived
-// prefix share of act (act - 10 x step), and checks the 5 ms target for a whole chunk.
+// prefix share of act (act - 10 x step), the throughput ratio of act_batch of 16 over 16 calls
+// of act, and checks the 5 ms target for a whole chunk.
 #include <benchmark/benchmark.h>
 
 #include <cstdio>
@@ -164,21 +166,21 @@ PolicyConfig variant_config(int v, int steps = 10) {
   return c;
 }
 
-/// One variant's policy, its 1-step copy, a batch-1 observation and a batch-32 training batch.
+/// One variant's policy, a batch-1 observation, 16 observations and a batch-32 training batch.
 struct Bench {
   int variant;
   WordTokenizer tok = WordTokenizer::build(instructions());
-  std::unique_ptr<VlaPolicy<S>> policy, one_step;
+  std::unique_ptr<VlaPolicy<S>> policy;
   std::vector<std::vector<std::uint8_t>> images;  // 32 images, (S, S, 3) bytes each
   std::vector<PolicySample<S>> batch;             // 32 raw training samples
   Vec<S> weights, state;
   TextTokens text;
-  PolicyWorkspace<S> ws_act, ws_step, ws_train, ws_prefix;
+  PolicyWorkspace<S> ws_act, ws_step, ws_train, ws_prefix, ws_batch;
+  std::vector<PolicySample<S>> observations;  // the first 16 training samples, for the batched act
   PolicyFlops flops;
 
   explicit Bench(int v) : variant(v) {
     policy = std::make_unique<VlaPolicy<S>>(variant_config(v), tok, 7);
-    one_step = std::make_unique<VlaPolicy<S>>(variant_config(v, 1), tok, 7);
     Rng rng(11);
     const PolicyConfig& c = policy->config();
     Mat<S> states(256, c.state_dim), actions(256, c.action_dim);
@@ -186,7 +188,6 @@ struct Bench {
     rng.fill_normal(actions);
     policy->fit_normalizers(states, actions);
     if (v == 3) policy->set_backbone_trainable(true);
-    one_step->copy_from(*policy);
     const Index bytes = c.cameras * c.image_size * c.image_size * 3;
     for (int i = 0; i < 32; ++i) {
       std::vector<std::uint8_t> img(static_cast<std::size_t>(bytes));
@@ -207,10 +208,15 @@ struct Bench {
     text = batch[0].text;
     state = batch[0].state;
     flops = PolicyFlops{policy->config(), variant_kind(v), v == 3};
-    // warm every workspace, and prepare the prefix the 1-step policy decodes against
+    observations.assign(batch.begin(), batch.begin() + 16);
+    // warm every workspace, and prepare the sampling the single steps decode against
     Rng warm(3);
     policy->act(images[0].data(), text, state, warm, ws_act);
-    one_step->act(images[0].data(), text, state, warm, ws_step);
+    std::vector<Rng> gens(16, Rng(4));
+    std::vector<Rng*> ptrs;
+    for (Rng& g : gens) ptrs.push_back(&g);
+    policy->act_batch(observations, ptrs, ws_batch);
+    policy->begin_sampling({batch[0]}, ws_step);
     policy->train_step(batch, weights, warm, ws_train);
   }
 };
@@ -247,9 +253,10 @@ void BM_DenoiseStep(benchmark::State& state) {
   Mat<S> noise(c.horizon, c.action_dim), x;
   Rng rng(5);
   rng.fill_normal(noise);
+  const std::vector<Rng*> gens{&rng};
   for (auto _ : state) {
     x = noise;
-    b.one_step->sample_from_prefix(x, rng, b.ws_step);
+    b.policy->denoise_step(x, 0, gens, b.ws_step);
     benchmark::DoNotOptimize(x.data());
   }
   set_flops(state, b.flops.decode_fwd(1, false));
@@ -263,6 +270,33 @@ void BM_Act(benchmark::State& state) {
     benchmark::DoNotOptimize(chunk.data());
   }
   set_flops(state, b.flops.act(b.policy->config().scheduler.inference_steps));
+}
+
+void BM_ActBatch16(benchmark::State& state) {
+  Bench& b = bench(static_cast<int>(state.range(0)));
+  std::vector<Rng> gens;
+  for (int i = 0; i < 16; ++i) gens.emplace_back(5 + i);
+  std::vector<Rng*> ptrs;
+  for (Rng& g : gens) ptrs.push_back(&g);
+  for (auto _ : state) {
+    std::vector<Mat<S>> chunks = b.policy->act_batch(b.observations, ptrs, b.ws_batch);
+    benchmark::DoNotOptimize(chunks.data());
+  }
+  set_flops(state, 16 * b.flops.act(b.policy->config().scheduler.inference_steps));
+}
+
+void BM_Act16Single(benchmark::State& state) {
+  Bench& b = bench(static_cast<int>(state.range(0)));
+  std::vector<Rng> gens;
+  for (int i = 0; i < 16; ++i) gens.emplace_back(5 + i);
+  for (auto _ : state) {
+    for (int i = 0; i < 16; ++i) {
+      const PolicySample<S>& o = b.observations[static_cast<std::size_t>(i)];
+      Mat<S> chunk = b.policy->act(o.images, o.text, o.state, gens[static_cast<std::size_t>(i)], b.ws_act);
+      benchmark::DoNotOptimize(chunk.data());
+    }
+  }
+  set_flops(state, 16 * b.flops.act(b.policy->config().scheduler.inference_steps));
 }
 
 void BM_TrainStep(benchmark::State& state) {
@@ -317,6 +351,13 @@ class PolicyReporter : public benchmark::ConsoleReporter {
     }
     for (int v = 0; v < 3; ++v) {
       auto it = times_.find(variant_name(v));
+      if (it == times_.end() || !it->second.count("BM_ActBatch16") || !it->second.count("BM_Act16Single")) continue;
+      const double batched = it->second.at("BM_ActBatch16").us, single = it->second.at("BM_Act16Single").us;
+      std::printf("act of 16 observations (%s): batched %.2f ms, 16 calls %.2f ms: %.2fx throughput (target >= 4x) -> %s\n",
+                  variant_name(v), batched * 1e-3, single * 1e-3, single / batched, single / batched >= 4.0 ? "met" : "MISSED");
+    }
+    for (int v = 0; v < 3; ++v) {
+      auto it = times_.find(variant_name(v));
       if (it == times_.end() || !it->second.count("BM_Act")) continue;
       const double ms = it->second.at("BM_Act").us * 1e-3;
       std::printf("target: whole chunk (%s) <= 5 ms on one core: %.2f ms -> %s\n", variant_name(v), ms,
@@ -341,6 +382,8 @@ void register_all() {
   const std::vector<std::pair<const char*, Fn>> passes = {{"BM_PrefixEncode", BM_PrefixEncode},
                                                           {"BM_DenoiseStep", BM_DenoiseStep},
                                                           {"BM_Act", BM_Act},
+                                                          {"BM_ActBatch16", BM_ActBatch16},
+                                                          {"BM_Act16Single", BM_Act16Single},
                                                           {"BM_TrainStep", BM_TrainStep}};
   for (int v = 0; v < kVariants; ++v)
     for (const auto& p : passes) {

@@ -835,3 +835,99 @@ TEST_CASE("policy: temporal ensembling rejects bad input", "[policy][ensemble][b
   CHECK_THROWS_AS(te.add(Mat<float>::Zero(3, 7)), Error);  // another shape
   CHECK_NOTHROW(te.add(Mat<float>::Zero(4, 7)));
 }
+
+TEST_CASE("policy: act_batch equals act() of each observation within rounding; the denoising steps by hand", "[policy]") {
+  // a tiny and a wider config (rows of the batched products fall in other kernel panels)
+  PolicyConfig wide = tiny_config();
+  wide.image_size = 16;
+  wide.width = 64;
+  wide.mlp_hidden = 160;
+  wide.horizon = 8;
+  wide.action_dim = 7;
+  wide.heads = 4;
+  for (const bool big : {false, true})
+    for (AdapterKind kind : {AdapterKind::None, AdapterKind::Lora, AdapterKind::DualLora})
+      for (SchedulerKind sched : {SchedulerKind::FlowMatching, SchedulerKind::DDPM}) {
+        PolicyConfig c = big ? wide : tiny_config();
+        c.adapter.kind = kind;
+        c.adapt_prefix = kind == AdapterKind::DualLora;
+        c.scheduler.kind = sched;
+        if (sched == SchedulerKind::DDPM) {
+          c.scheduler.train_steps = 20;
+          c.scheduler.inference_steps = 4;
+        }
+        VlaPolicy<float> p(c, tiny_vocab(), 3);
+        Rng rng(4);
+        randomize(p, rng, 0.2);
+        const Index bytes = c.cameras * c.image_size * c.image_size * 3;
+        Images imgs(9, bytes, rng);
+        const char* texts[] = {"pick the red cube", "push blue", "the cube"};
+        std::vector<PolicySample<float>> obs;
+        for (int i = 0; i < 9; ++i) obs.push_back(raw_sample(p, imgs.data[static_cast<std::size_t>(i)].data(), texts[i % 3], rng));
+        PolicyWorkspace<float> ws, ws1;
+        for (std::size_t b : {std::size_t(1), std::size_t(2), std::size_t(5), std::size_t(9)}) {
+          std::vector<PolicySample<float>> part(obs.begin(), obs.begin() + static_cast<long>(b));
+          std::vector<Rng> gens, lone;
+          for (std::size_t i = 0; i < b; ++i) gens.emplace_back(100 + i), lone.emplace_back(100 + i);
+          std::vector<Rng*> ptrs;
+          for (Rng& g : gens) ptrs.push_back(&g);
+          const std::vector<Mat<float>> chunks = p.act_batch(part, ptrs, ws);
+          REQUIRE(chunks.size() == b);
+          for (std::size_t i = 0; i < b; ++i) {
+            INFO("config " << (big ? "wide" : "tiny") << ", adapters " << adapter_kind_name(kind) << ", scheduler "
+                           << static_cast<int>(sched) << ", batch " << b << ", observation " << i);
+            const Mat<float> one = p.act(part[i].images, part[i].text, part[i].state, lone[i], ws1);
+            // equal within float rounding: the kernels' row blocking differs with the batch's rows
+            // (docs/benchmarks.md); a batch of one is act() itself
+            if (b == 1) CHECK(chunks[i] == one);
+            CHECK((chunks[i] - one).norm() <= 1e-4f * (1.0f + one.norm()));
+            CHECK(gens[i].next_u64() == lone[i].next_u64());  // each generator advanced as act()'s
+          }
+        }
+      }
+  // by hand: begin_sampling, initial_noise, the steps: act_batch's chunks, bit for bit
+  VlaPolicy<float> p(tiny_config(AdapterKind::DualLora), tiny_vocab(), 5);
+  Rng rng(6);
+  randomize(p, rng, 0.2);
+  Images imgs(3, 8 * 8 * 3, rng);
+  std::vector<PolicySample<float>> obs;
+  for (int i = 0; i < 3; ++i) obs.push_back(raw_sample(p, imgs.data[static_cast<std::size_t>(i)].data(), "pick red", rng));
+  PolicyWorkspace<float> ws;
+  Rng g0(1), g1(2), g2(3), h0(1), h1(2), h2(3);
+  const std::vector<Mat<float>> chunks = p.act_batch(obs, {&g0, &g1, &g2}, ws);
+  const std::vector<Rng*> gens{&h0, &h1, &h2};
+  p.begin_sampling(obs, ws);
+  Mat<float> x(3 * 2, 2);
+  p.initial_noise(x, gens);
+  REQUIRE(p.timesteps().size() == static_cast<std::size_t>(p.inference_steps()) + 1);
+  for (int k = 0; k < p.inference_steps(); ++k) p.denoise_step(x, k, gens, ws);
+  for (Index i = 0; i < 3; ++i) {
+    Mat<float> y = x.middleRows(i * 2, 2);
+    p.action_normalizer().unnormalize(y);
+    CHECK(y == chunks[static_cast<std::size_t>(i)]);
+  }
+  // one flow-matching step is x + (t_next - t) * v
+  p.begin_sampling(obs, ws);
+  Mat<float> v;
+  p.denoise_velocity(x, p.timesteps()[0], v, ws);
+  Mat<float> stepped = x;
+  p.denoise_step(stepped, 0, gens, ws);
+  CHECK((stepped - (x + static_cast<float>(p.timesteps()[1] - p.timesteps()[0]) * v)).norm() < 1e-5f * (1 + x.norm()));
+  // misuse is refused
+  CHECK_THROWS_WITH(p.denoise_step(x, p.inference_steps(), gens, ws), Catch::Contains("is not in [0, "));
+  CHECK_THROWS_WITH(p.denoise_step(x, 0, {&h0, &h1}, ws), Catch::Contains("2 generators for 3 observations"));
+  CHECK_THROWS_WITH(p.denoise_step(x, 0, {&h0, nullptr, &h2}, ws), Catch::Contains("generator 1 is null"));
+  Mat<float> short_x(4, 2);
+  CHECK_THROWS_AS(p.denoise_velocity(short_x, 0.5, v, ws), Error);
+  CHECK_THROWS_WITH(p.act_batch({}, {}, ws), Catch::Contains("no observations"));
+  std::vector<PolicySample<float>> replayed = obs;
+  replayed[1].replay = true;
+  CHECK_THROWS_WITH(p.begin_sampling(replayed, ws), Catch::Contains("marked as replay"));
+  PolicyWorkspace<float> fresh;
+  CHECK_THROWS_WITH(p.denoise_velocity(x, 0.5, v, fresh), Catch::Contains("call begin_sampling"));
+  std::vector<double> times(3, 0.5);
+  Mat<float> eps = Mat<float>::Zero(6, 2), target;
+  p.begin_sampling(obs, ws);
+  p.forward(obs, times, eps, v, target, ws);  // a forward replaces the prepared sampling
+  CHECK_THROWS_WITH(p.denoise_velocity(x, 0.5, v, ws), Catch::Contains("call begin_sampling"));
+}

@@ -99,6 +99,7 @@ void VlaPolicy<S>::prepare_prefix(const std::vector<PolicySample<S>>& batch, Pol
   const Index b = static_cast<Index>(batch.size()), tp = cfg_.prefix_tokens(), c = cfg_.width;
   const Index tk = tp + cfg_.suffix_tokens();
   ws.batch = b;
+  ws.sampling = 0;  // a forward replaces any prepared sampling (begin_sampling sets it again)
   ws.raw_index.clear();
   ws.replay.assign(static_cast<std::size_t>(b), 0);
   std::vector<const std::uint8_t*> imgs;

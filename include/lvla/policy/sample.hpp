@@ -64,6 +64,9 @@ struct PolicyWorkspace {
   AdapterContext<S> actx_prefix, actx_dec;
   AdapterSetCache<S> adapters;             // the gate's (router's) values of this batch
   bool prefix_rows_all = false;            // the prefix pass ran on all B rows (adapted prefix)
+  // batched sampling (VlaPolicy::begin_sampling)
+  Index sampling = 0;                      // observations begin_sampling prepared; 0: none (a forward replaced it)
+  Mat<S> step_v, step_x;                   // (B*H, A) prediction of a denoising step; (H, A) one sample's block
 };
 
 }  // namespace lvla
