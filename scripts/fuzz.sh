@@ -35,14 +35,30 @@ for t in "${targets[@]}"; do
   # and it can grow without bound inside H5Lexists on a corrupted local heap: the HDF5 target runs
   # in fork mode past such out-of-memory ends (tests/fuzz/libhdf5_defects/)
   leaks=1 extra=()
-  [ "$t" = hdf5 ] && leaks=0 extra=(-fork=1 -ignore_ooms=1)
+  # and it has a use-after-free inside H5Aexists: the target goes on past crashes, each of which
+  # is then classified by its stack (tests/fuzz/libhdf5_defects/README.md)
+  [ "$t" = hdf5 ] && leaks=0 extra=(-fork=1 -ignore_ooms=1 -ignore_crashes=1)
   # -rss_limit_mb: a loader must refuse what it cannot hold, not allocate it (limits in docs/reliability.md)
   ASAN_OPTIONS=detect_leaks=$leaks:allocator_may_return_null=1 build/fuzz/tests/fuzz/lvla_fuzz_$t "build/fuzz/corpus/$t" "tests/fuzz/corpus/$t" -max_total_time="$secs" \
     -rss_limit_mb=2048 -max_len=65536 -timeout=20 -artifact_prefix="tests/fuzz/corpus/$t/" -print_final_stats=1 "${extra[@]}" \
     > "$log" 2>&1
   rc=$?
   runs=$(grep -m1 'stat::number_of_executed_units' "$log" | awk '{print $2}')
-  if [ $rc -eq 0 ]; then
+  if [ "$t" = hdf5 ]; then
+    # fork mode: the executions are on its last progress line ("#N ..."); each crash input is
+    # replayed alone and its sanitizer report's first frames say whose code failed
+    runs=$(grep -o '^#[0-9]*' "$log" | tail -1 | tr -d '#')
+    for c in tests/fuzz/corpus/hdf5/crash-*; do
+      [ -e "$c" ] || continue
+      where=lvla
+      build/fuzz/tests/fuzz/lvla_fuzz_hdf5 "$c" 2>&1 | grep -A6 'ERROR: .*Sanitizer' | grep -q 'libhdf5' && where=libhdf5
+      echo "$t: crash input $c: the report's first frames are in $where" | tee -a "$summary"
+      [ "$where" = lvla ] && rc=1
+    done
+  fi
+  if [ $rc -eq 0 ] && [ "$t" = hdf5 ]; then
+    line="$t: ${runs:-?} executions in $secs s, no crash in lvla's code or non-lvla exception (leak checks off; crashes inside libhdf5 listed above)"
+  elif [ $rc -eq 0 ]; then
     line="$t: ${runs:-?} executions in $secs s, no crash, leak or non-lvla exception"
   else
     line="$t: FAILED after ${runs:-?} executions (exit $rc): see $log and tests/fuzz/corpus/$t/crash-*"
