@@ -33,6 +33,16 @@ target_include_directories(lvla INTERFACE
   $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/include>
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_link_libraries(lvla INTERFACE Eigen3::Eigen nlohmann_json::nlohmann_json)
+# Threads for the kernels (lvla::set_num_threads; results do not depend on the count).
+option(LVLA_OPENMP "Run lvla's kernels on OpenMP threads when OpenMP is found" ON)
+set(LVLA_USE_OPENMP OFF)
+if(LVLA_OPENMP)
+  find_package(OpenMP QUIET COMPONENTS CXX)
+  if(OpenMP_CXX_FOUND)
+    target_link_libraries(lvla INTERFACE OpenMP::OpenMP_CXX)
+    set(LVLA_USE_OPENMP ON)
+  endif()
+endif()
 
 # ---- lvla::sim: the bundled MuJoCo xArm7 environment (header-only on our side) -------------
 set(LVLA_HAVE_SIM OFF)

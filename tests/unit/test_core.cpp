@@ -209,18 +209,77 @@ TEST_CASE("gemm equals Eigen's product for every transposition, on blocks too", 
   CHECK(big.block(0, 0, 2, 12).norm() == 0.0);
 }
 
+TEST_CASE("gemm: a row of C has the same bits whatever the other rows (batch invariance)", "[core]") {
+  // Eigen's kernel computes a last, partial group of rows in another loop; gemm pads to whole
+  // groups, so the first m rows of a product of 41 rows equal the product of those m rows alone.
+  Rng rng(8);
+  GemmWorkspace<float> ws, ws_part;
+  REQUIRE(gemm_row_group<float>() >= 2);
+  for (int ta = 0; ta < 2; ++ta)
+    for (int tb = 0; tb < 2; ++tb)
+      for (Index k : {8, 37, 300})
+        for (Index n : {7, 16, 29}) {
+          const Index rows = 41;
+          Mat<float> a(ta ? k : rows, ta ? rows : k), b(tb ? n : k, tb ? k : n), full(rows, n);
+          rng.fill_normal(a);
+          rng.fill_normal(b);
+          gemm(ta != 0, tb != 0, 1.0f, a, b, 0.0f, full, ws);
+          int differing = 0;
+          for (Index m = 1; m <= rows; ++m) {
+            Mat<float> part(m, n);
+            if (ta)
+              gemm(true, tb != 0, 1.0f, a.leftCols(m), b, 0.0f, part, ws_part);
+            else
+              gemm(false, tb != 0, 1.0f, a.topRows(m), b, 0.0f, part, ws_part);
+            if (part != full.topRows(m)) ++differing;
+          }
+          INFO("trans_a " << ta << " trans_b " << tb << " k " << k << " n " << n);
+          CHECK(differing == 0);
+        }
+}
+
+TEST_CASE("gemm on several threads gives the single thread's bits", "[core][threads]") {
+  Rng rng(9);
+  struct Restore {
+    ~Restore() { set_num_threads(1); }
+  } restore;
+  for (int ta = 0; ta < 2; ++ta)
+    for (Index m : {5, 41, 300}) {
+      const Index k = 200, n = 96;
+      Mat<float> a(ta ? k : m, ta ? m : k), b(k, n), one(m, n), many(m, n);
+      rng.fill_normal(a);
+      rng.fill_normal(b);
+      GemmWorkspace<float> ws;
+      set_num_threads(1);
+      gemm(ta != 0, false, 1.0f, a, b, 0.0f, one, ws);
+      for (int t : {2, 3, 7}) {
+        set_num_threads(t);
+        gemm(ta != 0, false, 1.0f, a, b, 0.0f, many, ws);
+        INFO("trans_a " << ta << ", rows " << m << ", threads " << t);
+        CHECK(many == one);
+      }
+    }
+  CHECK_THROWS_WITH(set_num_threads(0), Catch::Contains("1 to 256"));
+  CHECK_THROWS_WITH(set_num_threads(257), Catch::Contains("1 to 256"));
+  set_num_threads(2);
+  CHECK(num_threads() == (threads_supported() ? 2 : 1));
+}
+
 TEST_CASE("gemm allocates nothing once its workspace has seen the shape", "[core]") {
   Rng rng(4);
   GemmWorkspace<float> ws;
-  Mat<float> a(80, 256), w(256, 256), c(80, 256);
+  Mat<float> a(80, 256), w(256, 256), c(80, 256), odd_a(9, 256), odd_c(9, 256);
   rng.fill_normal(a);
   rng.fill_normal(w);
+  rng.fill_normal(odd_a);
   gemm(false, true, 1.0f, a, w, 0.0f, c, ws);  // warm-up sizes the packing buffers
+  gemm(false, true, 1.0f, odd_a, w, 0.0f, odd_c, ws);  // and the padding of a partial row group
   Eigen::internal::set_is_malloc_allowed(false);
   bool threw = false;
   try {
     gemm(false, true, 1.0f, a, w, 0.0f, c, ws);
     gemm(false, true, 1.0f, a, w, 1.0f, c, ws);
+    gemm(false, true, 1.0f, odd_a, w, 0.5f, odd_c, ws);
   } catch (...) {
     threw = true;
   }

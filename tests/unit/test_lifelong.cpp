@@ -910,3 +910,37 @@ TEST_CASE("lifelong: load_state is all or nothing; generator words are strict de
   for (const std::string& d : {good, bad, tmp + "/lvla_txn_wide", tmp + "/lvla_txn_er.safetensors"})
     std::filesystem::remove_all(d);
 }
+
+TEST_CASE("lifelong: a stream gives the same bits on 1 and 2 threads", "[lifelong][threads]") {
+  struct Restore {
+    ~Restore() {
+      set_num_threads(1);
+      detail::parallel_min_flops() = 5e5;
+    }
+  } restore;
+  detail::parallel_min_flops() = 0;  // split every product of this tiny model that has two row groups
+  Rng rng(12);
+  const std::vector<TaskData<float>> tasks = make_stream(rng, 6);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  for (const char* method : {"lifelong_vla", "er", "sft"}) {
+    std::vector<std::vector<float>> params;
+    std::vector<double> losses;
+    for (int threads : {1, 2}) {
+      set_num_threads(threads);
+      PolicyLearner<float> l(method_spec(method), stream_policy(), tok, small_batches(4));
+      std::vector<float> flat;
+      for (int t = 0; t < 2; ++t) {
+        l.begin_task(tasks[static_cast<std::size_t>(t)]);
+        for (int s = 0; s < 3; ++s) losses.push_back(l.train_step().total);
+        l.end_task();
+      }
+      const Mat<float> a = l.predict(tasks[0].samples[0].images.data(), "do the task", tasks[0].samples[0].state);
+      flat.assign(a.data(), a.data() + a.size());
+      for (const auto& g : l.policy().params().groups()) flat.insert(flat.end(), g.value.data(), g.value.data() + g.value.size());
+      params.push_back(flat);
+    }
+    INFO(method);
+    CHECK(params[0] == params[1]);
+    for (std::size_t i = 0; i < losses.size() / 2; ++i) CHECK(losses[i] == losses[i + losses.size() / 2]);
+  }
+}

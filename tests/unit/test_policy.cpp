@@ -836,8 +836,11 @@ TEST_CASE("policy: temporal ensembling rejects bad input", "[policy][ensemble][b
   CHECK_NOTHROW(te.add(Mat<float>::Zero(4, 7)));
 }
 
-TEST_CASE("policy: act_batch equals act() of each observation within rounding; the denoising steps by hand", "[policy]") {
-  // a tiny and a wider config (rows of the batched products fall in other kernel panels)
+TEST_CASE("policy: act_batch equals act() of each observation bit for bit; the denoising steps by hand", "[policy]") {
+  // Three configs: tiny; wider (attention rows of 19 keys: packets start at other offsets in a
+  // batch); odd widths with LayerNorm and SwiGLU (rows not a whole number of SIMD packets). The
+  // rows of every product, softmax, activation, norm and gate fall elsewhere in the batch than
+  // alone (core/lanes.hpp, gemm_row_group).
   PolicyConfig wide = tiny_config();
   wide.image_size = 16;
   wide.width = 64;
@@ -845,10 +848,20 @@ TEST_CASE("policy: act_batch equals act() of each observation within rounding; t
   wide.horizon = 8;
   wide.action_dim = 7;
   wide.heads = 4;
-  for (const bool big : {false, true})
-    for (AdapterKind kind : {AdapterKind::None, AdapterKind::Lora, AdapterKind::DualLora})
+  PolicyConfig odd = tiny_config();
+  odd.image_size = 12;
+  odd.width = 40;
+  odd.heads = 4;
+  odd.mlp_hidden = 24;
+  odd.horizon = 3;
+  odd.action_dim = 5;
+  odd.mlp = MlpKind::SwiGLU;
+  odd.norm = NormKind::LayerNorm;
+  for (const int shape : {0, 1, 2})
+    for (AdapterKind kind : {AdapterKind::None, AdapterKind::Lora, AdapterKind::DualLora, AdapterKind::Experts})
       for (SchedulerKind sched : {SchedulerKind::FlowMatching, SchedulerKind::DDPM}) {
-        PolicyConfig c = big ? wide : tiny_config();
+        const bool big = shape == 1;
+        PolicyConfig c = shape == 2 ? odd : big ? wide : tiny_config();
         c.adapter.kind = kind;
         c.adapt_prefix = kind == AdapterKind::DualLora;
         c.scheduler.kind = sched;
@@ -874,13 +887,10 @@ TEST_CASE("policy: act_batch equals act() of each observation within rounding; t
           const std::vector<Mat<float>> chunks = p.act_batch(part, ptrs, ws);
           REQUIRE(chunks.size() == b);
           for (std::size_t i = 0; i < b; ++i) {
-            INFO("config " << (big ? "wide" : "tiny") << ", adapters " << adapter_kind_name(kind) << ", scheduler "
+            INFO("config " << (shape == 2 ? "odd" : big ? "wide" : "tiny") << ", adapters " << adapter_kind_name(kind) << ", scheduler "
                            << static_cast<int>(sched) << ", batch " << b << ", observation " << i);
             const Mat<float> one = p.act(part[i].images, part[i].text, part[i].state, lone[i], ws1);
-            // equal within float rounding: the kernels' row blocking differs with the batch's rows
-            // (docs/benchmarks.md); a batch of one is act() itself
-            if (b == 1) CHECK(chunks[i] == one);
-            CHECK((chunks[i] - one).norm() <= 1e-4f * (1.0f + one.norm()));
+            CHECK(chunks[i] == one);
             CHECK(gens[i].next_u64() == lone[i].next_u64());  // each generator advanced as act()'s
           }
         }

@@ -6,5 +6,7 @@
 #include "lvla/core/error.hpp"
 #include "lvla/core/rng.hpp"
 #include "lvla/core/gemm.hpp"
+#include "lvla/core/lanes.hpp"
 #include "lvla/core/param_store.hpp"
 #include "lvla/core/tensor.hpp"
+#include "lvla/core/threads.hpp"

@@ -4,14 +4,17 @@
 // whose panels exceed EIGEN_STACK_ALLOCATION_LIMIT (128 KiB), which for 256-wide layers measured
 // 4-6x slower than the arithmetic. lvla::gemm runs Eigen's own GEBP kernel through a blocking
 // object whose packing buffers live in a reusable GemmWorkspace, so once a workspace has seen a
-// shape, products of that shape touch no allocator. Results equal Eigen's product (same kernel).
+// shape, products of that shape touch no allocator. Rows are padded to whole groups of the
+// kernel, so a row's result does not depend on how many rows the product has.
 #pragma once
 
 #include <Eigen/Core>
 
 #include <algorithm>
+#include <vector>
 
 #include "lvla/core/tensor.hpp"
+#include "lvla/core/threads.hpp"
 
 namespace lvla {
 
@@ -51,7 +54,19 @@ class ReusableBlocking : public Eigen::internal::level3_blocking<S, S> {
 template <class S>
 struct GemmWorkspace {
   detail::ReusableBlocking<S> blocking;
+  std::vector<detail::ReusableBlocking<S>> thread_blocking;  ///< one per thread of a split product
+  /// op(A) and C padded to a whole number of the kernel's row groups (see gemm); grow only.
+  Eigen::Matrix<S, Eigen::Dynamic, 1> pad_a, pad_c;
 };
+
+/// \brief Rows of C that Eigen's GEBP kernel computes together (its nr for a row-major result).
+/// A row in a full group gets the same bits whatever the other rows are; a row of a last,
+/// partial group goes through another loop of the kernel and would not. lvla::gemm therefore
+/// pads C to whole groups, so every row of a product is computed as a row of a full group.
+template <class S>
+constexpr Index gemm_row_group() {
+  return static_cast<Index>(Eigen::internal::gebp_traits<S, S>::nr);
+}
 
 /// \brief C = beta * C + alpha * op(A) * op(B) for row-major matrices, with no heap allocation
 /// once `ws` has seen products of this size.
@@ -60,8 +75,12 @@ struct GemmWorkspace {
 /// \param trans_b  op(B) = B^T when true; op(B) is (k, n)
 /// \param c        (m, n), already sized; must not alias A or B
 ///
-/// Performance: single-threaded Eigen GEBP kernel, the same code (and the same results) as
-/// Eigen's own matrix product, without its per-product workspace allocation.
+/// Batch invariance: row i of C has the same bits whatever the other rows of op(A) are (see
+/// gemm_row_group), which is what makes a batched act() equal the lone one.
+///
+/// Performance: single-threaded Eigen GEBP kernel, the same code as Eigen's own matrix product
+/// (the same results when m is a multiple of gemm_row_group()), without its per-product
+/// workspace allocation.
 template <class S, class DerivedA, class DerivedB, class DerivedC>
 void gemm(bool trans_a, bool trans_b, S alpha, const Eigen::MatrixBase<DerivedA>& a,
           const Eigen::MatrixBase<DerivedB>& b, S beta, Eigen::MatrixBase<DerivedC>& c,
@@ -87,25 +106,77 @@ void gemm(bool trans_a, bool trans_b, S alpha, const Eigen::MatrixBase<DerivedA>
   const S* pa = a.derived().data();
   const S* pb = b.derived().data();
   S* pc = c.derived().data();
-  const Index lda = a.derived().outerStride();
+  Index lda = a.derived().outerStride();
   const Index ldb = b.derived().outerStride();
-  const Index ldc = c.derived().outerStride();
+  Index ldc = c.derived().outerStride();
+  // Batch invariance: the rows of C are padded with zero rows of op(A) to whole row groups of
+  // the kernel, so that each row's bits do not depend on how many rows the product has (a lone
+  // observation and the same observation in a batch get the same result). Costs a copy of
+  // op(A) and C when m is not a multiple of gemm_row_group() (about (1/n + 1/k) of the product).
+  constexpr Index group = gemm_row_group<S>();
+  const Index m_pad = (m + group - 1) / group * group;
+  bool trans_a_run = trans_a;
+  if (m_pad != m) {
+    if (ws.pad_a.size() < m_pad * k) ws.pad_a.resize(m_pad * k);
+    if (ws.pad_c.size() < m_pad * n) ws.pad_c.resize(m_pad * n);
+    Eigen::Map<Mat<S>> pad_a(ws.pad_a.data(), m_pad, k), pad_c(ws.pad_c.data(), m_pad, n);
+    if (trans_a)
+      pad_a.topRows(m) = a.transpose();
+    else
+      pad_a.topRows(m) = a;
+    pad_a.bottomRows(m_pad - m).setZero();
+    pad_c.topRows(m) = c;
+    pad_c.bottomRows(m_pad - m).setZero();
+    pa = ws.pad_a.data();
+    lda = k;
+    pc = ws.pad_c.data();
+    ldc = n;
+    trans_a_run = false;
+  }
   constexpr int R = Eigen::RowMajor, C = Eigen::ColMajor;
   using Eigen::internal::general_matrix_matrix_product;
-  ws.blocking.prepare(m, n, k);
-  // op(A) of a row-major A is row-major with stride lda; A^T is column-major with stride lda.
-  if (!trans_a && !trans_b)
-    general_matrix_matrix_product<Index, S, R, false, S, R, false, R, 1>::run(
-        m, n, k, pa, lda, pb, ldb, pc, 1, ldc, alpha, ws.blocking, nullptr);
-  else if (!trans_a && trans_b)
-    general_matrix_matrix_product<Index, S, R, false, S, C, false, R, 1>::run(
-        m, n, k, pa, lda, pb, ldb, pc, 1, ldc, alpha, ws.blocking, nullptr);
-  else if (trans_a && !trans_b)
-    general_matrix_matrix_product<Index, S, C, false, S, R, false, R, 1>::run(
-        m, n, k, pa, lda, pb, ldb, pc, 1, ldc, alpha, ws.blocking, nullptr);
-  else
-    general_matrix_matrix_product<Index, S, C, false, S, C, false, R, 1>::run(
-        m, n, k, pa, lda, pb, ldb, pc, 1, ldc, alpha, ws.blocking, nullptr);
+  // rows [r0, r0 + rows) of the product with `blocking`
+  auto run_rows = [&](Index r0, Index rows, detail::ReusableBlocking<S>& blocking) {
+    blocking.prepare(rows, n, k);
+    // op(A) of a row-major A is row-major with stride lda; A^T is column-major with stride lda.
+    const S* a0 = trans_a_run ? pa + r0 : pa + r0 * lda;
+    S* c0 = pc + r0 * ldc;
+    if (!trans_a_run && !trans_b)
+      general_matrix_matrix_product<Index, S, R, false, S, R, false, R, 1>::run(
+          rows, n, k, a0, lda, pb, ldb, c0, 1, ldc, alpha, blocking, nullptr);
+    else if (!trans_a_run && trans_b)
+      general_matrix_matrix_product<Index, S, R, false, S, C, false, R, 1>::run(
+          rows, n, k, a0, lda, pb, ldb, c0, 1, ldc, alpha, blocking, nullptr);
+    else if (trans_a_run && !trans_b)
+      general_matrix_matrix_product<Index, S, C, false, S, R, false, R, 1>::run(
+          rows, n, k, a0, lda, pb, ldb, c0, 1, ldc, alpha, blocking, nullptr);
+    else
+      general_matrix_matrix_product<Index, S, C, false, S, C, false, R, 1>::run(
+          rows, n, k, a0, lda, pb, ldb, c0, 1, ldc, alpha, blocking, nullptr);
+  };
+  // Threads (set_num_threads) take whole row groups each: a row's bits do not depend on the
+  // other rows, so the result is the same for any thread count. Products below ~0.5 MFLOP stay
+  // on this thread (each thread packs op(B) again, which small products do not repay).
+  const Index row_groups = m_pad / group;
+  int threads = num_threads();
+  if (threads > 1 && (row_groups < 2 || 2.0 * static_cast<double>(m_pad) * n * k <
+                                           detail::parallel_min_flops().load(std::memory_order_relaxed)))
+    threads = 1;
+  if (threads > row_groups) threads = static_cast<int>(row_groups);
+  if (threads <= 1) {
+    run_rows(0, m_pad, ws.blocking);
+  } else {
+    if (static_cast<int>(ws.thread_blocking.size()) < threads) ws.thread_blocking.resize(static_cast<std::size_t>(threads));
+    const Index per = (row_groups + threads - 1) / threads * group;
+#ifdef _OPENMP
+#pragma omp parallel for num_threads(threads) schedule(static)
+#endif
+    for (int t = 0; t < threads; ++t) {
+      const Index r0 = t * per, r1 = std::min(m_pad, r0 + per);
+      if (r0 < r1) run_rows(r0, r1 - r0, ws.thread_blocking[static_cast<std::size_t>(t)]);
+    }
+  }
+  if (m_pad != m) c.derived() = Eigen::Map<const Mat<S>>(ws.pad_c.data(), m_pad, n).topRows(m);
 }
 
 /// rvalue overload so callers can pass `m.topRows(n)` or a Map directly as C.

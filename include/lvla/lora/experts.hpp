@@ -12,6 +12,7 @@
 #include <utility>
 #include <vector>
 
+#include "lvla/core/lanes.hpp"
 #include "lvla/lora/mixture.hpp"
 
 namespace lvla {
@@ -97,8 +98,9 @@ class ExpertRouter {
     pi.rowwise() += bias_.transpose();
     for (Index i = 0; i < b; ++i) {
       const S m = pi.row(i).head(e).maxCoeff();
-      pi.row(i).head(e) = (pi.row(i).head(e).array() - m).exp().matrix();
-      pi.row(i).head(e) /= pi.row(i).head(e).sum();
+      S* row = pi.row(i).data();  // through detail::lanes_*: a sample's pi does not depend on the batch
+      detail::lanes_unary<S>(e, row, [m](const detail::LaneBlock<S>& v) -> detail::LaneBlock<S> { return (v - m).exp(); });
+      pi.row(i).head(e) /= detail::lanes_sum(row, e);
       pi.row(i).tail(cfg_.max_experts - e).setZero();
     }
     cache.out.grad.setZero();

@@ -19,6 +19,7 @@
 #include <string>
 #include <utility>
 
+#include "lvla/core/lanes.hpp"
 #include "lvla/core/gemm.hpp"
 #include "lvla/core/param_store.hpp"
 #include "lvla/core/rng.hpp"
@@ -173,10 +174,11 @@ class GateBank {
     ensure_shape(cache.out.grad, b, cfg_.layers);
     gemm(false, true, S(1), cache.context, p_.phi_weight, S(0), cache.h, cache.ws);  // h = tanh(c W_phi^T + b_phi)
     cache.h.rowwise() += p_.phi_bias.transpose();
-    cache.h = cache.h.array().tanh().matrix();
+    // element-wise row by row through detail::lanes_*: a sample's alpha does not depend on the batch
+    detail::lanes_rows<S>(cache.h, [](const detail::LaneBlock<S>& v) -> detail::LaneBlock<S> { return v.tanh(); });
     gemm(false, true, S(1), cache.h, p_.weight, S(0), alpha, cache.ws);  // alpha = sigmoid(h W^T + b)
     alpha.rowwise() += p_.bias.transpose();
-    alpha = (S(1) / (S(1) + (-alpha.array()).exp())).matrix();
+    detail::lanes_rows<S>(alpha, [](const detail::LaneBlock<S>& v) -> detail::LaneBlock<S> { return S(1) / (S(1) + (-v).exp()); });
     cache.out.grad.setZero();
   }
 

@@ -4,6 +4,7 @@
 
 #include <cmath>
 
+#include "lvla/core/lanes.hpp"
 #include "lvla/core/tensor.hpp"
 
 namespace lvla {
@@ -49,17 +50,24 @@ inline S activate_grad(Activation a, S x) {
 }  // namespace detail
 
 /// \brief y = act(x) element-wise.  x, y (N, D); y sized by the caller (may alias x).
-/// Performance: written as Eigen array expressions, so float tanh / exp are vectorised.
+/// Performance: Eigen array expressions on blocks of detail::kLanes values, so float tanh / exp
+/// are vectorised; every element takes the same packet code, so a row's values do not depend
+/// on its position in the batch (detail::lanes_apply).
 template <class S>
 void activation_forward(Activation a, const CRef<S>& x, MRef<S> y) {
   check_shape("activation_forward: y", y.rows(), y.cols(), x.rows(), x.cols());
+  using B = detail::LaneBlock<S>;
   const S k = S(0.7978845608028654);  // sqrt(2/pi)
   const S c = S(0.044715);
-  if (a == Activation::Gelu) {
-    y.array() = S(0.5) * x.array() * (S(1) + (k * (x.array() + c * x.array().cube())).tanh());
-  } else {
-    // x * sigmoid(x); exp(-x) overflows to inf for very negative x and the product is then -0
-    y.array() = x.array() / (S(1) + (-x.array()).exp());
+  if (x.cols() == 0) return;
+  for (Index r = 0; r < x.rows(); ++r) {
+    if (a == Activation::Gelu)
+      detail::lanes_apply<S>(x.cols(), y.data() + r * y.outerStride(), x.data() + r * x.outerStride(), nullptr, [k, c](const B&, const B& v, const B&) -> B {
+        return S(0.5) * v * (S(1) + (k * (v + c * v.cube())).tanh());
+      });
+    else  // x * sigmoid(x); exp(-x) overflows to inf for very negative x and the product is then -0
+      detail::lanes_apply<S>(x.cols(), y.data() + r * y.outerStride(), x.data() + r * x.outerStride(), nullptr,
+                             [](const B&, const B& v, const B&) -> B { return v / (S(1) + (-v).exp()); });
   }
 }
 
@@ -68,18 +76,21 @@ template <class S>
 void activation_backward(Activation a, const CRef<S>& x, const CRef<S>& dy, MRef<S> dx) {
   check_shape("activation_backward: dy", dy.rows(), dy.cols(), x.rows(), x.cols());
   check_shape("activation_backward: dx", dx.rows(), dx.cols(), x.rows(), x.cols());
+  using B = detail::LaneBlock<S>;
   const S k = S(0.7978845608028654);
   const S c = S(0.044715);
-  // The tanh / sigmoid subexpressions are repeated rather than bound to `auto` (Eigen
-  // expressions must not outlive their operands); vectorised, the repetition is cheap.
-  if (a == Activation::Gelu) {
-    dx.array() += dy.array() *
-        (S(0.5) * (S(1) + (k * (x.array() + c * x.array().cube())).tanh()) +
-         S(0.5) * x.array() * (S(1) - (k * (x.array() + c * x.array().cube())).tanh().square()) * k *
-             (S(1) + S(3) * c * x.array().square()));
-  } else {
-    dx.array() += dy.array() * ((S(1) / (S(1) + (-x.array()).exp())) *
-                                (S(1) + x.array() * (S(1) - S(1) / (S(1) + (-x.array()).exp()))));
+  if (x.cols() == 0) return;
+  for (Index r = 0; r < x.rows(); ++r) {
+    if (a == Activation::Gelu)
+      detail::lanes_apply<S>(x.cols(), dx.data() + r * dx.outerStride(), x.data() + r * x.outerStride(), dy.data() + r * dy.outerStride(), [k, c](const B& o, const B& v, const B& g) -> B {
+        const B t = (k * (v + c * v.cube())).tanh();
+        return o + g * (S(0.5) * (S(1) + t) + S(0.5) * v * (S(1) - t.square()) * k * (S(1) + S(3) * c * v.square()));
+      });
+    else
+      detail::lanes_apply<S>(x.cols(), dx.data() + r * dx.outerStride(), x.data() + r * x.outerStride(), dy.data() + r * dy.outerStride(), [](const B& o, const B& v, const B& g) -> B {
+        const B sig = S(1) / (S(1) + (-v).exp());
+        return o + g * (sig * (S(1) + v * (S(1) - sig)));
+      });
   }
 }
 

@@ -12,6 +12,7 @@
 #include <limits>
 #include <string>
 
+#include "lvla/core/lanes.hpp"
 #include "lvla/nn/linear.hpp"
 #include "lvla/nn/mask.hpp"
 #include "lvla/nn/rotary.hpp"
@@ -201,11 +202,16 @@ void attention_forward(const AttentionConfig& cfg, const AttentionParams<S>& p, 
           pb.row(i).setZero();
           continue;
         }
-        pb.row(i).array() = (pb.row(i).array() - mx).exp();
+        // exp and the sum through lanes_apply / lanes_sum: a row's bits do not depend on its
+        // address (a sample's attention equals the lone sample's in any batch)
+        S* row = &pb(i, 0);
+        detail::lanes_apply<S>(tk, row, nullptr, nullptr,
+                               [mx](const detail::LaneBlock<S>& v, const detail::LaneBlock<S>&,
+                                    const detail::LaneBlock<S>&) -> detail::LaneBlock<S> { return (v - mx).exp(); });
         if (masked)
           for (Index j = 0; j < tk; ++j)
             if (!((!mask || (*mask)(i, j)) && (!key_valid || (*key_valid)(b, j)))) pb(i, j) = S(0);
-        pb.row(i) /= pb.row(i).sum();
+        pb.row(i) /= detail::lanes_sum(row, tk);
       }
       auto ob = cache.ctx.block(b * tq, hh * dh, tq, dh);
       gemm(false, false, S(1), pb, vb, S(0), ob, ws);  // out = P v

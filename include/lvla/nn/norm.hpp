@@ -8,6 +8,7 @@
 #include <cmath>
 #include <string>
 
+#include "lvla/core/lanes.hpp"
 #include "lvla/core/param_store.hpp"
 #include "lvla/core/tensor.hpp"
 
@@ -63,7 +64,7 @@ void norm_forward(const NormConfig& cfg, const NormParams<S>& p, const CRef<S>& 
   ensure_size(cache.rstd, n);
   const bool layer = cfg.kind == NormKind::LayerNorm;
   for (Index i = 0; i < n; ++i) {
-    S mean = layer ? x.row(i).mean() : S(0);
+    S mean = layer ? detail::lanes_sum(x.data() + i * x.outerStride(), c) / S(c) : S(0);  // fixed order (lanes.hpp)
     S var = S(0);
     for (Index j = 0; j < c; ++j) {
       const S d = x(i, j) - mean;
