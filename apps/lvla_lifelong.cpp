@@ -436,6 +436,7 @@ struct RunOptions {
   // instead of training; written to <run>/final_eval/<final_eval_label>.json
   bool final_eval = false;
   RunSettings want;  // the settings this call asks for (its options; run_settings.hpp)
+  int eval_batch = 16;  // episodes of one evaluation in lock-step (no effect on results)
 };
 
 // The name of a final evaluation's settings, e.g. "temperature1_replan8_episodes50".
@@ -687,19 +688,23 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   const int every = o.parallel ? std::clamp(steps_task / 4, 50, 2000) : 50;
   PolicyLearner<float>& L = *learner;
   L.policy().set_sampling_temperature(o.want.temperature);  // an inference setting: checkpoints do not hold it
-  ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
-    return L.predict(img, text, st);
-  };
+  // Evaluation: the episodes of a task in lock-step, one batched act for all (the batch does
+  // not change results); each episode's sampler is seeded by the run's seed and the episode's.
+  PolicyWorkspace<float> eval_ws;
+  const eval::BatchChunkFn act = eval::policy_chunks(L.policy(), eval_ws);
+  eval::EvalOptions eval_opt;
+  eval_opt.replan = P.replan;
+  eval_opt.batch = o.eval_batch;
+  eval_opt.sampler_seed = seed;
   // success on task i of the order: the same seeded episodes at every evaluation of the stream
   auto evaluate_seen = [&](Index i) {
     return evaluate_task(act, order[static_cast<std::size_t>(i)], P.eval_episodes,
-                         500000 + 1000 * static_cast<std::uint64_t>(i), P.replan, env_options(pc, P.layout));
+                         500000 + 1000 * static_cast<std::uint64_t>(i), env_options(pc, P.layout), eval_opt);
   };
   if (o.final_eval) {
-    // The same episodes (seeds) as the stream's evaluations, so the two rows are paired. The
-    // sampler continues from the state saved after the last task: the same call gives the same
-    // numbers, and at temperature 0 (no sampler noise) the stream's own settings reproduce its
-    // last row exactly.
+    // The same episodes (seeds) as the stream's evaluations, with the same samplers (seeded by
+    // the run's seed and each episode's), so the two rows are paired: with the stream's own
+    // settings this reproduces its last row exactly, at any temperature.
     LVLA_CHECK(final_eval != nullptr, "run_stream: --final-eval needs somewhere to put its results");
     FinalEval& fe = *final_eval;
     fe.method = method;
@@ -736,12 +741,12 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     for (double v : fe.success) line += " " + pct(v);
     line += "  SR " + pct(j["sr"].get<double>()) + "%, the stream's " + pct(j["stream"]["sr"].get<double>()) + "% (" + file + ")\n";
     std::fputs(line.c_str(), stdout);
-    if (o.want.temperature == 0 && r.settings.temperature == 0 && P.replan == r.settings.replan) {
-      // deterministic sampling at the stream's settings: a check of the checkpoint and the simulator
-      // (older runs did not record their episodes: only a match says anything there)
+    if (o.want.temperature == r.settings.temperature && P.replan == r.settings.replan) {
+      // the stream's own settings and per-episode samplers: a check of the checkpoint and the
+      // simulator (older runs did not record their episodes: only a match says anything there)
       if (fe.success == fe.stream_success) std::printf("%s at the stream's own settings: reproduces its last evaluation\n", tag.c_str());
-      else if (P.eval_episodes == r.settings.eval_episodes) std::printf("%s note: at the stream's own deterministic settings the success differs from its last evaluation "
-                       "(the simulator or the checkpoint changed)\n", tag.c_str());
+      else if (P.eval_episodes == r.settings.eval_episodes) std::printf("%s note: at the stream's own settings the success differs from its last evaluation "
+                       "(the simulator or the checkpoint changed, or the run predates per-episode samplers)\n", tag.c_str());
     }
     std::fflush(stdout);
     return r;
@@ -846,8 +851,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
       for (int v = 1; v <= variants; ++v) {
         sim::EnvOptions eo = env_options(pc, P.layout);
         eo.instruction_variant = v;
-        sr += evaluate_task(act, task.name, P.eval_episodes, 700000 + 1000 * static_cast<std::uint64_t>(i), P.replan,
-                            eo) / variants;
+        sr += evaluate_task(act, task.name, P.eval_episodes, 700000 + 1000 * static_cast<std::uint64_t>(i), eo,
+                            eval_opt) / variants;
       }
       r.paraphrase_success.push_back(sr);
     }
@@ -869,7 +874,8 @@ int main(int argc, char** argv) {
   std::vector<long long> seed_args{0};
   std::string order_arg = "canonical";
   // the overrides: 0 (not given) keeps the preset's value; a given value must be >= 1
-  int demos = 0, steps = 0, offline_steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1, replan = 0;
+  int demos = 0, steps = 0, offline_steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1, replan = 0, eval_batch = 16;
+  int threads = 0;
   bool final_eval = false, resume = false, paraphrases = false;
   RunSettings want;  // every setting that changes results: its options come from run_settings.hpp
   std::string video_task, video_method;
@@ -897,6 +903,10 @@ int main(int argc, char** argv) {
       ->check(CLI::PositiveNumber)->multi_option_policy(last);
   app.add_option("--replan", replan, "override: actions executed from each predicted chunk before the policy is "
                  "queried again at evaluation (1 to the chunk length; the presets' 4)")->check(CLI::PositiveNumber);
+  app.add_option("--threads", threads, "threads of each run's kernels (default: OMP_NUM_THREADS if set, else the machine's "
+                 "cores divided by the runs trained at once); results do not depend on it")->check(CLI::Range(1, 256));
+  app.add_option("--eval-batch", eval_batch, "episodes of one evaluation that advance in lock-step with one batched policy "
+                 "call (1: one after another); results do not depend on it")->check(CLI::Range(1, 1024));
   app.add_flag("--resume", resume, "continue interrupted runs from their last completed task");
   app.add_flag("--final-eval", final_eval, "no training: evaluate the final policy of the finished runs in --out again "
                "with this call's --temperature, --replan and --eval-episodes (the stream's episodes), writing "
@@ -999,8 +1009,10 @@ int main(int argc, char** argv) {
                         !video_task.empty() && k + 1 == seed_data.size() &&
                             (video_method.empty() ? m == methods.front() : m == video_method)});
     const int workers = std::max(1, std::min<int>(jobs, static_cast<int>(work.size())));
+    set_num_threads(threads > 0 ? threads : default_threads(workers));
     if (workers > 1) std::printf("lvla_lifelong: %zu runs on %d worker threads\n", work.size(), workers);
-    const RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, final_eval, want};
+    if (num_threads() > 1) std::printf("lvla_lifelong: %d threads per run\n", num_threads());
+    const RunOptions ro{P, pc, vocab, backbone, out, resume, paraphrases, workers > 1, final_eval, want, eval_batch};
     std::vector<RunResult> results(work.size());
     std::vector<FinalEval> final_evals(work.size());
     std::unique_ptr<PolicyLearner<float>> video_learner;
@@ -1087,17 +1099,19 @@ int main(int argc, char** argv) {
         const std::string name = entry.path().filename().string();
         if (name.rfind("frame_", 0) == 0 && entry.path().extension() == ".png") std::filesystem::remove(entry.path());
       }
-      ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
-        return video_learner->predict(img, text, st);
-      };
+      PolicyWorkspace<float> video_ws;
+      const eval::BatchChunkFn act = eval::policy_chunks(video_learner->policy(), video_ws);
       int frame = 0;
-      FrameHook hook = [&](const sim::Env& env, int) {
+      eval::EvalOptions vopt;
+      vopt.replan = P.replan;
+      vopt.sampler_seed = 123;
+      vopt.hook = [&](const sim::Env& env, std::size_t, int) {
         const sim::CameraFrame f = env.render_agentview(256, 256);
         char name[64];
         std::snprintf(name, sizeof name, "/frame_%05d.png", frame++);
         sim::write_png(vdir + name, f.rgb.data(), 256, 256);
       };
-      const double sr = evaluate_task(act, video_task, 1, 123, P.replan, env_options(pc, P.layout), hook);
+      const double sr = evaluate_task(act, video_task, 1, 123, env_options(pc, P.layout), vopt);
       const bool mp4 = sim::encode_video(vdir, vdir + ".mp4");
       std::printf("video: %d frames in %s%s (episode %s)\n", frame, vdir.c_str(), mp4 ? (" and " + vdir + ".mp4").c_str() : "",
                   sr > 0 ? "succeeded" : "failed");

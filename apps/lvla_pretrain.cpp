@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <iostream>
+#include <thread>
 
 #include "pipeline.hpp"
 
@@ -22,7 +23,7 @@ int main(int argc, char** argv) {
   long long seed_arg = 1;
   std::string layout_arg = "narrow", drawer_arg = "gap", state_arg = "pose";
   bool canonical_only = false, wrist_camera = false;
-  int image_size = 0, patch = 0;
+  int image_size = 0, patch = 0, threads = 0;
   CLI::App app{"Pretrain the policy backbone on the 10 pretraining tasks of the bundled xArm simulator"};
   app.add_option("--out", out, "checkpoint to write (atomically)");
   app.add_option("--report", report, "JSON report of the success rates (default: <out>.json)");
@@ -56,12 +57,16 @@ int main(int argc, char** argv) {
   app.add_option("--patch", patch, "side of the image patches in pixels, one prefix token each (default 8; e.g. "
                  "--image-size 128 --patch 16 keeps the 64 tokens of 64 / 8 with four times the pixels)")
       ->check(CLI::PositiveNumber);
+  app.add_option("--threads", threads, "threads of the kernels (default: OMP_NUM_THREADS if set, else the machine's cores); "
+                 "results do not depend on it")
+      ->check(CLI::Range(1, 256));
   app.add_option("--seed", seed_arg, "seed of initialisation, data and training, an integer in [0, 2^53]")
       ->check(CLI::Range(0LL, 1LL << 53));
   CLI11_PARSE(app, argc, argv);
   const std::uint64_t seed = static_cast<std::uint64_t>(seed_arg);
   if (report.empty()) report = out + ".json";
   try {
+    set_num_threads(threads > 0 ? threads : default_threads(1));
     const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
     const sim::DrawerApproach drawer = sim::drawer_approach_from_name(drawer_arg);
     PolicyConfig pc = default_policy_config();
@@ -175,15 +180,15 @@ int main(int argc, char** argv) {
     rep["image_size"] = pc.image_size;
     rep["patch"] = pc.patch;
     if (eval_episodes > 0) {
-      Rng eval_rng(seed + 7);
       PolicyWorkspace<float> ews;
-      ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
-        return policy.act(img, policy.encode_text(text), st, eval_rng, ews);
-      };
+      const eval::BatchChunkFn act = eval::policy_chunks(policy, ews);
+      eval::EvalOptions eopt;
+      eopt.replan = replan;
+      eopt.sampler_seed = seed + 7;
       for (auto suite : {std::make_pair("pretrain", pre), std::make_pair("lifelong", life)}) {
         double mean = 0;
         for (const std::string& t : suite.second) {
-          const double sr = evaluate_task(act, t, eval_episodes, 900000, replan, env_options(pc, layout));
+          const double sr = evaluate_task(act, t, eval_episodes, 900000, env_options(pc, layout), eopt);
           rep["success"][suite.first][t] = sr;
           mean += sr / static_cast<double>(suite.second.size());
           std::printf("  %-9s %-45s success %5.1f%%\n", suite.first, t.c_str(), 100 * sr);

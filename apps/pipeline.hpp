@@ -8,6 +8,7 @@
 #include <chrono>
 #include <cerrno>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <cstdio>
 #include <filesystem>
@@ -15,11 +16,13 @@
 #include <functional>
 #include <sstream>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include <unistd.h>
 
 #include "lvla/lvla.hpp"
+#include "lvla/eval/closed_loop.hpp"
 #include "lvla/sim/sim.hpp"
 
 namespace lvla_pipeline {
@@ -114,13 +117,7 @@ inline sim::EnvOptions env_options(const PolicyConfig& pc, sim::LayoutSpread lay
 
 /// The policy's camera input of an observation: the agentview image, followed by the wrist
 /// image when the environment renders one (cameras * H * W * 3 bytes).
-inline std::vector<std::uint8_t> observation_images(const sim::Observation& obs) {
-  const std::size_t a = obs.agentview_rgb.size(), w = obs.wrist_rgb.size();
-  std::vector<std::uint8_t> v(a + w);
-  if (a) std::memcpy(v.data(), obs.agentview_rgb.data(), a);
-  if (w) std::memcpy(v.data() + a, obs.wrist_rgb.data(), w);
-  return v;
-}
+inline std::vector<std::uint8_t> observation_images(const sim::Observation& obs) { return eval::camera_images(obs); }
 
 /// \brief The tasks of a --tasks argument: "lifelong" or "pretrain" (a suite, in its order) or a
 /// comma-separated list of task names; throws lvla::Error for an empty list or an unknown name.
@@ -291,67 +288,41 @@ inline TaskData<float> collect_task_data(const std::string& task, int demos, std
   return data;
 }
 
-/// Predicts an action chunk (H, 7) from (image, instruction, state).
+/// Predicts an action chunk (H, 7) from (image, instruction, state), one observation at a time
+/// (the diagnostics tools' policies; the apps evaluate with eval::policy_chunks).
 using ChunkPolicy = std::function<Mat<float>(const std::uint8_t*, const std::string&, const Vec<float>&)>;
 
 /// Optional per-frame hook (for videos): called with the env after every control step.
 using FrameHook = std::function<void(const sim::Env&, int step)>;
 
-/// Closed-loop outcome (success or not) of one episode per seed in `seeds`; the policy is
-/// queried every `replan` steps and its chunk executed open-loop in between. `env_opt` sets the
-/// cameras, the layout spread and the instruction variant. A finite `ensemble` m instead queries
-/// the policy at every step and executes the temporal ensemble of the chunks that cover it
-/// (lvla::TemporalEnsemble with decay m; `replan` is then unused); NaN (the default) is off.
+/// Closed-loop outcome of one episode per seed in `seeds` with a one-observation policy: the
+/// episodes run one after another (eval::evaluate_episodes with batch 1; `policy` draws its noise
+/// itself, so the episodes' sampler seeds are unused). A finite `ensemble` m queries the policy
+/// at every step and executes the temporal ensemble of the chunks that cover it (decay m);
+/// NaN (the default) is off.
 inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std::string& task,
                                            const std::vector<std::uint64_t>& seeds, int replan,
                                            const sim::EnvOptions& env_opt, const FrameHook& hook = {},
                                            double ensemble = std::nan("")) {
-  LVLA_CHECK(replan > 0, "evaluate_episodes: replan must be > 0, got ", replan);
-  const bool ensembled = !std::isnan(ensemble);
-  TemporalEnsemble<float> te(ensembled ? ensemble : 0.0);
-  sim::Env env(task, env_opt);
-  std::vector<bool> out;
-  out.reserve(seeds.size());
-  for (std::uint64_t seed : seeds) {
-    sim::Observation obs = env.reset(seed);
-    te.reset();
-    bool done = false, success = false;
-    int step = 0;
-    while (!done) {
-      const Vec<float> state = obs.state_vector();
-      Mat<float> chunk = obs.wrist_rgb.empty() ? policy(obs.agentview_rgb.data(), env.instruction(), state)
-                                               : policy(observation_images(obs).data(), env.instruction(), state);
-      LVLA_CHECK(chunk.cols() == 7 && chunk.rows() > 0, "evaluate_episodes: the policy returned a (", chunk.rows(),
-                 ", ", chunk.cols(), ") chunk, the simulator's actions have 7 entries");
-      if (ensembled) {
-        te.add(chunk);
-        chunk = te.next();  // one action, then query again
-      }
-      for (Index k = 0; k < std::min<Index>(replan, chunk.rows()) && !done; ++k) {
-        Eigen::Matrix<double, 7, 1> a = chunk.row(k).transpose().cast<double>();
-        for (int i = 0; i < 7; ++i) a[i] = std::clamp(a[i], -1.0, 1.0);
-        sim::StepResult r = env.step(a);
-        if (hook) hook(env, step);
-        ++step;
-        obs = std::move(r.obs);
-        done = r.done;
-        success = r.success;
-      }
-    }
-    out.push_back(success);
-  }
-  return out;
+  eval::EvalOptions opt;
+  opt.replan = replan;
+  opt.ensemble = ensemble;
+  opt.batch = 1;
+  if (hook) opt.hook = [&hook](const sim::Env& env, std::size_t, int step) { hook(env, step); };
+  const eval::BatchChunkFn one = [&policy](const std::vector<eval::ChunkRequest>& req) {
+    return std::vector<Mat<float>>{policy(req[0].images, *req[0].instruction, req[0].state)};
+  };
+  return eval::evaluate_episodes(one, task, seeds, env_opt, opt);
 }
 
-/// Closed-loop success rate over `episodes` seeded episodes (seeds from `seed` upwards); see
-/// evaluate_episodes.
-inline double evaluate_task(const ChunkPolicy& policy, const std::string& task, int episodes, std::uint64_t seed,
-                            int replan, const sim::EnvOptions& env_opt, const FrameHook& hook = {},
-                            double ensemble = std::nan("")) {
+/// Closed-loop success rate of `policy` over `episodes` seeded episodes (seeds from `seed`
+/// upwards), batched in lock-step (eval::evaluate_episodes; the batch does not change results).
+inline double evaluate_task(const eval::BatchChunkFn& policy, const std::string& task, int episodes,
+                            std::uint64_t seed, const sim::EnvOptions& env_opt, const eval::EvalOptions& opt) {
   LVLA_CHECK(episodes > 0, "evaluate_task: episodes must be > 0, got ", episodes);
   std::vector<std::uint64_t> seeds;
   for (int e = 0; e < episodes; ++e) seeds.push_back(seed + static_cast<std::uint64_t>(e));
-  const std::vector<bool> ok = evaluate_episodes(policy, task, seeds, replan, env_opt, hook, ensemble);
+  const std::vector<bool> ok = eval::evaluate_episodes(policy, task, seeds, env_opt, opt);
   return static_cast<double>(std::count(ok.begin(), ok.end(), true)) / episodes;
 }
 
@@ -362,6 +333,18 @@ inline void write_text_atomic(const std::string& path, const std::string& text) 
   const std::filesystem::path p(path);
   if (p.has_parent_path()) std::filesystem::create_directories(p.parent_path());
   write_file_atomic(path, text, "write_text_atomic");
+}
+
+/// The default threads per run: OMP_NUM_THREADS when it is set to a positive integer (as every
+/// OpenMP program reads it), else the machine's cores divided by the runs trained at once.
+inline int default_threads(int runs_at_once) {
+  if (const char* env = std::getenv("OMP_NUM_THREADS")) {
+    char* end = nullptr;
+    const long n = std::strtol(env, &end, 10);
+    if (end != env && *end == '\0' && n >= 1 && n <= 256) return static_cast<int>(n);
+  }
+  const int cores = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+  return std::max(1, cores / std::max(1, runs_at_once));
 }
 
 inline std::string format_duration(double seconds) {

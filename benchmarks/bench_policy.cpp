@@ -177,6 +177,9 @@ struct Bench {
   TextTokens text;
   PolicyWorkspace<S> ws_act, ws_step, ws_train, ws_prefix, ws_batch;
   std::vector<PolicySample<S>> observations;  // the first 16 training samples, for the batched act
+  std::vector<PolicySample<S>> batch64;       // 64 training samples, for the threads' ratio
+  Vec<S> weights64;
+  PolicyWorkspace<S> ws_step16, ws_train64;
   PolicyFlops flops;
 
   explicit Bench(int v) : variant(v) {
@@ -209,6 +212,9 @@ struct Bench {
     state = batch[0].state;
     flops = PolicyFlops{policy->config(), variant_kind(v), v == 3};
     observations.assign(batch.begin(), batch.begin() + 16);
+    batch64 = batch;
+    batch64.insert(batch64.end(), batch.begin(), batch.end());  // 32 + 32 samples (the learner's batch)
+    weights64 = Vec<S>::Ones(64);
     // warm every workspace, and prepare the sampling the single steps decode against
     Rng warm(3);
     policy->act(images[0].data(), text, state, warm, ws_act);
@@ -217,6 +223,8 @@ struct Bench {
     for (Rng& g : gens) ptrs.push_back(&g);
     policy->act_batch(observations, ptrs, ws_batch);
     policy->begin_sampling({batch[0]}, ws_step);
+    policy->begin_sampling(observations, ws_step16);
+    policy->train_step(batch64, weights64, warm, ws_train64);
     policy->train_step(batch, weights, warm, ws_train);
   }
 };
@@ -272,6 +280,55 @@ void BM_Act(benchmark::State& state) {
   set_flops(state, b.flops.act(b.policy->config().scheduler.inference_steps));
 }
 
+void BM_DenoiseStep16(benchmark::State& state) {
+  Bench& b = bench(static_cast<int>(state.range(0)));
+  const PolicyConfig& c = b.policy->config();
+  Mat<S> noise(16 * c.horizon, c.action_dim), x;
+  std::vector<Rng> gens(16, Rng(5));
+  std::vector<Rng*> ptrs;
+  for (Rng& g : gens) ptrs.push_back(&g);
+  Rng(6).fill_normal(noise);
+  for (auto _ : state) {
+    x = noise;
+    b.policy->denoise_step(x, 0, ptrs, b.ws_step16);
+    benchmark::DoNotOptimize(x.data());
+  }
+  set_flops(state, 16 * b.flops.decode_fwd(1, false));
+}
+
+// One training step at batch 64 (32 current + 32 replay, as the learner's) on `threads` threads.
+void train64(benchmark::State& state, int threads) {
+  Bench& b = bench(static_cast<int>(state.range(0)));
+  Rng rng(5);
+  set_num_threads(threads);
+  for (auto _ : state) {
+    S loss = b.policy->train_step(b.batch64, b.weights64, rng, b.ws_train64);
+    benchmark::DoNotOptimize(loss);
+  }
+  set_num_threads(1);
+  set_flops(state, b.flops.train(64));
+}
+void BM_TrainStep64(benchmark::State& state) { train64(state, 1); }
+void BM_TrainStep64x2(benchmark::State& state) { train64(state, 2); }
+
+// This core's single-precision FMA peak: 16 independent accumulator vectors of fused
+// multiply-adds (no memory traffic), 2 FLOPs per lane.
+void BM_FmaPeak(benchmark::State& state) {
+  using P = Eigen::Array<float, 16, 1>;
+  P acc[16];
+  const P a = P::Constant(1.0000001f), c = P::Constant(1e-7f);
+  for (P& x : acc) x = P::Constant(1.0f);
+  const int reps = 4096;
+  for (auto _ : state) {
+    for (int r = 0; r < reps; ++r)
+      for (P& x : acc) x = x * a + c;
+    benchmark::DoNotOptimize(acc);
+  }
+  state.counters["FLOPS"] = benchmark::Counter(2.0 * 16 * 16 * reps, benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["MFLOP"] = benchmark::Counter(2.0 * 16 * 16 * reps * 1e-6);
+  state.SetLabel("peak");
+}
+
 void BM_ActBatch16(benchmark::State& state) {
   Bench& b = bench(static_cast<int>(state.range(0)));
   std::vector<Rng> gens;
@@ -322,7 +379,8 @@ class PolicyReporter : public benchmark::ConsoleReporter {
       const std::string name = run.run_name.function_name;
       Entry& e = times_[run.report_label][name];
       if (median || !e.from_median) {
-        e.us = run.GetAdjustedCPUTime();  // kMicrosecond
+        // CPU time of the benchmark's thread, except for the threads' ratio: wall time there
+        e.us = name.rfind("BM_TrainStep64", 0) == 0 ? run.GetAdjustedRealTime() : run.GetAdjustedCPUTime();
         e.mflop = run.counters.count("MFLOP") ? static_cast<double>(run.counters.at("MFLOP")) : 0.0;
         e.from_median = median;
       }
@@ -348,6 +406,29 @@ class PolicyReporter : public benchmark::ConsoleReporter {
       if (act != it->second.end() && step != it->second.end())
         std::printf(" | %9.1f", act->second.us - 10 * step->second.us);
       std::printf("\n");
+    }
+    double peak = 0;  // GFLOP/s
+    if (times_.count("peak") && times_.at("peak").count("BM_FmaPeak")) {
+      const Entry& e = times_.at("peak").at("BM_FmaPeak");
+      peak = e.mflop * 1e-3 / (e.us * 1e-6);
+      std::printf("FMA peak of this core (16 x 16-lane accumulators): %.1f GFLOP/s\n", peak);
+    }
+    for (int v = 0; v < kVariants; ++v) {
+      auto it = times_.find(variant_name(v));
+      if (it == times_.end()) continue;
+      auto gf = [&](const char* fn) {
+        const Entry& e = it->second.at(fn);
+        return e.mflop * 1e-3 / (e.us * 1e-6);
+      };
+      if (peak > 0 && it->second.count("BM_PrefixEncode") && it->second.count("BM_DenoiseStep16"))
+        std::printf("%s: prefix encode %.1f GFLOP/s (%.0f%% of peak), batch-16 denoise step %.1f GFLOP/s (%.0f%% of peak)\n",
+                    variant_name(v), gf("BM_PrefixEncode"), 100 * gf("BM_PrefixEncode") / peak, gf("BM_DenoiseStep16"),
+                    100 * gf("BM_DenoiseStep16") / peak);
+      if (it->second.count("BM_TrainStep64") && it->second.count("BM_TrainStep64x2")) {
+        const double one = it->second.at("BM_TrainStep64").us, two = it->second.at("BM_TrainStep64x2").us;
+        std::printf("%s: training step B=32+32, 1 thread %.1f ms, 2 threads %.1f ms: %.2fx (target >= 1.7x) -> %s\n",
+                    variant_name(v), one * 1e-3, two * 1e-3, one / two, one / two >= 1.7 ? "met" : "MISSED");
+      }
     }
     for (int v = 0; v < 3; ++v) {
       auto it = times_.find(variant_name(v));
@@ -384,15 +465,22 @@ void register_all() {
                                                           {"BM_Act", BM_Act},
                                                           {"BM_ActBatch16", BM_ActBatch16},
                                                           {"BM_Act16Single", BM_Act16Single},
+                                                          {"BM_DenoiseStep16", BM_DenoiseStep16},
+                                                          {"BM_TrainStep64", BM_TrainStep64},
+                                                          {"BM_TrainStep64x2", BM_TrainStep64x2},
                                                           {"BM_TrainStep", BM_TrainStep}};
   for (int v = 0; v < kVariants; ++v)
     for (const auto& p : passes) {
-      if (v == 3 && std::string(p.first) != "BM_TrainStep") continue;  // inference equals "none"
-      benchmark::RegisterBenchmark(p.first, p.second)->ArgName("adapters")->Arg(v)->Unit(benchmark::kMicrosecond);
+      if (v == 3 && std::string(p.first).rfind("BM_TrainStep", 0) != 0) continue;  // inference equals "none"
+      {
+        auto* b = benchmark::RegisterBenchmark(p.first, p.second)->ArgName("adapters")->Arg(v)->Unit(benchmark::kMicrosecond);
+        if (std::string(p.first).rfind("BM_TrainStep64", 0) == 0) b->UseRealTime();
+      }
     }
 }
 
 int main(int argc, char** argv) {
+  benchmark::RegisterBenchmark("BM_FmaPeak", BM_FmaPeak)->Unit(benchmark::kMicrosecond);
   register_all();
   benchmark::Initialize(&argc, argv);
   if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;

@@ -10,7 +10,7 @@ cmake -S . -B build/bench -DCMAKE_BUILD_TYPE=Release -DLVLA_BUILD_TESTS=OFF -DLV
   -DLVLA_BUILD_BENCHMARKS=ON "${launcher[@]}" >/dev/null
 cmake --build build/bench -j"${LVLA_JOBS:-2}"
 for b in build/bench/benchmarks/bench_nn build/bench/benchmarks/bench_lora build/bench/benchmarks/bench_policy \
-         build/bench/benchmarks/sim/bench_sim; do
+         build/bench/benchmarks/sim/bench_sim build/bench/benchmarks/sim/bench_eval; do
   [ -x "$b" ] || continue
   echo "== $b"
   "$b" --benchmark_repetitions=5 --benchmark_report_aggregates_only=true "$@"

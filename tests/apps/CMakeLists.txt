@@ -4,15 +4,15 @@
 set(_bin ${PROJECT_BINARY_DIR}/bin)
 add_test(NAME pipeline.smoke
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/pipeline_smoke.sh ${_bin} ${CMAKE_CURRENT_BINARY_DIR}/smoke)
-set_tests_properties(pipeline.smoke PROPERTIES TIMEOUT 600)
+set_tests_properties(pipeline.smoke PROPERTIES TIMEOUT 600 ENVIRONMENT "OMP_NUM_THREADS=1")
 add_test(NAME pipeline.state_layouts
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/state_layouts.sh ${_bin} ${CMAKE_CURRENT_BINARY_DIR}/state_layouts)
-set_tests_properties(pipeline.state_layouts PROPERTIES TIMEOUT 300)
+set_tests_properties(pipeline.state_layouts PROPERTIES TIMEOUT 300 ENVIRONMENT "OMP_NUM_THREADS=1")
 # A tiny stream killed at every durable write in turn, and a full disk at chosen ones: --resume
 # completes it byte-identically (docs/reliability.md).
 add_test(NAME pipeline.crash_resume
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/crash_resume.sh ${_bin} ${CMAKE_CURRENT_BINARY_DIR}/crash_resume)
-set_tests_properties(pipeline.crash_resume PROPERTIES TIMEOUT 1200)
+set_tests_properties(pipeline.crash_resume PROPERTIES TIMEOUT 1200 ENVIRONMENT "OMP_NUM_THREADS=1")
 
 # sim_expert_eval --report tracking: a task's phases listed with their goal offsets and motion,
 # and an unknown report refused with the choices.

@@ -26,6 +26,19 @@ jobs2_identical() {
   cmp "$W/run/runs/sft_seed0/final_policy.safetensors" "$W/run_jobs2/runs/sft_seed0/final_policy.safetensors"
 }
 
+# --threads 2 with the episodes evaluated one after another gives the same bytes as the default
+# run (OMP_NUM_THREADS=1 under ctest; 16 episodes in lock-step)
+threads_eval_batch_identical() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods lifelong_vla,er --backbone "$W/backbone.safetensors" --out "$W/run_threads2" \
+    --threads 2 --eval-batch 1 > "$W/threads2.log" &&
+  grep -q "2 threads per run" "$W/threads2.log" &&
+  cmp "$W/run/runs/lifelong_vla_seed0/final_policy.safetensors" "$W/run_threads2/runs/lifelong_vla_seed0/final_policy.safetensors" &&
+  cmp "$W/run/runs/er_seed0/final_policy.safetensors" "$W/run_threads2/runs/er_seed0/final_policy.safetensors" &&
+  diff <(sed -e '/"train_seconds": \[/,/\]/d' -e '/"eval_seconds": \[/,/\]/d' "$W/run/runs/er_seed0/run.json") \
+       <(sed -e '/"train_seconds": \[/,/\]/d' -e '/"eval_seconds": \[/,/\]/d' "$W/run_threads2/runs/er_seed0/run.json") &&
+  { ! "$BIN/lvla_lifelong" --threads 0 --out "$W/run_threads0" > "$W/threads0.log" 2>&1; } && grep -q -- "--threads" "$W/threads0.log"
+}
+
 # a later seed's call covers the folder's earlier runs with the same settings
 tables_cover_earlier_seeds() {
   "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods sft --seeds 1 --backbone "$W/backbone.safetensors" --out "$W/run" > "$W/seed1.log" &&
@@ -111,7 +124,10 @@ final_eval_deterministic() {
   "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --backbone "$W/backbone.safetensors" --out "$W/run" --final-eval --temperature 0.5 --replan 8 --eval-episodes 2 &&
   grep -v eval_seconds "$W/run/runs/er_seed0/final_eval/temperature0.5_replan8_episodes2.json" > "$W/final_eval_second.json" &&
   cmp "$W/final_eval_first.json" "$W/final_eval_second.json" &&
-  grep -q '"replan": 8' "$W/final_eval_first.json"
+  grep -q '"replan": 8' "$W/final_eval_first.json" &&
+  # the stream's own settings (temperature 1: per-episode samplers) reproduce its last row
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --backbone "$W/backbone.safetensors" --out "$W/run" --final-eval |
+    grep -q 'reproduces its last evaluation'
 }
 
 # --resume refuses another --temperature; --final-eval refuses a missing folder and a replan beyond the chunk
@@ -217,7 +233,7 @@ position_probe() {
   grep -q '"cameras": 2' "$W/wrist.safetensors.json"
 }
 
-checks=(pretrain_backbone stream_tables jobs2_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_retired_setting resume_refuses_other_drawer gate_record probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss lr_lora patch16_backbone patch16_stream demo_chunk_replay position_probe)
+checks=(pretrain_backbone stream_tables jobs2_identical threads_eval_batch_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_retired_setting resume_refuses_other_drawer gate_record probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss lr_lora patch16_backbone patch16_stream demo_chunk_replay position_probe)
 [ $# -gt 0 ] && checks=("$@")
 source "$(dirname "$0")/check_runner.sh"
 run_checks "$W" "${checks[@]}"

@@ -12,6 +12,7 @@
 #include <string>
 #include <vector>
 
+#include "lvla/eval/closed_loop.hpp"
 #include "lvla/sim/sim.hpp"
 
 using namespace lvla::sim;
@@ -970,4 +971,99 @@ TEST_CASE("invalid task names, actions, options and models raise lvla::Error", "
   EnvOptions badj;
   badj.layout_jitter = 0.5;
   CHECK_THROWS_WITH(Env("open_door", badj), Catch::Contains("layout_jitter"));
+}
+
+TEST_CASE("batched closed-loop evaluation: each episode's actions are those it takes alone", "[sim][eval]") {
+  using namespace lvla::eval;
+  // a small random policy on the simulator's shapes: its actions wander, so the episodes'
+  // trajectories (not only their outcomes) tell whether any bit of an action changed
+  lvla::PolicyConfig pc;
+  pc.image_size = 16;
+  pc.patch = 8;
+  pc.max_text_tokens = 8;
+  pc.state_dim = state_dim(StateLayout::Gripper);
+  pc.action_dim = 7;
+  pc.horizon = 4;
+  pc.width = 32;
+  pc.heads = 2;
+  pc.prefix_layers = 1;
+  pc.decoder_layers = 1;
+  pc.mlp_hidden = 48;
+  pc.adapter.kind = lvla::AdapterKind::DualLora;
+  pc.adapter.lora.rank = 2;
+  pc.adapter.gate_projection_dim = 4;
+  const std::string task = task_names(TaskSuite::Lifelong)[0];
+  const lvla::WordTokenizer vocab = lvla::WordTokenizer::build({find_task(task).instruction});
+  lvla::VlaPolicy<float> policy(pc, vocab, 5);
+  lvla::Rng init(6);
+  for (auto& g : policy.params().groups()) init.fill_normal(g.value, 0.3);
+  EnvOptions eo;
+  eo.image_height = eo.image_width = 16;
+  eo.state_layout = StateLayout::Gripper;
+  eo.max_steps = 40;
+  const std::vector<std::uint64_t> seeds{11, 12, 13, 14, 15};
+  struct Restore {
+    ~Restore() { lvla::set_num_threads(1); }
+  } restore;
+  // with_hook: the whole simulation state after every step (a hook keeps stepping on this
+  // thread); without: the observation of every query (the episodes then step on the threads)
+  auto run = [&](int batch, double ensemble, int threads, bool with_hook) {
+    lvla::set_num_threads(threads);
+    std::vector<std::vector<double>> trace(seeds.size());
+    EvalOptions opt;
+    opt.replan = 3;
+    opt.batch = batch;
+    opt.ensemble = ensemble;
+    opt.sampler_seed = 9;
+    std::vector<int> steps(seeds.size(), 0);
+    if (with_hook)
+      opt.hook = [&](const Env& env, std::size_t e, int step) {
+        CHECK(step == steps[e]++);
+        const std::vector<double> st = env.get_state();
+        trace[e].insert(trace[e].end(), st.begin(), st.end());
+      };
+    lvla::PolicyWorkspace<float> ws;
+    const BatchChunkFn chunks = policy_chunks(policy, ws);
+    const BatchChunkFn logged = [&](const std::vector<ChunkRequest>& req) {
+      for (const ChunkRequest& r : req) {
+        std::vector<double>& t = trace[r.episode];
+        t.insert(t.end(), r.state.data(), r.state.data() + r.state.size());
+        for (int i = 0; i < 16 * 16 * 3; ++i) t.push_back(r.images[i]);
+      }
+      return chunks(req);
+    };
+    const std::vector<bool> ok = evaluate_episodes(logged, task, seeds, eo, opt);
+    REQUIRE(ok.size() == seeds.size());
+    if (with_hook)
+      for (int n : steps) CHECK(n == 40);  // every episode ran to its step limit, each step hooked
+    return std::make_pair(ok, trace);
+  };
+  for (const double ensemble : {std::nan(""), 0.5})
+    for (const bool with_hook : {true, false}) {
+      const auto alone = run(1, ensemble, 1, with_hook);
+      CHECK(alone.second[0] != alone.second[1]);  // the episodes differ
+      for (int batch : {2, 5, 16})
+        for (int threads : {1, 2}) {
+          INFO("batch " << batch << ", ensemble " << ensemble << ", threads " << threads << ", hook " << with_hook);
+          const auto together = run(batch, ensemble, threads, with_hook);
+          CHECK(together.first == alone.first);
+          CHECK(together.second == alone.second);  // bit for bit, every step (query) of every episode
+        }
+    }
+  // episodes draw distinct samplers; bad settings and policies are refused
+  CHECK(episode_sampler_seed(9, 11) != episode_sampler_seed(10, 11));
+  CHECK(episode_sampler_seed(9, 11) != episode_sampler_seed(9, 12));
+  lvla::PolicyWorkspace<float> ws;
+  EvalOptions bad;
+  bad.batch = 0;
+  CHECK_THROWS_WITH(evaluate_episodes(policy_chunks(policy, ws), task, seeds, eo, bad), Catch::Contains("batch must be > 0"));
+  bad = EvalOptions{};
+  bad.replan = 0;
+  CHECK_THROWS_WITH(evaluate_episodes(policy_chunks(policy, ws), task, seeds, eo, bad), Catch::Contains("replan must be > 0"));
+  const BatchChunkFn short_chunks = [](const std::vector<ChunkRequest>& req) {
+    return std::vector<lvla::Mat<float>>(req.size(), lvla::Mat<float>::Zero(2, 6));
+  };
+  CHECK_THROWS_WITH(evaluate_episodes(short_chunks, task, seeds, eo, EvalOptions{}), Catch::Contains("7 entries"));
+  const BatchChunkFn too_few = [](const std::vector<ChunkRequest>&) { return std::vector<lvla::Mat<float>>{}; };
+  CHECK_THROWS_WITH(evaluate_episodes(too_few, task, seeds, eo, EvalOptions{}), Catch::Contains("0 chunks for 5 requests"));
 }
