@@ -11,6 +11,7 @@
 #include <Eigen/Core>
 
 #include <algorithm>
+#include <memory>
 #include <vector>
 
 #include "lvla/core/tensor.hpp"
@@ -55,9 +56,22 @@ template <class S>
 struct GemmWorkspace {
   detail::ReusableBlocking<S> blocking;
   std::vector<detail::ReusableBlocking<S>> thread_blocking;  ///< one per thread of a split product
+  std::vector<std::unique_ptr<GemmWorkspace>> per_thread;     ///< for loops split over threads (thread_workspace)
   /// op(A) and C padded to a whole number of the kernel's row groups (see gemm); grow only.
   Eigen::Matrix<S, Eigen::Dynamic, 1> pad_a, pad_c;
 };
+
+/// \brief The workspace thread `t` of a loop split over `threads` threads uses: `ws` itself
+/// for thread 0, one of its own for each other. Call reserve_thread_workspaces(ws, threads)
+/// before the loop (it allocates; this does not).
+template <class S>
+GemmWorkspace<S>& thread_workspace(GemmWorkspace<S>& ws, int t) {
+  return t == 0 ? ws : *ws.per_thread[static_cast<std::size_t>(t - 1)];
+}
+template <class S>
+void reserve_thread_workspaces(GemmWorkspace<S>& ws, int threads) {
+  while (static_cast<int>(ws.per_thread.size()) < threads - 1) ws.per_thread.push_back(std::make_unique<GemmWorkspace<S>>());
+}
 
 /// \brief Rows of C that Eigen's GEBP kernel computes together (its nr for a row-major result).
 /// A row in a full group gets the same bits whatever the other rows are; a row of a last,

@@ -13,6 +13,7 @@
 #include <omp.h>
 #endif
 
+#include <algorithm>
 #include <atomic>
 
 #include "lvla/core/error.hpp"
@@ -48,6 +49,23 @@ inline int num_threads() {
 #else
   return 1;
 #endif
+}
+
+/// \brief The thread running this iteration of a split loop (0 outside one, or without OpenMP).
+inline int thread_index() {
+#ifdef _OPENMP
+  return omp_get_thread_num();
+#else
+  return 0;
+#endif
+}
+
+/// \brief Threads for a loop of `items` independent items costing `flops` in all: 1 when
+/// threads are off, the items are fewer than 2 or the work is below detail::parallel_min_flops().
+inline int loop_threads(long long items, double flops) {
+  const int t = num_threads();
+  if (t <= 1 || items < 2 || flops < detail::parallel_min_flops().load(std::memory_order_relaxed)) return 1;
+  return static_cast<int>(std::min<long long>(t, items));
 }
 
 /// \brief Whether this build runs lvla's kernels on several threads (compiled with OpenMP).

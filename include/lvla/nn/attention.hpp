@@ -11,6 +11,7 @@
 #include <cmath>
 #include <limits>
 #include <string>
+#include <vector>
 
 #include "lvla/core/lanes.hpp"
 #include "lvla/nn/linear.hpp"
@@ -79,7 +80,8 @@ struct AttentionCache {
   LinearCache<S> cq, ck, cv, co;
   RotaryTable<S> rope;
   // scratch for backward
-  Mat<S> dctx, dq, dk, dv, dkx, dvx, dscore;
+  Mat<S> dctx, dq, dk, dv, dkx, dvx;
+  std::vector<Mat<S>> dscore;  // (Tq, Tk) per thread
 };
 
 namespace detail {
@@ -181,13 +183,22 @@ void attention_forward(const AttentionConfig& cfg, const AttentionParams<S>& p, 
   ensure_shape(cache.probs, batch * h * tq, tk);
   ensure_shape(cache.ctx, x.rows(), c);
   const S scale = S(1) / std::sqrt(S(dh));
-  for (Index b = 0; b < batch; ++b) {
-    for (Index hh = 0; hh < h; ++hh) {
+  // the (sample, head) blocks are independent: split over the threads, each with its own
+  // workspace (the bits do not depend on the split)
+  const int threads = loop_threads(batch * h, 4.0 * static_cast<double>(batch * h) * tq * tk * dh);
+  reserve_thread_workspaces(ws, threads);
+#ifdef _OPENMP
+#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1)
+#endif
+  for (Index bh = 0; bh < batch * h; ++bh) {
+    {
+      const Index b = bh / h, hh = bh % h;
+      GemmWorkspace<S>& ws_t = thread_workspace(ws, threads > 1 ? thread_index() : 0);
       auto qb = cache.q.block(b * tq, hh * dh, tq, dh);
       auto kb = cache.k.block(b * tk, hh * dh, tk, dh);
       auto vb = cache.v.block(b * tk, hh * dh, tk, dh);
       auto pb = cache.probs.middleRows((b * h + hh) * tq, tq);
-      gemm(false, true, scale, qb, kb, S(0), pb, ws);  // scores = q k^T / sqrt(dh)
+      gemm(false, true, scale, qb, kb, S(0), pb, ws_t);  // scores = q k^T / sqrt(dh)
       // masked softmax over keys; masked entries are exactly 0
       const bool masked = mask != nullptr || key_valid != nullptr;
       for (Index i = 0; i < tq; ++i) {
@@ -214,7 +225,7 @@ void attention_forward(const AttentionConfig& cfg, const AttentionParams<S>& p, 
         pb.row(i) /= detail::lanes_sum(row, tk);
       }
       auto ob = cache.ctx.block(b * tq, hh * dh, tq, dh);
-      gemm(false, false, S(1), pb, vb, S(0), ob, ws);  // out = P v
+      gemm(false, false, S(1), pb, vb, S(0), ob, ws_t);  // out = P v
     }
   }
   linear_forward(p.o, cache.ctx, y, cache.co, actx, ws);
@@ -240,27 +251,37 @@ void attention_backward(const AttentionConfig& cfg, const AttentionParams<S>& p,
   ensure_shape(cache.dq, batch * tq, c);
   ensure_shape(cache.dk, batch * tk, c);
   ensure_shape(cache.dv, batch * tk, c);
-  ensure_shape(cache.dscore, tq, tk);
   const S scale = S(1) / std::sqrt(S(dh));
-  for (Index b = 0; b < batch; ++b) {
-    for (Index hh = 0; hh < h; ++hh) {
+  const int threads = loop_threads(batch * h, 8.0 * static_cast<double>(batch * h) * tq * tk * dh);
+  reserve_thread_workspaces(ws, threads);
+  if (static_cast<int>(cache.dscore.size()) < threads) cache.dscore.resize(static_cast<std::size_t>(threads));
+  for (Mat<S>& d : cache.dscore) ensure_shape(d, tq, tk);
+#ifdef _OPENMP
+#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1)
+#endif
+  for (Index bh = 0; bh < batch * h; ++bh) {
+    {
+      const Index b = bh / h, hh = bh % h;
+      const int t = threads > 1 ? thread_index() : 0;
+      GemmWorkspace<S>& ws_t = thread_workspace(ws, t);
+      Mat<S>& dscore = cache.dscore[static_cast<std::size_t>(t)];
       auto qb = cache.q.block(b * tq, hh * dh, tq, dh);
       auto kb = cache.k.block(b * tk, hh * dh, tk, dh);
       auto vb = cache.v.block(b * tk, hh * dh, tk, dh);
       auto pb = cache.probs.middleRows((b * h + hh) * tq, tq);
       auto dob = cache.dctx.block(b * tq, hh * dh, tq, dh);
       // forward: out = P v
-      gemm(true, false, S(1), pb, dob, S(0), cache.dv.block(b * tk, hh * dh, tk, dh), ws);
-      gemm(false, true, S(1), dob, vb, S(0), cache.dscore, ws);  // dP = dout v^T
+      gemm(true, false, S(1), pb, dob, S(0), cache.dv.block(b * tk, hh * dh, tk, dh), ws_t);
+      gemm(false, true, S(1), dob, vb, S(0), dscore, ws_t);  // dP = dout v^T
       // forward: P = softmax(scores)  ->  dscores = P * (dP - rowsum(dP * P))
       for (Index i = 0; i < tq; ++i) {
         S dot = S(0);
-        for (Index j = 0; j < tk; ++j) dot += cache.dscore(i, j) * pb(i, j);
-        for (Index j = 0; j < tk; ++j) cache.dscore(i, j) = pb(i, j) * (cache.dscore(i, j) - dot);
+        for (Index j = 0; j < tk; ++j) dot += dscore(i, j) * pb(i, j);
+        for (Index j = 0; j < tk; ++j) dscore(i, j) = pb(i, j) * (dscore(i, j) - dot);
       }
       // forward: scores = q k^T * scale
-      gemm(false, false, scale, cache.dscore, kb, S(0), cache.dq.block(b * tq, hh * dh, tq, dh), ws);
-      gemm(true, false, scale, cache.dscore, qb, S(0), cache.dk.block(b * tk, hh * dh, tk, dh), ws);
+      gemm(false, false, scale, dscore, kb, S(0), cache.dq.block(b * tq, hh * dh, tq, dh), ws_t);
+      gemm(true, false, scale, dscore, qb, S(0), cache.dk.block(b * tk, hh * dh, tk, dh), ws_t);
     }
   }
   ensure_shape(cache.dkx, batch * tq, c);
