@@ -51,7 +51,9 @@ for t in "${targets[@]}"; do
     for c in tests/fuzz/corpus/hdf5/crash-*; do
       [ -e "$c" ] || continue
       where=lvla
-      build/fuzz/tests/fuzz/lvla_fuzz_hdf5 "$c" 2>&1 | grep -A6 'ERROR: .*Sanitizer' | grep -q 'libhdf5' && where=libhdf5
+      # (the report is captured first: with pipefail a crashing replay would fail the pipe)
+      report=$(ASAN_OPTIONS=detect_leaks=0:allocator_may_return_null=1 timeout 60 build/fuzz/tests/fuzz/lvla_fuzz_hdf5 "$c" 2>&1)
+      grep -A3 'ERROR: .*Sanitizer' <<< "$report" | grep -q 'libhdf5' && where=libhdf5
       echo "$t: crash input $c: the report's first frames are in $where" | tee -a "$summary"
       [ "$where" = lvla ] && rc=1
     done

@@ -34,6 +34,7 @@ cmake -S . -B build/sanitize "${san_cxx[@]}" -DCMAKE_BUILD_TYPE=Sanitize -DCMAKE
   -DLVLA_BUILD_SIM=OFF "${launcher[@]}" >/dev/null
 cmake --build build/sanitize -j"$jobs" --target lvla_tests lvla_fuzz_corpus
 export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1:halt_on_error=1
+export LSAN_OPTIONS=suppressions=$PWD/tests/support/lsan.supp  # libomp's thread pool, nothing of ours
 export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
 echo "== built in ${SECONDS} s; running the tests under the sanitizers"
 (cd build/sanitize && ctest --output-on-failure -j"$jobs")
