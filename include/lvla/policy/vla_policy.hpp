@@ -256,101 +256,37 @@ class VlaPolicy {
   /// batched pass: one prefix encoding of all B, then inference_steps() decoder passes of B*H rows.
   /// Observation i takes its images (or cached prefix), text and raw state from obs[i] (actions
   /// are ignored) and draws its noise from *rngs[i] exactly as act() would, so its chunk equals
-  /// act() of that observation with that generator up to float rounding (about 1e-6 relative:
-  /// Eigen's product kernel and the vectorised element-wise functions take another path for
-  /// some rows when the batch has other rows; tested). One generator may serve several
-  /// observations (they then draw in turn, which is not act()'s order).
+  /// act() of that observation with that generator bit for bit, whatever the other observations
+  /// (every row of the batched pass gets the lone row's bits: docs/architecture.md, batch
+  /// invariance; tested). One generator may serve several observations (they then draw in
+  /// turn, which is not act()'s order).
   ///
   /// Performance: the decoder's products have B*H rows instead of H, which is where batching
   /// pays (docs/benchmarks.md: act of 16 observations against 16 calls of act()).
   std::vector<Mat<S>> act_batch(const std::vector<PolicySample<S>>& obs, const std::vector<Rng*>& rngs,
-                                PolicyWorkspace<S>& ws) const {
-    begin_sampling(obs, ws);
-    check_generators("VlaPolicy::act_batch", rngs, ws.batch);
-    const Index b = ws.batch, h = cfg_.horizon, a = cfg_.action_dim;
-    Mat<S> x(b * h, a);
-    initial_noise(x, rngs);
-    for (int k = 0; k < inference_steps(); ++k) denoise_step(x, k, rngs, ws);
-    std::vector<Mat<S>> out(static_cast<std::size_t>(b));
-    for (Index i = 0; i < b; ++i) {
-      Mat<S>& chunk = out[static_cast<std::size_t>(i)];
-      chunk = x.middleRows(i * h, h);
-      action_norm_.unnormalize(chunk);
-    }
-    return out;
-  }
+                                PolicyWorkspace<S>& ws) const;
 
   /// \brief Step 1 of sampling by hand: encodes the prefixes of B observations (as act_batch()
   /// takes them), computes the gate and the decoder's memory (the prefix keys/values) once, and
   /// normalises the states, all into ws. denoise_velocity() and denoise_step() then decode
   /// against it; ws holds one sampling at a time (a forward or another begin_sampling on ws
   /// replaces it, and later denoising calls on it are refused).
-  void begin_sampling(const std::vector<PolicySample<S>>& obs, PolicyWorkspace<S>& ws) const {
-    const Index b = static_cast<Index>(obs.size());
-    LVLA_CHECK(b > 0, "VlaPolicy::begin_sampling: no observations");
-    for (Index i = 0; i < b; ++i) {
-      const PolicySample<S>& o = obs[static_cast<std::size_t>(i)];
-      LVLA_CHECK(o.state.size() == cfg_.state_dim, "VlaPolicy::begin_sampling: observation ", i, " state has ",
-                 o.state.size(), " features, expected ", cfg_.state_dim);
-      LVLA_CHECK(!o.replay, "VlaPolicy::begin_sampling: observation ", i, " is marked as replay (a training flag)");
-    }
-    prepare_prefix(obs, ws);
-    ensure_shape(ws.state_n, b, cfg_.state_dim);
-    for (Index i = 0; i < b; ++i) ws.state_n.row(i) = obs[static_cast<std::size_t>(i)].state.transpose();
-    state_norm_.normalize(ws.state_n);
-    ws.state_tok.resize(0, cfg_.width);  // the first decode computes the state tokens
-    ws.sampling = b;
-  }
+  void begin_sampling(const std::vector<PolicySample<S>>& obs, PolicyWorkspace<S>& ws) const;
 
   /// \brief The initial noise of B chunks, x (B*H, A) in normalised units: block i from *rngs[i]
   /// as act() draws it (standard normal, times sampling_temperature()).
-  void initial_noise(Mat<S>& x, const std::vector<Rng*>& rngs) const {
-    const Index h = cfg_.horizon, b = static_cast<Index>(rngs.size());
-    check_generators("VlaPolicy::initial_noise", rngs, b);
-    check_shape("VlaPolicy::initial_noise: x", x.rows(), x.cols(), b * h, cfg_.action_dim);
-    Mat<S> block(h, cfg_.action_dim);
-    for (Index i = 0; i < b; ++i) {
-      rngs[static_cast<std::size_t>(i)]->fill_normal(block);
-      if (temperature_ != 1.0) block *= static_cast<S>(temperature_);
-      x.middleRows(i * h, h) = block;
-    }
-  }
+  void initial_noise(Mat<S>& x, const std::vector<Rng*>& rngs) const;
 
   /// \brief One network evaluation against the sampling begin_sampling() prepared in ws: the
   /// prediction v (B*H, A) of the scheduler's target at normalised noisy actions x (B*H, A) and
   /// time t (flow time in [0, 1], or a DDPM/DDIM time) for every sample.
-  void denoise_velocity(const Mat<S>& x, double t, Mat<S>& v, PolicyWorkspace<S>& ws) const {
-    LVLA_CHECK(ws.sampling > 0 && ws.sampling == ws.batch, "VlaPolicy::denoise_velocity: call begin_sampling on this "
-               "workspace first (a forward on it since replaced the prepared sampling)");
-    const Index b = ws.batch;
-    check_shape("VlaPolicy::denoise_velocity: x", x.rows(), x.cols(), b * cfg_.horizon, cfg_.action_dim);
-    LVLA_CHECK(std::isfinite(t), "VlaPolicy::denoise_velocity: t must be finite, got ", t);
-    ws.x_t = x;
-    ensure_size(ws.times, b);
-    ws.times.setConstant(static_cast<S>(t));
-    decode(ws, false);
-    v = ws.v;
-  }
+  void denoise_velocity(const Mat<S>& x, double t, Mat<S>& v, PolicyWorkspace<S>& ws) const;
 
   /// \brief Denoising step k of inference_steps(): evaluates the network at timesteps()[k] and
   /// moves x (B*H, A) to timesteps()[k + 1] with the scheduler's update; a stochastic update
   /// (DDPM) draws sample i's noise from *rngs[i]. act_batch() is initial_noise() and these steps
   /// for k = 0, 1, ..., then unnormalising.
-  void denoise_step(Mat<S>& x, int k, const std::vector<Rng*>& rngs, PolicyWorkspace<S>& ws) const {
-    LVLA_CHECK(k >= 0 && k < inference_steps(), "VlaPolicy::denoise_step: step ", k, " is not in [0, ",
-               inference_steps(), ")");
-    const std::vector<double>& ts = scheduler_.timesteps();
-    denoise_velocity(x, ts[static_cast<std::size_t>(k)], ws.step_v, ws);
-    check_generators("VlaPolicy::denoise_step", rngs, ws.batch);
-    const Index h = cfg_.horizon;
-    // sample by sample, so that each chunk's update is the lone chunk's, whatever B
-    for (Index i = 0; i < ws.batch; ++i) {
-      ws.step_x = x.middleRows(i * h, h);
-      scheduler_.step(ws.step_x, ws.step_v.middleRows(i * h, h), ts[static_cast<std::size_t>(k)],
-                      ts[static_cast<std::size_t>(k) + 1], *rngs[static_cast<std::size_t>(i)]);
-      x.middleRows(i * h, h) = ws.step_x;
-    }
-  }
+  void denoise_step(Mat<S>& x, int k, const std::vector<Rng*>& rngs, PolicyWorkspace<S>& ws) const;
 
   /// \brief The scheduler's time grid: network evaluation k happens at timesteps()[k].
   const std::vector<double>& timesteps() const { return scheduler_.timesteps(); }
@@ -602,3 +538,4 @@ class VlaPolicy {
 // The definitions of the prefix encoder and of the checkpoints.
 #include "lvla/policy/prefix_encoder.hpp"
 #include "lvla/policy/checkpoint.hpp"
+#include "lvla/policy/sampling.hpp"
