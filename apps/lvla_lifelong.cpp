@@ -697,9 +697,15 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   eval_opt.batch = o.eval_batch;
   eval_opt.sampler_seed = seed;
   // success on task i of the order: the same seeded episodes at every evaluation of the stream
-  auto evaluate_seen = [&](Index i) {
-    return evaluate_task(act, order[static_cast<std::size_t>(i)], P.eval_episodes,
-                         500000 + 1000 * static_cast<std::uint64_t>(i), env_options(pc, P.layout), eval_opt);
+  // (the first n tasks of the order, all their episodes in one lock-step pool)
+  auto evaluate_seen = [&](Index n) {
+    std::vector<std::string> tasks;
+    std::vector<std::uint64_t> seeds;
+    for (Index i = 0; i < n; ++i) {
+      tasks.push_back(order[static_cast<std::size_t>(i)]);
+      seeds.push_back(500000 + 1000 * static_cast<std::uint64_t>(i));
+    }
+    return evaluate_tasks(act, tasks, P.eval_episodes, seeds, env_options(pc, P.layout), eval_opt);
   };
   if (o.final_eval) {
     // The same episodes (seeds) as the stream's evaluations, with the same samplers (seeded by
@@ -710,12 +716,12 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     fe.method = method;
     fe.seed = seed;
     const auto t0 = std::chrono::steady_clock::now();
+    fe.success = evaluate_seen(T);
     for (Index i = 0; i < T; ++i) {
-      fe.success.push_back(evaluate_seen(i));
       fe.stream_success.push_back(r.acc.at(T - 1, i));
       std::printf("%s%s final evaluation: task %lld/%lld %-42s %s%%", o.parallel ? "" : "\r", tag.c_str(),
                   static_cast<long long>(i + 1), static_cast<long long>(T), order[static_cast<std::size_t>(i)].c_str(),
-                  pct(fe.success.back()).c_str());
+                  pct(fe.success[static_cast<std::size_t>(i)]).c_str());
       std::printf(o.parallel ? "\n" : "   ");
       std::fflush(stdout);
     }
@@ -820,9 +826,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     const double train_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     const auto t1 = std::chrono::steady_clock::now();
     if (!o.parallel) std::printf("\n");
-    for (Index i = 0; i <= t; ++i) {
-      r.acc.set(t, i, evaluate_seen(i));
-    }
+    const std::vector<double> seen = evaluate_seen(t + 1);
+    for (Index i = 0; i <= t; ++i) r.acc.set(t, i, seen[static_cast<std::size_t>(i)]);
     const double eval_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
     std::string line = tag + (spec.offline ? std::string(" after training on all tasks") : " after task " + std::to_string(t + 1)) + ": success";
     for (Index i = 0; i <= t; ++i) line += " " + pct(r.acc.at(t, i));
@@ -899,12 +904,12 @@ int main(int argc, char** argv) {
                  "steps per task; the paper preset's 40,000 are the paper's Joint steps)")->check(CLI::Range(1, 1 << 30));
   app.add_option("--eval-episodes", eval_episodes, "override: closed-loop episodes per task")->check(CLI::Range(1, 1 << 30));
   app.add_option("--tasks", tasks_limit, "use only the first N tasks of the order (0: all 10)")->check(CLI::NonNegativeNumber);
-  app.add_option("--jobs", jobs, "runs (method x seed) trained at once, one thread each; results do not depend on it")
+  app.add_option("--jobs", jobs, "runs (method x seed) trained at once, sharing the cores; results do not depend on it")
       ->check(CLI::PositiveNumber)->multi_option_policy(last);
   app.add_option("--replan", replan, "override: actions executed from each predicted chunk before the policy is "
                  "queried again at evaluation (1 to the chunk length; the presets' 4)")->check(CLI::PositiveNumber);
   app.add_option("--threads", threads, "threads of each run's kernels (default: OMP_NUM_THREADS if set, else the machine's "
-                 "cores divided by the runs trained at once); results do not depend on it")->check(CLI::Range(1, 256));
+                 "cores divided by the runs in progress, so the last run gets them all); results do not depend on it")->check(CLI::Range(1, 256));
   app.add_option("--eval-batch", eval_batch, "episodes of one evaluation that advance in lock-step with one batched policy "
                  "call (1: one after another); results do not depend on it")->check(CLI::Range(1, 1024));
   app.add_flag("--resume", resume, "continue interrupted runs from their last completed task");
@@ -1008,7 +1013,18 @@ int main(int argc, char** argv) {
         work.push_back({seed_data[k].get(), m,
                         !video_task.empty() && k + 1 == seed_data.size() &&
                             (video_method.empty() ? m == methods.front() : m == video_method)});
+    // Longest runs first, so that the last run to finish does not start late: a rough cost from
+    // the method (steps, and a backbone backward). Results do not depend on the order.
+    auto cost = [&](const std::string& m) {
+      const MethodSpec ms = method_spec(m);
+      const double steps = ms.joint || ms.offline ? P.joint_steps_factor : 1.0;
+      return steps * (ms.train_backbone ? 1.3 : 1.0);
+    };
+    std::stable_sort(work.begin(), work.end(), [&](const Job& a, const Job& b) { return cost(a.method) > cost(b.method); });
     const int workers = std::max(1, std::min<int>(jobs, static_cast<int>(work.size())));
+    // Without --threads or OMP_NUM_THREADS the cores are shared by the runs in progress: when a
+    // worker runs out of runs, the runs still going get its cores (results do not depend on it).
+    const bool share_cores = threads <= 0 && std::getenv("OMP_NUM_THREADS") == nullptr;
     set_num_threads(threads > 0 ? threads : default_threads(workers));
     if (workers > 1) std::printf("lvla_lifelong: %zu runs on %d worker threads\n", work.size(), workers);
     if (num_threads() > 1) std::printf("lvla_lifelong: %d threads per run\n", num_threads());
@@ -1019,7 +1035,16 @@ int main(int argc, char** argv) {
     std::string video_learner_method;
     std::vector<std::exception_ptr> errors(work.size());
     std::atomic<std::size_t> next{0};
+    std::atomic<int> active{workers};
     auto worker = [&] {
+      struct Leave {  // a worker out of runs hands its cores to the runs still in progress
+        std::atomic<int>& active;
+        bool share;
+        ~Leave() {
+          const int left = --active;
+          if (share && left > 0) set_num_threads(default_threads(left));
+        }
+      } leave{active, share_cores};
       for (std::size_t k; (k = next++) < work.size();) {
         try {
           std::unique_ptr<PolicyLearner<float>> l;

@@ -326,6 +326,27 @@ inline double evaluate_task(const eval::BatchChunkFn& policy, const std::string&
   return static_cast<double>(std::count(ok.begin(), ok.end(), true)) / episodes;
 }
 
+/// Closed-loop success rates of `policy` on several tasks, all their episodes in one lock-step
+/// pool (eval::evaluate_episodes across tasks, so a batch fills even with few episodes per
+/// task): task k's `episodes` episodes have seeds seeds[k], seeds[k] + 1, ...; rates in the
+/// order of `tasks`. The same per-episode outcomes as evaluate_task on each task alone.
+inline std::vector<double> evaluate_tasks(const eval::BatchChunkFn& policy, const std::vector<std::string>& tasks,
+                                          int episodes, const std::vector<std::uint64_t>& seeds,
+                                          const sim::EnvOptions& env_opt, const eval::EvalOptions& opt) {
+  LVLA_CHECK(episodes > 0, "evaluate_tasks: episodes must be > 0, got ", episodes);
+  LVLA_CHECK(seeds.size() == tasks.size(), "evaluate_tasks: ", seeds.size(), " seeds for ", tasks.size(), " tasks");
+  std::vector<eval::EpisodeSpec> specs;
+  for (std::size_t k = 0; k < tasks.size(); ++k)
+    for (int e = 0; e < episodes; ++e) specs.push_back({tasks[k], seeds[k] + static_cast<std::uint64_t>(e)});
+  const std::vector<bool> ok = eval::evaluate_episodes(policy, specs, env_opt, opt);
+  std::vector<double> sr(tasks.size(), 0.0);
+  for (std::size_t k = 0; k < tasks.size(); ++k)
+    sr[k] = static_cast<double>(std::count(ok.begin() + static_cast<std::ptrdiff_t>(k * episodes),
+                                           ok.begin() + static_cast<std::ptrdiff_t>((k + 1) * episodes), true)) /
+            episodes;
+  return sr;
+}
+
 /// Writes `text` to `path` atomically (lvla::write_file_atomic), creating its directory. The
 /// temporary file's name holds the process id and a counter, so runs of several seeds into one
 /// --out folder (each rewrites the folder's tables when it finishes) never share one.

@@ -5,7 +5,8 @@
 // For each adapter kind (none = frozen backbone alone, single LoRA r=16 alpha=16, dual gated LoRA
 // r=16) it times: the prefix encoder alone (encode_prefix); one denoising step of the suffix
 // against the cached prefix keys/values (denoise_step after begin_sampling); a whole action chunk
-// (act: prefix, gate, decoder memory and 10 steps); the chunks of 16 observations, batched
+// (act: prefix, gate, decoder memory and 10 steps), also with merged sampling (the adapters
+// folded into the decoder's weights once per observation); the chunks of 16 observations, batched
 // (act_batch) and as 16 calls of act; and one training step at batch 32 (train_step: forward,
 // weighted MSE, backward). "none+backbone" is the training step of the kind-none model with the
 // backbone trainable (full fine-tuning).
@@ -280,6 +281,20 @@ void BM_Act(benchmark::State& state) {
   set_flops(state, b.flops.act(b.policy->config().scheduler.inference_steps));
 }
 
+// act with merged sampling (VlaPolicy::set_merged_sampling): the adapters folded into the
+// decoder's weights once per observation
+void BM_ActMerged(benchmark::State& state) {
+  Bench& b = bench(static_cast<int>(state.range(0)));
+  Rng rng(5);
+  b.policy->set_merged_sampling(true);
+  for (auto _ : state) {
+    Mat<S> chunk = b.policy->act(b.images[0].data(), b.text, b.state, rng, b.ws_act);
+    benchmark::DoNotOptimize(chunk.data());
+  }
+  b.policy->set_merged_sampling(false);
+  set_flops(state, b.flops.act(b.policy->config().scheduler.inference_steps));
+}
+
 void BM_DenoiseStep16(benchmark::State& state) {
   Bench& b = bench(static_cast<int>(state.range(0)));
   const PolicyConfig& c = b.policy->config();
@@ -443,6 +458,11 @@ class PolicyReporter : public benchmark::ConsoleReporter {
       const double ms = it->second.at("BM_Act").us * 1e-3;
       std::printf("target: whole chunk (%s) <= 5 ms on one core: %.2f ms -> %s\n", variant_name(v), ms,
                   ms <= 5.0 ? "met" : "MISSED");
+      if (v > 0 && it->second.count("BM_ActMerged")) {
+        const double merged = it->second.at("BM_ActMerged").us * 1e-3;
+        std::printf("target: whole chunk (%s), merged sampling, <= 3 ms on one core: %.2f ms (%.2fx the unmerged) -> %s\n",
+                    variant_name(v), merged, ms / merged, merged <= 3.0 ? "met" : "MISSED");
+      }
     }
   }
 
@@ -463,6 +483,7 @@ void register_all() {
   const std::vector<std::pair<const char*, Fn>> passes = {{"BM_PrefixEncode", BM_PrefixEncode},
                                                           {"BM_DenoiseStep", BM_DenoiseStep},
                                                           {"BM_Act", BM_Act},
+                                                          {"BM_ActMerged", BM_ActMerged},
                                                           {"BM_ActBatch16", BM_ActBatch16},
                                                           {"BM_Act16Single", BM_Act16Single},
                                                           {"BM_DenoiseStep16", BM_DenoiseStep16},

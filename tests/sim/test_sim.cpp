@@ -1050,6 +1050,55 @@ TEST_CASE("batched closed-loop evaluation: each episode's actions are those it t
           CHECK(together.second == alone.second);  // bit for bit, every step (query) of every episode
         }
     }
+  {
+    // episodes of several tasks in one pool: each outcome and trace as when its task runs alone
+    const std::string task2 = task_names(TaskSuite::Lifelong)[2];
+    std::vector<EpisodeSpec> mixed;
+    for (std::uint64_t s : {11, 12, 13}) mixed.push_back({task, s});
+    for (std::uint64_t s : {21, 22}) mixed.push_back({task2, s});
+    mixed.push_back({task, 14});
+    auto run_specs = [&](const std::vector<EpisodeSpec>& specs, int batch, int threads) {
+      lvla::set_num_threads(threads);
+      std::vector<std::vector<double>> trace(specs.size());
+      EvalOptions opt;
+      opt.replan = 3;
+      opt.batch = batch;
+      opt.sampler_seed = 9;
+      lvla::PolicyWorkspace<float> ws;
+      const BatchChunkFn chunks = policy_chunks(policy, ws);
+      const BatchChunkFn logged = [&](const std::vector<ChunkRequest>& req) {
+        for (const ChunkRequest& r : req) {
+          std::vector<double>& t = trace[r.episode];
+          t.insert(t.end(), r.state.data(), r.state.data() + r.state.size());
+          for (int i = 0; i < 16 * 16 * 3; ++i) t.push_back(r.images[i]);
+        }
+        return chunks(req);
+      };
+      const std::vector<bool> ok = evaluate_episodes(logged, specs, eo, opt);
+      REQUIRE(ok.size() == specs.size());
+      return std::make_pair(ok, trace);
+    };
+    std::vector<bool> alone_ok;
+    std::vector<std::vector<double>> alone_trace;
+    for (const EpisodeSpec& e : mixed) {
+      const auto one = run_specs({e}, 1, 1);
+      alone_ok.push_back(one.first[0]);
+      alone_trace.push_back(one.second[0]);
+    }
+    CHECK(alone_trace[0] != alone_trace[3]);  // another task from another seed
+    for (int batch : {1, 4, 16})
+      for (int threads : {1, 2}) {
+        INFO("mixed tasks, batch " << batch << ", threads " << threads);
+        const auto together = run_specs(mixed, batch, threads);
+        CHECK(together.first == alone_ok);
+        CHECK(together.second == alone_trace);
+      }
+    lvla::PolicyWorkspace<float> ws;
+    CHECK_THROWS_WITH(evaluate_episodes(policy_chunks(policy, ws), std::vector<EpisodeSpec>{{"no_such_task", 1}}, eo,
+                                        EvalOptions{}),
+                      Catch::Contains("no_such_task"));
+    CHECK(evaluate_episodes(policy_chunks(policy, ws), std::vector<EpisodeSpec>{}, eo, EvalOptions{}).empty());
+  }
   // episodes draw distinct samplers; bad settings and policies are refused
   CHECK(episode_sampler_seed(9, 11) != episode_sampler_seed(10, 11));
   CHECK(episode_sampler_seed(9, 11) != episode_sampler_seed(9, 12));

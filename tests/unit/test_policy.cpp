@@ -196,6 +196,53 @@ TEST_CASE("policy: decoder-only fine-tuning: exact gradients of the action exper
   CHECK(q.trainable_parameters() == adapters + expert_size);
 }
 
+TEST_CASE("policy: the work a frozen backbone skips (dL/d action_in's input, dL/d normed prefix through k and v, "
+          "a backward where nothing learns) leaves every learned gradient bit-identical", "[policy][grad]") {
+  // Each skipped quantity is computed when the weights behind it train (the decoder made
+  // trainable): the adapters' gradients must not change by a bit, while the newly trained
+  // tensors get gradients, so the skipped work fed nothing that learns.
+  for (AdapterKind kind : {AdapterKind::Lora, AdapterKind::DualLora}) {
+    INFO(adapter_kind_name(kind));
+    VlaPolicy<double> p(tiny_config(kind), tiny_vocab(), 3);
+    Rng rng(4);
+    randomize(p, rng);
+    RawBatchLoss f(p, rng);
+    std::vector<std::string> adapter_groups;
+    for (const auto& g : p.params().groups())
+      if (g.name != "backbone") adapter_groups.push_back(g.name);
+    REQUIRE_FALSE(adapter_groups.empty());
+    auto adapter_grads = [&] {
+      std::vector<Vec<double>> v;
+      for (const std::string& g : adapter_groups) v.push_back(p.params().group(g).grad);
+      return v;
+    };
+    f.gradients();
+    const std::vector<Vec<double>> frozen = adapter_grads();
+    CHECK(p.params().group("backbone").grad.cwiseAbs().maxCoeff() == 0.0);
+    p.set_decoder_trainable(true);
+    f.gradients();
+    CHECK(adapter_grads() == frozen);
+    CHECK(p.params().grad("suffix.action_in.weight").norm() > 0);  // what d_cat was for
+    bool decoder_norm_learns = false;  // what dL/d(normed prefix) is for (dm is null here)
+    for (const ParamTensorInfo& t : p.params().tensors())
+      if (t.name.rfind("decoder.", 0) == 0 && t.name.find("norm1") != std::string::npos)
+        decoder_norm_learns = decoder_norm_learns || p.params().grad(t.name).norm() > 0;
+    CHECK(decoder_norm_learns);
+  }
+  // kind none on a frozen backbone: nothing learns, so backward returns at once and leaves the
+  // gradients as they were
+  VlaPolicy<double> p(tiny_config(), tiny_vocab(), 3);
+  Rng rng(5);
+  randomize(p, rng);
+  REQUIRE(p.trainable_parameters() == 0);
+  RawBatchLoss f(p, rng);
+  f.gradients();
+  for (const auto& g : p.params().groups()) CHECK(g.grad.cwiseAbs().maxCoeff() == 0.0);
+  p.set_decoder_trainable(true);
+  f.gradients();
+  CHECK(p.params().group("backbone").grad.norm() > 0);
+}
+
 TEST_CASE("policy: gradient check of dual gated adapters on a frozen backbone, mixed batch", "[policy][grad]") {
   VlaPolicy<double> p(tiny_config(AdapterKind::DualLora, true), tiny_vocab(), 5);
   Rng rng(6);
@@ -894,6 +941,26 @@ TEST_CASE("policy: act_batch equals act() of each observation bit for bit; the d
             CHECK(gens[i].next_u64() == lone[i].next_u64());  // each generator advanced as act()'s
           }
         }
+        // merged sampling: within float rounding of the unmerged chunks, still batch-invariant
+        // bit for bit; experts have no merged form and keep their bits
+        std::vector<PolicySample<float>> part(obs.begin(), obs.begin() + 5);
+        std::vector<Rng> g_un, g_m, g_lone;
+        for (int i = 0; i < 5; ++i) g_un.emplace_back(200 + i), g_m.emplace_back(200 + i), g_lone.emplace_back(200 + i);
+        std::vector<Rng*> p_un, p_m;
+        for (int i = 0; i < 5; ++i) p_un.push_back(&g_un[static_cast<std::size_t>(i)]), p_m.push_back(&g_m[static_cast<std::size_t>(i)]);
+        const std::vector<Mat<float>> unmerged = p.act_batch(part, p_un, ws);
+        p.set_merged_sampling(true);
+        const std::vector<Mat<float>> merged = p.act_batch(part, p_m, ws);
+        const bool mergeable = kind == AdapterKind::Lora || kind == AdapterKind::DualLora;
+        CHECK(ws.merged.entries.empty() == !mergeable);
+        for (std::size_t i = 0; i < 5; ++i) {
+          INFO("merged: config " << shape << ", adapters " << adapter_kind_name(kind) << ", scheduler "
+                                 << static_cast<int>(sched) << ", observation " << i);
+          if (mergeable) CHECK((merged[i] - unmerged[i]).norm() <= 1e-4f * (1 + unmerged[i].norm()));
+          else CHECK(merged[i] == unmerged[i]);
+          CHECK(merged[i] == p.act(part[i].images, part[i].text, part[i].state, g_lone[i], ws1));
+        }
+        p.set_merged_sampling(false);
       }
   // by hand: begin_sampling, initial_noise, the steps: act_batch's chunks, bit for bit
   VlaPolicy<float> p(tiny_config(AdapterKind::DualLora), tiny_vocab(), 5);

@@ -1,5 +1,6 @@
-// Closed-loop evaluation of a chunking policy on a task of the simulator: seeded episodes that
-// advance in lock-step, one batched policy call for all episodes that need a new chunk.
+// Closed-loop evaluation of a chunking policy on tasks of the simulator: seeded episodes (of one
+// task or of several) that advance in lock-step, one batched policy call for all episodes that
+// need a new chunk.
 //
 // Every episode has its own environment seed and its own sampler (an Rng seeded from the
 // evaluation's sampler seed and the episode's seed), and a VlaPolicy's batched act gives each
@@ -84,101 +85,121 @@ inline std::uint64_t episode_sampler_seed(std::uint64_t sampler_seed, std::uint6
   return z ^ (z >> 31);
 }
 
-/// \brief Closed-loop outcome (success or not) of one episode per seed of `seeds` on `task`.
-/// Up to opt.batch episodes run in lock-step: each round, every unfinished episode asks for a
-/// chunk (one call of `policy` for all of them) and executes its first opt.replan actions
-/// (clamped to [-1, 1]), or with opt.ensemble one ensembled action. An episode's result does not
-/// depend on opt.batch when `policy` answers each request as it would alone (VlaPolicy::act_batch
-/// does; see policy_chunks).
+/// \brief One episode of an evaluation: a task of the simulator and the environment seed.
+struct EpisodeSpec {
+  std::string task;
+  std::uint64_t seed = 0;
+};
+
+/// \brief Closed-loop outcome (success or not) of every episode of `episodes`, in order; the
+/// episodes may be of different tasks. Up to opt.batch episodes run in lock-step: each round,
+/// every unfinished episode asks for a chunk (one call of `policy` for all of them, whatever
+/// their tasks) and executes its first opt.replan actions (clamped to [-1, 1]), or with
+/// opt.ensemble one ensembled action; a finished episode's slot takes the next episode at once.
+/// An episode's result does not depend on opt.batch or on the other episodes when `policy`
+/// answers each request as it would alone (VlaPolicy::act_batch does; see policy_chunks).
 /// \throws lvla::Error for bad options, an unknown task, or a policy that returns a chunk that is
 /// not (rows >= 1, 7).
-inline std::vector<bool> evaluate_episodes(const BatchChunkFn& policy, const std::string& task,
-                                           const std::vector<std::uint64_t>& seeds, const EnvOptions& env_opt,
-                                           const EvalOptions& opt) {
+inline std::vector<bool> evaluate_episodes(const BatchChunkFn& policy, const std::vector<EpisodeSpec>& episodes,
+                                           const EnvOptions& env_opt, const EvalOptions& opt) {
   opt.validate();
   LVLA_CHECK(static_cast<bool>(policy), "evaluate_episodes: no policy");
   const bool ensembled = !std::isnan(opt.ensemble);
-  std::vector<char> success(seeds.size(), 0);  // not vector<bool>: episodes finish on several threads
-  struct Episode {
-    std::unique_ptr<Env> env;  // reused by the episodes of later rounds (reset re-seeds it)
+  std::vector<char> success(episodes.size(), 0);  // not vector<bool>: episodes finish on several threads
+  struct Slot {
+    std::unique_ptr<Env> env;  // reused by the slot's later episodes of the same task
+    std::size_t episode = 0;   // index into `episodes`
     Observation obs;
     std::vector<std::uint8_t> images;
     Rng rng{0};
     TemporalEnsemble<float> te{0.0};
-    bool done = false;
+    bool busy = false;
     int step = 0;
   };
-  std::vector<Episode> eps(std::min(seeds.size(), static_cast<std::size_t>(opt.batch)));
-  for (Episode& ep : eps) ep.env = std::make_unique<Env>(task, env_opt);
-  for (std::size_t first = 0; first < seeds.size(); first += static_cast<std::size_t>(opt.batch)) {
-    const std::size_t n = std::min(seeds.size() - first, static_cast<std::size_t>(opt.batch));
-    for (std::size_t e = 0; e < n; ++e) {
-      Episode& ep = eps[e];
-      ep.obs = ep.env->reset(seeds[first + e]);
-      ep.rng = Rng(episode_sampler_seed(opt.sampler_seed, seeds[first + e]));
-      ep.te = TemporalEnsemble<float>(ensembled ? opt.ensemble : 0.0);
-      ep.done = false;
-      ep.step = 0;
+  std::vector<Slot> slots(std::min(episodes.size(), static_cast<std::size_t>(opt.batch)));
+  std::size_t next = 0;  // the next episode to start
+  auto start = [&](Slot& sl) {
+    const EpisodeSpec& spec = episodes[next];
+    if (!sl.env || sl.env->task().name != spec.task) sl.env = std::make_unique<Env>(spec.task, env_opt);
+    sl.episode = next++;
+    sl.obs = sl.env->reset(spec.seed);
+    sl.rng = Rng(episode_sampler_seed(opt.sampler_seed, spec.seed));
+    sl.te = TemporalEnsemble<float>(ensembled ? opt.ensemble : 0.0);
+    sl.busy = true;
+    sl.step = 0;
+  };
+  std::vector<ChunkRequest> req;
+  std::vector<std::size_t> who;
+  for (;;) {
+    req.clear();
+    who.clear();
+    for (std::size_t k = 0; k < slots.size(); ++k) {
+      Slot& sl = slots[k];
+      if (!sl.busy && next < episodes.size()) start(sl);
+      if (!sl.busy) continue;
+      sl.images = camera_images(sl.obs);
+      ChunkRequest r;
+      r.images = sl.images.data();
+      r.instruction = &sl.env->instruction();
+      r.state = sl.obs.state_vector();
+      r.rng = &sl.rng;
+      r.episode = sl.episode;
+      req.push_back(std::move(r));
+      who.push_back(k);
     }
-    std::vector<ChunkRequest> req;
-    std::vector<std::size_t> who;
-    for (;;) {
-      req.clear();
-      who.clear();
-      for (std::size_t e = 0; e < n; ++e) {
-        Episode& ep = eps[e];
-        if (ep.done) continue;
-        ep.images = camera_images(ep.obs);
-        ChunkRequest r;
-        r.images = ep.images.data();
-        r.instruction = &ep.env->instruction();
-        r.state = ep.obs.state_vector();
-        r.rng = &ep.rng;
-        r.episode = first + e;
-        req.push_back(std::move(r));
-        who.push_back(e);
-      }
-      if (req.empty()) break;
-      std::vector<Mat<float>> chunks = policy(req);
-      LVLA_CHECK(chunks.size() == req.size(), "evaluate_episodes: the policy returned ", chunks.size(),
-                 " chunks for ", req.size(), " requests");
-      for (const Mat<float>& chunk : chunks)
-        LVLA_CHECK(chunk.cols() == 7 && chunk.rows() > 0, "evaluate_episodes: the policy returned a (", chunk.rows(),
-                   ", ", chunk.cols(), ") chunk, the simulator's actions have 7 entries");
-      // The episodes execute their chunks on the threads (set_num_threads), each in its own
-      // environment; with a hook (user code, e.g. writing frames) they run on this thread.
-      const int threads = opt.hook ? 1 : std::min<int>(num_threads(), static_cast<int>(who.size()));
-      std::vector<std::string> errors(who.size());
+    if (req.empty()) break;
+    std::vector<Mat<float>> chunks = policy(req);
+    LVLA_CHECK(chunks.size() == req.size(), "evaluate_episodes: the policy returned ", chunks.size(),
+               " chunks for ", req.size(), " requests");
+    for (const Mat<float>& chunk : chunks)
+      LVLA_CHECK(chunk.cols() == 7 && chunk.rows() > 0, "evaluate_episodes: the policy returned a (", chunk.rows(),
+                 ", ", chunk.cols(), ") chunk, the simulator's actions have 7 entries");
+    // The episodes execute their chunks on the threads (set_num_threads), each in its own
+    // environment; with a hook (user code, e.g. writing frames) they run on this thread.
+    const int threads = opt.hook ? 1 : std::min<int>(num_threads(), static_cast<int>(who.size()));
+    std::vector<std::string> errors(who.size());
 #ifdef _OPENMP
 #pragma omp parallel for num_threads(threads) schedule(dynamic, 1) if (threads > 1)
 #endif
-      for (std::size_t q = 0; q < who.size(); ++q) {
-        try {
-          Episode& ep = eps[who[q]];
-          Mat<float>& chunk = chunks[q];
-          if (ensembled) {
-            ep.te.add(chunk);
-            chunk = ep.te.next();  // one action, then query again
-          }
-          const Index steps = ensembled ? 1 : std::min<Index>(opt.replan, chunk.rows());
-          for (Index k = 0; k < steps && !ep.done; ++k) {
-            Eigen::Matrix<double, 7, 1> a = chunk.row(k).transpose().cast<double>();
-            for (int i = 0; i < 7; ++i) a[i] = std::clamp(a[i], -1.0, 1.0);
-            StepResult res = ep.env->step(a);
-            if (opt.hook) opt.hook(*ep.env, first + who[q], ep.step);
-            ++ep.step;
-            ep.obs = std::move(res.obs);
-            ep.done = res.done;
-            if (res.done) success[first + who[q]] = res.success ? 1 : 0;
-          }
-        } catch (const std::exception& e) {
-          errors[q] = e.what();
+    for (std::size_t q = 0; q < who.size(); ++q) {
+      try {
+        Slot& sl = slots[who[q]];
+        Mat<float>& chunk = chunks[q];
+        if (ensembled) {
+          sl.te.add(chunk);
+          chunk = sl.te.next();  // one action, then query again
         }
+        const Index steps = ensembled ? 1 : std::min<Index>(opt.replan, chunk.rows());
+        for (Index k = 0; k < steps && sl.busy; ++k) {
+          Eigen::Matrix<double, 7, 1> a = chunk.row(k).transpose().cast<double>();
+          for (int i = 0; i < 7; ++i) a[i] = std::clamp(a[i], -1.0, 1.0);
+          StepResult res = sl.env->step(a);
+          if (opt.hook) opt.hook(*sl.env, sl.episode, sl.step);
+          ++sl.step;
+          sl.obs = std::move(res.obs);
+          if (res.done) {
+            success[sl.episode] = res.success ? 1 : 0;
+            sl.busy = false;
+          }
+        }
+      } catch (const std::exception& e) {
+        errors[q] = e.what();
       }
-      for (const std::string& e : errors) LVLA_CHECK(e.empty(), "evaluate_episodes: ", e);
     }
+    for (const std::string& e : errors) LVLA_CHECK(e.empty(), "evaluate_episodes: ", e);
   }
   return std::vector<bool>(success.begin(), success.end());
+}
+
+/// \brief Closed-loop outcome of one episode per seed of `seeds` on `task` (evaluate_episodes of
+/// those EpisodeSpecs).
+inline std::vector<bool> evaluate_episodes(const BatchChunkFn& policy, const std::string& task,
+                                           const std::vector<std::uint64_t>& seeds, const EnvOptions& env_opt,
+                                           const EvalOptions& opt) {
+  std::vector<EpisodeSpec> episodes;
+  episodes.reserve(seeds.size());
+  for (std::uint64_t s : seeds) episodes.push_back({task, s});
+  return evaluate_episodes(policy, episodes, env_opt, opt);
 }
 
 /// \brief A BatchChunkFn of a policy: one VlaPolicy::act_batch per call, each request with its

@@ -133,6 +133,9 @@ class AdaptedLinear {
   const std::string& name() const { return name_; }
   AdapterKind kind() const { return kind_; }
   Linear<S>& base() { return *base_; }
+  const Linear<S>& base() const { return *base_; }
+  /// \brief The adapter, or nullptr for a layer without one.
+  const LinearAdapter<S>* adapter_or_null() const { return adapter_.get(); }
   /// \brief The adapter (throws for a layer without one).
   LinearAdapter<S>& adapter() {
     LVLA_CHECK(adapter_ != nullptr, "AdaptedLinear::adapter(", name_, "): this layer has no adapter");
@@ -404,6 +407,29 @@ class AdapterSet {
   }
 
   /// \brief Merges every single-LoRA layer into its W0 / restores every W0 exactly.
+  /// \brief The merged weights of a batch (ctx as forward_begin left it) of every layer whose
+  /// module name starts with one of `prefixes` and whose kind has a merged form (single and dual
+  /// LoRA; experts run unmerged), into `out` (its matrices are reused). A forward with
+  /// ctx.merged = &out then skips those adapters' low-rank passes (forward only: no cache for
+  /// backward is kept).
+  void merge_weights(const AdapterContext<S>& ctx, const std::vector<std::string>& prefixes, MergedWeights<S>& out,
+                     GemmWorkspace<S>& ws) const {
+    std::size_t n = 0;
+    for (const auto& l : layers_) {
+      const LinearAdapter<S>* a = l->adapter_or_null();
+      if (!a) continue;
+      bool wanted = false;
+      for (const std::string& p : prefixes) wanted = wanted || l->name().rfind(p, 0) == 0;
+      if (!wanted) continue;
+      if (out.entries.size() <= n) out.entries.emplace_back();
+      auto& e = out.entries[n];
+      if (!a->merged_weights(l->base().w.weight, ctx, e.second, ws)) continue;
+      e.first = a;
+      ++n;
+    }
+    out.entries.resize(n);
+  }
+
   void merge_all() {
     for (auto& l : layers_) l->merge();
   }

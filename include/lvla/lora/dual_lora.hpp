@@ -85,6 +85,28 @@ class DualLoraAdapter final : public LinearAdapter<S> {
     detail::mixture_forward(paths_, cfg_.rank, scale(), cache.gate, x, y, cache.act, ws);
   }
 
+  /// Per sample b: W0 + g ((1 - alpha_b) B_sh A_sh + alpha_b B_lg A_lg) (eq. 2), alpha from
+  /// ctx.batch (AdapterSet::forward_begin).
+  bool merged_weights(const Mat<S>& w0, const AdapterContext<S>& ctx, std::vector<Mat<S>>& w,
+                      GemmWorkspace<S>& ws) const override {
+    LVLA_CHECK(sh_.a.data() != nullptr && lg_.a.data() != nullptr,
+               "DualLoraAdapter::merged_weights: parameters are not bound (finalize the parameter store)");
+    LVLA_CHECK(ctx.batch != nullptr && ctx.batch->samples() > 0 && ctx.batch->values.cols() == layers_,
+               "DualLoraAdapter::merged_weights: the context carries no gate values for this batch (call "
+               "AdapterSet::forward_begin(ctx, cache) first)");
+    check_shape("DualLoraAdapter::merged_weights: W0", w0.rows(), w0.cols(), out_, in_);
+    const Index b = ctx.batch->samples();
+    w.resize(static_cast<std::size_t>(b));
+    for (Index i = 0; i < b; ++i) {
+      const S alpha = ctx.batch->values(i, layer_);
+      Mat<S>& wi = w[static_cast<std::size_t>(i)];
+      wi = w0;
+      gemm(false, false, scale() * (S(1) - alpha), sh_.b, sh_.a, S(1), wi, ws);
+      gemm(false, false, scale() * alpha, lg_.b, lg_.a, S(1), wi, ws);
+    }
+    return true;
+  }
+
   /// Adds dL/dx into *dx, routed pathway gradients into the gradient views and dL/dalpha into
   /// ctx.batch->grad (AdapterSet::backward_end must follow).
   void backward(const CRef<S>& x, const CRef<S>& dy, Mat<S>* dx, const AdapterContext<S>& ctx,

@@ -175,6 +175,17 @@ class LoraAdapter final : public LinearAdapter<S> {
     if (merged_) return;
     lora_forward(p_, scale(), x, y, cache.act, ws);
   }
+  /// W0 + g B A, one weight for every sample (nothing while merged into W0: the base holds it).
+  bool merged_weights(const Mat<S>& w0, const AdapterContext<S>& ctx, std::vector<Mat<S>>& w,
+                      GemmWorkspace<S>& ws) const override {
+    (void)ctx;
+    if (merged_) return false;
+    check_shape("LoraAdapter::merged_weights: W0", w0.rows(), w0.cols(), out_, in_);
+    w.resize(1);
+    w[0] = w0;
+    gemm(false, false, scale(), p_.b, p_.a, S(1), w[0], ws);
+    return true;
+  }
   /// Adds into *dx and into the gradient views; every sample's rows contribute.
   void backward(const CRef<S>& x, const CRef<S>& dy, Mat<S>* dx, const AdapterContext<S>& ctx,
                 const LinearAdapterCache<S>& cache, GemmWorkspace<S>& ws) const override {

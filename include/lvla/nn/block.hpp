@@ -102,8 +102,10 @@ void block_memory_backward(const BlockConfig& cfg, const BlockParams<S>& p, Inde
                            GemmWorkspace<S>& ws) {
   NormParams<S>* g = p.norms_trainable ? &p.dnorm1 : nullptr;
   const bool need_dnormed = dm != nullptr || g != nullptr;  // else only k/v parameters learn
-  ensure_shape(mem.dnormed, mem.normed.rows(), mem.normed.cols());
-  mem.dnormed.setZero();
+  if (need_dnormed) {
+    ensure_shape(mem.dnormed, mem.normed.rows(), mem.normed.cols());
+    mem.dnormed.setZero();
+  }
   attention_memory_backward(cfg.attention(), p.attn, mem.normed, batch, mem.cache, mem.dk, mem.dv,
                             need_dnormed ? &mem.dnormed : nullptr, actx, ws);
   if (dm) {

@@ -100,6 +100,25 @@ struct AdapterBatch {
   Index samples() const { return values.rows(); }
 };
 
+template <class S>
+class LinearAdapter;
+
+/// \brief Adapted weights merged for one batch (VlaPolicy's merged sampling): for an adapter,
+/// either one (out, in) weight W0 + delta shared by every sample (a single LoRA) or one per
+/// sample (a gated update, whose delta depends on the sample's gate values). A Linear whose
+/// adapter has an entry computes y = x W^T + b with them instead of running the adapter, which
+/// is exact up to float rounding. Built by AdapterSet::merge_weights; valid while the weights and
+/// the batch's gate values it was built from are unchanged.
+template <class S>
+struct MergedWeights {
+  std::vector<std::pair<const LinearAdapter<S>*, std::vector<Mat<S>>>> entries;
+  const std::vector<Mat<S>>* find(const LinearAdapter<S>* a) const {
+    for (const auto& e : entries)
+      if (e.first == a) return &e.second;
+    return nullptr;
+  }
+};
+
 /// \brief Per-call information an adapter may need: the per-sample gate context, the batch's
 /// per-sample adapter values and the replay mask that routes gradients (see lvla/lora). Rows of
 /// x are grouped by sample: rows [b * tokens_per_sample, (b + 1) * tokens_per_sample) belong to
@@ -111,6 +130,7 @@ struct AdapterContext {
   const std::vector<unsigned char>* replay = nullptr;  // (B) 1 = replay sample, 0 = current
   bool bypass = false;  // true: run the frozen layers only (e.g. the gate's frozen context pass)
   AdapterBatch<S>* batch = nullptr;  // the gate's (router's) values, set by AdapterSet::forward_begin
+  const MergedWeights<S>* merged = nullptr;  // forward only: merged weights replace the adapters that have them
   Index samples(Index rows) const {
     return tokens_per_sample > 0 ? rows / tokens_per_sample : 0;
   }
@@ -137,6 +157,14 @@ class LinearAdapter {
   virtual void backward(const CRef<S>& x, const CRef<S>& dy, Mat<S>* dx,
                         const AdapterContext<S>& ctx, const LinearAdapterCache<S>& cache,
                         GemmWorkspace<S>& ws) const = 0;
+  /// Writes the merged weight W0 + delta (out, in) of this batch into `w`: one matrix when the
+  /// update is the same for every sample, else one per sample of ctx.batch; returns false (the
+  /// default) when the kind has no merged form, and the layer then runs unmerged.
+  virtual bool merged_weights(const Mat<S>& w0, const AdapterContext<S>& ctx, std::vector<Mat<S>>& w,
+                              GemmWorkspace<S>& ws) const {
+    (void)w0, (void)ctx, (void)w, (void)ws;
+    return false;
+  }
 };
 
 /// \brief A linear module: frozen or trainable weights plus an optional adapter.
@@ -169,6 +197,19 @@ void linear_register(ParamStore<S>& store, const std::string& group, const std::
 template <class S>
 void linear_forward(const Linear<S>& l, const CRef<S>& x, MRef<S> y, LinearCache<S>& cache,
                     const AdapterContext<S>& ctx, GemmWorkspace<S>& ws) {
+  if (l.adapter && !ctx.bypass && ctx.merged) {
+    if (const std::vector<Mat<S>>* w = ctx.merged->find(l.adapter)) {
+      check_cols("linear_forward: x", x.cols(), l.in());
+      check_shape("linear_forward: y", y.rows(), y.cols(), x.rows(), l.out());
+      const Index n = static_cast<Index>(w->size());
+      LVLA_CHECK(n >= 1 && x.rows() % n == 0, "linear_forward: ", n, " merged weights for ", x.rows(), " rows");
+      const Index t = x.rows() / n;
+      for (Index b = 0; b < n; ++b)
+        gemm(false, true, S(1), x.middleRows(b * t, t), (*w)[static_cast<std::size_t>(b)], S(0), y.middleRows(b * t, t), ws);
+      if (l.w.has_bias()) y.rowwise() += l.w.bias.transpose();
+      return;
+    }
+  }
   linear_forward(l.w, x, y, ws);
   if (l.adapter && !ctx.bypass) l.adapter->forward_add(x, y, ctx, cache.adapter, ws);
 }

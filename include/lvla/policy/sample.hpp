@@ -67,6 +67,7 @@ struct PolicyWorkspace {
   // batched sampling (VlaPolicy::begin_sampling)
   Index sampling = 0;                      // observations begin_sampling prepared; 0: none (a forward replaced it)
   Mat<S> step_v, step_x;                   // (B*H, A) prediction of a denoising step; (H, A) one sample's block
+  MergedWeights<S> merged;                 // the decoder's merged adapters (VlaPolicy::set_merged_sampling)
 };
 
 }  // namespace lvla

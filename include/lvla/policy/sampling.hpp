@@ -37,6 +37,11 @@ void VlaPolicy<S>::begin_sampling(const std::vector<PolicySample<S>>& obs, Polic
     LVLA_CHECK(!o.replay, "VlaPolicy::begin_sampling: observation ", i, " is marked as replay (a training flag)");
   }
   prepare_prefix(obs, ws);
+  if (merged_sampling_ && adapters_) {
+    // the gate ran in prepare_prefix; the prefix's own adapters (adapt_prefix) are done by now
+    adapters_->merge_weights(ws.actx_dec, {"decoder.", "suffix."}, ws.merged, ws.gemm);
+    ws.actx_dec.merged = &ws.merged;
+  }
   ensure_shape(ws.state_n, b, cfg_.state_dim);
   for (Index i = 0; i < b; ++i) ws.state_n.row(i) = obs[static_cast<std::size_t>(i)].state.transpose();
   state_norm_.normalize(ws.state_n);

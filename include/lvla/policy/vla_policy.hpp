@@ -148,6 +148,7 @@ class VlaPolicy {
   void backward(const Mat<S>& dv, PolicyWorkspace<S>& ws, const Mat<S>* d_pooled = nullptr) const {
     const Index b = ws.batch, h = cfg_.horizon, c = cfg_.width, ts = cfg_.suffix_tokens(), tp = cfg_.prefix_tokens();
     check_shape("VlaPolicy::backward: dv", dv.rows(), dv.cols(), b * h, cfg_.action_dim);
+    if (!adapters_ && !backbone_trainable_ && !decoder_trainable_) return;  // nothing learns
     AdapterContext<S>& actx = ws.actx_dec;
     // forward: v = action_out(dec_out[action rows])
     ensure_shape(ws.d_act_rows, b * h, c);
@@ -179,12 +180,16 @@ class VlaPolicy {
       ws.d_act_emb.middleRows(i * h, h) = ws.d_suffix.middleRows(i * ts + 1, h);
     }
     AdapterContext<S> none;
-    linear_backward(state_proj_, ws.state_n, ws.d_state_tok, nullptr, ws.c_state, none, ws.gemm);
-    ensure_shape(ws.d_cat, b * h, 2 * c);
-    ws.d_cat.setZero();
-    mlp_backward(mlp_cfg_, action_mlp_, ws.cat, ws.c_mlp, ws.d_act_emb, &ws.d_cat, actx, ws.gemm);
-    Mat<S> d_act_tok = ws.d_cat.leftCols(c);
-    linear_backward(action_in_, ws.x_t, d_act_tok, nullptr, ws.c_ain, none, ws.gemm);
+    if (state_proj_.trainable) linear_backward(state_proj_, ws.state_n, ws.d_state_tok, nullptr, ws.c_state, none, ws.gemm);
+    // dL/d[action_in(x_t), temb] is needed only for action_in's weights (temb has none)
+    const bool action_in_grad = action_in_.trainable;
+    if (action_in_grad) {
+      ensure_shape(ws.d_cat, b * h, 2 * c);
+      ws.d_cat.setZero();
+    }
+    mlp_backward(mlp_cfg_, action_mlp_, ws.cat, ws.c_mlp, ws.d_act_emb, action_in_grad ? &ws.d_cat : nullptr, actx,
+                 ws.gemm);
+    if (action_in_grad) linear_backward(action_in_, ws.x_t, ws.d_cat.leftCols(c), nullptr, ws.c_ain, none, ws.gemm);
     if (prefix_grad) backward_prefix(ws);
     if (adapters_) adapters_->backward_end(ws.adapters);
   }
@@ -301,6 +306,17 @@ class VlaPolicy {
     temperature_ = t;
   }
   double sampling_temperature() const { return temperature_; }
+
+  /// \brief Merged sampling: begin_sampling folds each decoder layer's adapter into a weight
+  /// once per observation (W0 + g B A for a single LoRA, shared by the batch; W0 + g ((1 - alpha)
+  /// B_sh A_sh + alpha B_lg A_lg) per observation for the dual LoRA, whose gate depends only on
+  /// the prefix), so the denoising steps run the frozen layers' products alone. The chunk equals
+  /// the unmerged one up to float rounding (not bit for bit), and act_batch still equals act of
+  /// each observation bit for bit in either mode. Faster at batch 1; with the dual LoRA, large
+  /// batches lose the shared-weight products (one product per observation), so it is off by
+  /// default. Experts always run unmerged. An inference setting, not saved in checkpoints.
+  void set_merged_sampling(bool on) { merged_sampling_ = on; }
+  bool merged_sampling() const { return merged_sampling_; }
 
   /// \brief Sets how many network evaluations sampling takes (the config's
   /// SchedulerConfig::inference_steps, 10 by default): the same learned velocity field (or noise
@@ -521,6 +537,7 @@ class VlaPolicy {
   MatMap<S> patch_pos_{nullptr, 0, 0};  // (image tokens, C)
   mutable MatMap<S> dpatch_pos_{nullptr, 0, 0};  // gradient views into the store (see Linear::dw)
   double temperature_ = 1.0;  // scale of act()'s initial noise
+  bool merged_sampling_ = false;  // begin_sampling merges the decoder's adapters (set_merged_sampling)
   EmbeddingParams<S> tok_emb_;
   mutable EmbeddingParams<S> dtok_emb_;  // gradient views into the store
   TransformerParams<S> prefix_;
