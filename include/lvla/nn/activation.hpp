@@ -4,6 +4,7 @@
 
 #include <cmath>
 
+#include "lvla/core/threads.hpp"
 #include "lvla/core/lanes.hpp"
 #include "lvla/core/tensor.hpp"
 
@@ -60,6 +61,11 @@ void activation_forward(Activation a, const CRef<S>& x, MRef<S> y) {
   const S k = S(0.7978845608028654);  // sqrt(2/pi)
   const S c = S(0.044715);
   if (x.cols() == 0) return;
+  // rows split over the threads (element-wise: the bits do not depend on the split)
+  const int threads = loop_threads(x.rows(), 20.0 * static_cast<double>(x.rows()) * static_cast<double>(x.cols()));
+#ifdef _OPENMP
+#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1)
+#endif
   for (Index r = 0; r < x.rows(); ++r) {
     if (a == Activation::Gelu)
       detail::lanes_apply<S>(x.cols(), y.data() + r * y.outerStride(), x.data() + r * x.outerStride(), nullptr, [k, c](const B&, const B& v, const B&) -> B {
@@ -80,6 +86,10 @@ void activation_backward(Activation a, const CRef<S>& x, const CRef<S>& dy, MRef
   const S k = S(0.7978845608028654);
   const S c = S(0.044715);
   if (x.cols() == 0) return;
+  const int threads = loop_threads(x.rows(), 30.0 * static_cast<double>(x.rows()) * static_cast<double>(x.cols()));
+#ifdef _OPENMP
+#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1)
+#endif
   for (Index r = 0; r < x.rows(); ++r) {
     if (a == Activation::Gelu)
       detail::lanes_apply<S>(x.cols(), dx.data() + r * dx.outerStride(), x.data() + r * x.outerStride(), dy.data() + r * dy.outerStride(), [k, c](const B& o, const B& v, const B& g) -> B {

@@ -171,6 +171,11 @@ void attention_forward(const AttentionConfig& cfg, const AttentionParams<S>& p, 
   }
   ensure_shape(cache.k, batch * tk, c);
   ensure_shape(cache.v, batch * tk, c);
+  {
+    const int copy_threads = loop_threads(batch, 2.0 * static_cast<double>(batch * tk * c));
+#ifdef _OPENMP
+#pragma omp parallel for num_threads(copy_threads) schedule(static) if (copy_threads > 1)
+#endif
   for (Index b = 0; b < batch; ++b) {
     if (tm > 0) {
       cache.k.middleRows(b * tk, tm) = mem->k.middleRows(b * tm, tm);
@@ -178,6 +183,7 @@ void attention_forward(const AttentionConfig& cfg, const AttentionParams<S>& p, 
     }
     cache.k.middleRows(b * tk + tm, tq) = cache.kx.middleRows(b * tq, tq);
     cache.v.middleRows(b * tk + tm, tq) = cache.vx.middleRows(b * tq, tq);
+  }
   }
 
   ensure_shape(cache.probs, batch * h * tq, tk);

@@ -9,6 +9,7 @@
 #include <string>
 
 #include "lvla/core/lanes.hpp"
+#include "lvla/core/threads.hpp"
 #include "lvla/core/param_store.hpp"
 #include "lvla/core/tensor.hpp"
 
@@ -63,6 +64,11 @@ void norm_forward(const NormConfig& cfg, const NormParams<S>& p, const CRef<S>& 
   ensure_shape(cache.xhat, n, c);
   ensure_size(cache.rstd, n);
   const bool layer = cfg.kind == NormKind::LayerNorm;
+  // rows are independent: split over the threads (each row's bits do not depend on the split)
+  const int threads = loop_threads(n, 8.0 * static_cast<double>(n) * static_cast<double>(c));
+#ifdef _OPENMP
+#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1)
+#endif
   for (Index i = 0; i < n; ++i) {
     S mean = layer ? detail::lanes_sum(x.data() + i * x.outerStride(), c) / S(c) : S(0);  // fixed order (lanes.hpp)
     S var = S(0);
@@ -89,6 +95,12 @@ void norm_backward(const NormConfig& cfg, const NormParams<S>& p, const NormCach
   check_shape("norm_backward: dy", n, c, cache.xhat.rows(), cache.xhat.cols());
   check_shape("norm_backward: dx", dx.rows(), dx.cols(), n, c);
   const bool layer = cfg.kind == NormKind::LayerNorm;
+  // dL/dx row by row, split over the threads; dL/dgain and dL/dbias sum over the rows, on one
+  // thread in row order, so the bits do not depend on the thread count
+  const int threads = loop_threads(n, 10.0 * static_cast<double>(n) * static_cast<double>(c));
+#ifdef _OPENMP
+#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1)
+#endif
   for (Index i = 0; i < n; ++i) {
     // forward: y = xhat * gain + bias, xhat = (x - mean) * rstd
     S sum_dxhat = S(0), sum_dxhat_xhat = S(0);
@@ -104,12 +116,13 @@ void norm_backward(const NormConfig& cfg, const NormParams<S>& p, const NormCach
       const S dxhat = dy(i, j) * p.gain[j];
       dx(i, j) += rstd * (dxhat - mean_dxhat - cache.xhat(i, j) * mean_dxhat_xhat);
     }
-    if (g) {
+  }
+  if (g) {
+    for (Index i = 0; i < n; ++i)
       for (Index j = 0; j < c; ++j) {
         g->gain[j] += dy(i, j) * cache.xhat(i, j);
         if (layer) g->bias[j] += dy(i, j);
       }
-    }
   }
 }
 

@@ -5,6 +5,7 @@
 
 #include <cmath>
 
+#include "lvla/core/threads.hpp"
 #include "lvla/core/tensor.hpp"
 
 namespace lvla {
@@ -51,6 +52,11 @@ void rotary_apply(Mat<S>& x, Index tokens_per_sample, Index heads, Index first_p
   table.prepare(first_pos, tokens_per_sample, dh, base);
   const Index half = dh / 2;
   const S sign = inverse ? S(-1) : S(1);
+  // rows split over the threads (element-wise: the bits do not depend on the split)
+  const int threads = loop_threads(x.rows(), 3.0 * static_cast<double>(x.rows()) * static_cast<double>(c));
+#ifdef _OPENMP
+#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1)
+#endif
   for (Index r = 0; r < x.rows(); ++r) {
     const Index i = r % tokens_per_sample;
     for (Index h = 0; h < heads; ++h) {
