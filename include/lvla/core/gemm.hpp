@@ -110,12 +110,14 @@ void gemm(bool trans_a, bool trans_b, S alpha, const Eigen::MatrixBase<DerivedA>
     throw Error(detail::cat("gemm: inner dimensions differ: op(A) is (", m, ", ", k,
                             "), op(B) is (", kb, ", ", n, ")"));
   check_shape("gemm: C", c.rows(), c.cols(), m, n);
-  if (beta == S(0))
-    c.derived().setZero();
-  else if (beta != S(1))
-    c.derived() *= beta;
-  if (m == 0 || n == 0 || k == 0) return;
-  if (alpha == S(0)) return;
+  if (m == 0 || n == 0) return;
+  if (k == 0 || alpha == S(0)) {
+    if (beta == S(0))
+      c.derived().setZero();
+    else if (beta != S(1))
+      c.derived() *= beta;
+    return;
+  }
 
   const S* pa = a.derived().data();
   const S* pb = b.derived().data();
@@ -139,8 +141,12 @@ void gemm(bool trans_a, bool trans_b, S alpha, const Eigen::MatrixBase<DerivedA>
     else
       pad_a.topRows(m) = a;
     pad_a.bottomRows(m_pad - m).setZero();
-    pad_c.topRows(m) = c;
-    pad_c.bottomRows(m_pad - m).setZero();
+    if (beta == S(0))
+      pad_c.setZero();
+    else {
+      pad_c.topRows(m) = beta * c;
+      pad_c.bottomRows(m_pad - m).setZero();
+    }
     pa = ws.pad_a.data();
     lda = k;
     pc = ws.pad_c.data();
@@ -150,7 +156,16 @@ void gemm(bool trans_a, bool trans_b, S alpha, const Eigen::MatrixBase<DerivedA>
   constexpr int R = Eigen::RowMajor, C = Eigen::ColMajor;
   using Eigen::internal::general_matrix_matrix_product;
   // rows [r0, r0 + rows) of the product with `blocking`
+  const bool padded = m_pad != m;
   auto run_rows = [&](Index r0, Index rows, detail::ReusableBlocking<S>& blocking) {
+    if (!padded && beta != S(1)) {
+      // beta on this thread's rows of C (the kernel accumulates into C); padded C has it already
+      Eigen::Map<Mat<S>, 0, Eigen::OuterStride<>> rows_c(pc + r0 * ldc, rows, n, Eigen::OuterStride<>(ldc));
+      if (beta == S(0))
+        rows_c.setZero();
+      else
+        rows_c *= beta;
+    }
     blocking.prepare(rows, n, k);
     // op(A) of a row-major A is row-major with stride lda; A^T is column-major with stride lda.
     const S* a0 = trans_a_run ? pa + r0 : pa + r0 * lda;
@@ -190,7 +205,7 @@ void gemm(bool trans_a, bool trans_b, S alpha, const Eigen::MatrixBase<DerivedA>
       if (r0 < r1) run_rows(r0, r1 - r0, ws.thread_blocking[static_cast<std::size_t>(t)]);
     }
   }
-  if (m_pad != m) c.derived() = Eigen::Map<const Mat<S>>(ws.pad_c.data(), m_pad, n).topRows(m);
+  if (padded) c.derived() = Eigen::Map<const Mat<S>>(ws.pad_c.data(), m_pad, n).topRows(m);
 }
 
 /// rvalue overload so callers can pass `m.topRows(n)` or a Map directly as C.
