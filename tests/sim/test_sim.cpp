@@ -1005,6 +1005,18 @@ TEST_CASE("batched closed-loop evaluation: each episode's actions are those it t
   struct Restore {
     ~Restore() { lvla::set_num_threads(1); }
   } restore;
+  // the policy's chunks, logging every query's state and image into its episode's trace
+  auto logged_chunks = [&](lvla::PolicyWorkspace<float>& ws, std::vector<std::vector<double>>& trace) -> BatchChunkFn {
+    const BatchChunkFn chunks = policy_chunks(policy, ws);
+    return [chunks, &trace](const std::vector<ChunkRequest>& req) {
+      for (const ChunkRequest& r : req) {
+        std::vector<double>& t = trace[r.episode];
+        t.insert(t.end(), r.state.data(), r.state.data() + r.state.size());
+        for (int i = 0; i < 16 * 16 * 3; ++i) t.push_back(r.images[i]);
+      }
+      return chunks(req);
+    };
+  };
   // with_hook: the whole simulation state after every step (a hook keeps stepping on this
   // thread); without: the observation of every query (the episodes then step on the threads)
   auto run = [&](int batch, double ensemble, int threads, bool with_hook) {
@@ -1023,15 +1035,7 @@ TEST_CASE("batched closed-loop evaluation: each episode's actions are those it t
         trace[e].insert(trace[e].end(), st.begin(), st.end());
       };
     lvla::PolicyWorkspace<float> ws;
-    const BatchChunkFn chunks = policy_chunks(policy, ws);
-    const BatchChunkFn logged = [&](const std::vector<ChunkRequest>& req) {
-      for (const ChunkRequest& r : req) {
-        std::vector<double>& t = trace[r.episode];
-        t.insert(t.end(), r.state.data(), r.state.data() + r.state.size());
-        for (int i = 0; i < 16 * 16 * 3; ++i) t.push_back(r.images[i]);
-      }
-      return chunks(req);
-    };
+    const BatchChunkFn logged = logged_chunks(ws, trace);
     const std::vector<bool> ok = evaluate_episodes(logged, task, seeds, eo, opt);
     REQUIRE(ok.size() == seeds.size());
     if (with_hook)
@@ -1065,15 +1069,7 @@ TEST_CASE("batched closed-loop evaluation: each episode's actions are those it t
       opt.batch = batch;
       opt.sampler_seed = 9;
       lvla::PolicyWorkspace<float> ws;
-      const BatchChunkFn chunks = policy_chunks(policy, ws);
-      const BatchChunkFn logged = [&](const std::vector<ChunkRequest>& req) {
-        for (const ChunkRequest& r : req) {
-          std::vector<double>& t = trace[r.episode];
-          t.insert(t.end(), r.state.data(), r.state.data() + r.state.size());
-          for (int i = 0; i < 16 * 16 * 3; ++i) t.push_back(r.images[i]);
-        }
-        return chunks(req);
-      };
+      const BatchChunkFn logged = logged_chunks(ws, trace);
       const std::vector<bool> ok = evaluate_episodes(logged, specs, eo, opt);
       REQUIRE(ok.size() == specs.size());
       return std::make_pair(ok, trace);
