@@ -771,6 +771,41 @@ TEST_CASE("AdamW: many steps match a straightforward reference loop", "[optim]")
       CHECK(m.store.groups()[g].value[static_cast<Index>(i)] == Approx(ref[g].p[i]).epsilon(1e-12));
 }
 
+TEST_CASE("AdamW: a step gives the same bits on 1 and 2 threads", "[optim][threads]") {
+  struct Restore {
+    ~Restore() {
+      lvla::set_num_threads(1);
+      lvla::detail::parallel_min_flops() = 5e5;
+    }
+  } restore;
+  lvla::detail::parallel_min_flops() = 0;  // split even these small groups
+  // sizes that split into several element blocks (with and without a partial last one) and one
+  // that does not, with and without weight decay
+  for (const Index n : {Index(5000), Index(8192), Index(3)})
+    for (const double wd : {0.0, 0.01}) {
+      std::vector<std::vector<float>> results;
+      for (const int threads : {1, 2}) {
+        lvla::set_num_threads(threads);
+        lvla::ParamStore<float> store;
+        store.add_group("w", {1e-3, wd, false});
+        lvla::MatMap<float> value{nullptr, 0, 0}, grad{nullptr, 0, 0};
+        store.add("w", "w", n, 1, &value, &grad);
+        store.finalize();
+        lvla::Rng rng(3);
+        rng.fill_normal(store.group("w").value);
+        lvla::AdamW<float> opt(store);
+        for (int s = 0; s < 3; ++s) {
+          rng.fill_normal(store.group("w").grad);
+          opt.step(store);
+        }
+        const auto& v = store.group("w").value;
+        results.emplace_back(v.data(), v.data() + v.size());
+      }
+      INFO("n " << n << ", weight decay " << wd);
+      CHECK(results[0] == results[1]);
+    }
+}
+
 TEST_CASE("AdamW: saved state resumes training bit-identically", "[optim][io]") {
   TempDir dir;
   // Deterministic gradients: the distance to a target plus seeded noise for step s.

@@ -15,6 +15,7 @@
 #include <string>
 #include <vector>
 
+#include "lvla/core/threads.hpp"
 #include "lvla/core/error.hpp"
 #include "lvla/core/param_store.hpp"
 #include "lvla/io/safetensors.hpp"
@@ -267,13 +268,29 @@ class AdamW {
     const S* g = grad.data();
     S* m = s.exp_avg.data();
     S* v = s.exp_avg_sq.data();
-    for (Index i = 0; i < s.size; ++i) {
-      if (wd != 0.0) p[i] *= decay;
-      m[i] = b1 * m[i] + one_minus_b1 * g[i];
-      v[i] = b2 * v[i] + one_minus_b2 * (g[i] * g[i]);
-      const S denom = std::sqrt(v[i]) / bc2_sqrt + eps;
-      p[i] -= step_size * (m[i] / denom);
+    const bool decayed = wd != 0.0;
+    auto update = [&](Index begin, Index end) {
+      for (Index i = begin; i < end; ++i) {
+        if (decayed) p[i] *= decay;
+        m[i] = b1 * m[i] + one_minus_b1 * g[i];
+        v[i] = b2 * v[i] + one_minus_b2 * (g[i] * g[i]);
+        const S denom = std::sqrt(v[i]) / bc2_sqrt + eps;
+        p[i] -= step_size * (m[i] / denom);
+      }
+    };
+    // Element-wise: split over the threads in blocks of kBlock elements, so every block starts
+    // where the one-thread loop's vector iterations do and the bits do not depend on the split.
+    constexpr Index kBlock = 1024;
+    const Index blocks = (s.size + kBlock - 1) / kBlock;
+    const int threads = loop_threads(blocks, 10.0 * static_cast<double>(s.size));
+    if (threads <= 1) {
+      update(0, s.size);
+      return;
     }
+#ifdef _OPENMP
+#pragma omp parallel for num_threads(threads) schedule(static)
+#endif
+    for (Index k = 0; k < blocks; ++k) update(k * kBlock, std::min(s.size, (k + 1) * kBlock));
   }
 
   AdamWConfig config_;
