@@ -315,21 +315,10 @@ inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std:
   return eval::evaluate_episodes(one, task, seeds, env_opt, opt);
 }
 
-/// Closed-loop success rate of `policy` over `episodes` seeded episodes (seeds from `seed`
-/// upwards), batched in lock-step (eval::evaluate_episodes; the batch does not change results).
-inline double evaluate_task(const eval::BatchChunkFn& policy, const std::string& task, int episodes,
-                            std::uint64_t seed, const sim::EnvOptions& env_opt, const eval::EvalOptions& opt) {
-  LVLA_CHECK(episodes > 0, "evaluate_task: episodes must be > 0, got ", episodes);
-  std::vector<std::uint64_t> seeds;
-  for (int e = 0; e < episodes; ++e) seeds.push_back(seed + static_cast<std::uint64_t>(e));
-  const std::vector<bool> ok = eval::evaluate_episodes(policy, task, seeds, env_opt, opt);
-  return static_cast<double>(std::count(ok.begin(), ok.end(), true)) / episodes;
-}
-
 /// Closed-loop success rates of `policy` on several tasks, all their episodes in one lock-step
 /// pool (eval::evaluate_episodes across tasks, so a batch fills even with few episodes per
 /// task): task k's `episodes` episodes have seeds seeds[k], seeds[k] + 1, ...; rates in the
-/// order of `tasks`. The same per-episode outcomes as evaluate_task on each task alone.
+/// order of `tasks`. The same per-episode outcomes as each task evaluated alone.
 inline std::vector<double> evaluate_tasks(const eval::BatchChunkFn& policy, const std::vector<std::string>& tasks,
                                           int episodes, const std::vector<std::uint64_t>& seeds,
                                           const sim::EnvOptions& env_opt, const eval::EvalOptions& opt) {
@@ -345,6 +334,13 @@ inline std::vector<double> evaluate_tasks(const eval::BatchChunkFn& policy, cons
                                            ok.begin() + static_cast<std::ptrdiff_t>((k + 1) * episodes), true)) /
             episodes;
   return sr;
+}
+
+/// Closed-loop success rate of `policy` over `episodes` seeded episodes (seeds from `seed`
+/// upwards), batched in lock-step (eval::evaluate_episodes; the batch does not change results).
+inline double evaluate_task(const eval::BatchChunkFn& policy, const std::string& task, int episodes,
+                            std::uint64_t seed, const sim::EnvOptions& env_opt, const eval::EvalOptions& opt) {
+  return evaluate_tasks(policy, {task}, episodes, {seed}, env_opt, opt)[0];
 }
 
 /// Writes `text` to `path` atomically (lvla::write_file_atomic), creating its directory. The

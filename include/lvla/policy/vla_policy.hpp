@@ -180,7 +180,7 @@ class VlaPolicy {
       ws.d_act_emb.middleRows(i * h, h) = ws.d_suffix.middleRows(i * ts + 1, h);
     }
     AdapterContext<S> none;
-    if (state_proj_.trainable) linear_backward(state_proj_, ws.state_n, ws.d_state_tok, nullptr, ws.c_state, none, ws.gemm);
+    linear_backward(state_proj_, ws.state_n, ws.d_state_tok, nullptr, ws.c_state, none, ws.gemm);
     // dL/d[action_in(x_t), temb] is needed only for action_in's weights (temb has none)
     const bool action_in_grad = action_in_.trainable;
     if (action_in_grad) {
