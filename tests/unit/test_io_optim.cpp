@@ -771,6 +771,52 @@ TEST_CASE("AdamW: many steps match a straightforward reference loop", "[optim]")
       CHECK(m.store.groups()[g].value[static_cast<Index>(i)] == Approx(ref[g].p[i]).epsilon(1e-12));
 }
 
+TEST_CASE("AdamW: a group with an all-zero gradient is skipped; its first real update is a fresh optimizer's",
+          "[optim]") {
+  // "fast" receives no gradient for 7 steps while "slow" trains; then both get gradients. The
+  // skipped group's weights, moments and step stay as they were, and its first update equals
+  // bit for bit the one a fresh optimizer makes from the same weights and gradient.
+  ThreeGroups m, fresh;
+  lvla::Rng rng(5);
+  for (auto& g : m.store.groups()) rng.fill_normal(g.value);
+  for (std::size_t g = 0; g < 3; ++g) fresh.store.groups()[g].value = m.store.groups()[g].value;
+  lvla::AdamW<double> opt(m.store), opt_fresh(fresh.store);
+  const Eigen::VectorXd fast_before = m.store.group("fast").value;
+  for (int s = 0; s < 7; ++s) {
+    m.store.group("fast").grad.setZero();
+    rng.fill_normal(m.store.group("slow").grad);
+    opt.step(m.store);
+  }
+  CHECK(opt.steps() == 7);
+  CHECK(opt.group_states()[0].step == 0);
+  CHECK(opt.group_states()[0].exp_avg.size() == 0);
+  CHECK(opt.group_states()[1].step == 7);
+  CHECK(m.store.group("fast").value == fast_before);  // not even weight decay
+  rng.fill_normal(m.store.group("fast").grad);
+  fresh.store.group("fast").grad = m.store.group("fast").grad;
+  fresh.store.group("slow").grad.setZero();
+  opt.step(m.store);
+  opt_fresh.step(fresh.store);
+  CHECK(opt.group_states()[0].step == 1);
+  CHECK(m.store.group("fast").value == fresh.store.group("fast").value);
+  CHECK(opt.group_states()[0].exp_avg == opt_fresh.group_states()[0].exp_avg);
+  CHECK(opt.group_states()[0].exp_avg_sq == opt_fresh.group_states()[0].exp_avg_sq);
+  // one nonzero element is a gradient: the group updates (and its other elements decay)
+  m.store.group("fast").grad.setZero();
+  m.store.group("fast").grad[1] = 1e-30;
+  const Eigen::VectorXd fast_mid = m.store.group("fast").value;
+  opt.step(m.store);
+  CHECK(opt.group_states()[0].step == 2);
+  CHECK(m.store.group("fast").value != fast_mid);
+  // the saved state keeps the skipped group's fresh start: a group without updates writes no tensors
+  ThreeGroups skip;
+  lvla::AdamW<double> opt_skip(skip.store);
+  skip.store.group("fast").grad.setZero();
+  skip.store.group("slow").grad.setOnes();
+  opt_skip.step(skip.store);
+  for (const auto& t : opt_skip.state_tensors()) CHECK(t.name.rfind("adamw.fast.", 0) != 0);
+}
+
 TEST_CASE("AdamW: a step gives the same bits on 1 and 2 threads", "[optim][threads]") {
   struct Restore {
     ~Restore() {
@@ -887,6 +933,7 @@ TEST_CASE("AdamW: invalid configs, rates and states are errors", "[optim][bad-in
   CHECK_THROWS_WITH(opt.step(other.store), Contains("groups"));
 
   // States that do not fit.
+  for (auto& g : m.store.groups()) g.grad.setConstant(0.5);  // all-zero gradients would skip the groups
   opt.step(m.store);
   lvla::TensorDict state = opt.state_tensors();
   lvla::TensorDict no_step;

@@ -349,6 +349,51 @@ TEST_CASE("lifelong: LifelongVLA standardises the gate context on the first task
   CHECK(er.gate_alpha_by_task().empty());
 }
 
+TEST_CASE("lifelong: the long-term pathway's first update at task 2 is a fresh optimizer's", "[lifelong][optim]") {
+  // Task 1 has no replay rows, so eq. 4 gives the long-term pathway no gradient: its weights,
+  // moments and AdamW step stay untouched, and at task 2 its first update has the bias
+  // correction of step 1 (each element moves by the group's rate times g / (|g| + eps), plus
+  // weight decay), not of step 1 + the task-1 steps.
+  Rng rng(13);
+  const std::vector<TaskData<float>> tasks = make_stream(rng, 6);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  LearnerConfig cfg = small_batches(3);
+  cfg.warmup_steps = 0;  // rates large against the weights' float rounding
+  cfg.lr_short = 3e-3;
+  cfg.lr_long = 1e-3;
+  PolicyLearner<float> l(method_spec("lifelong_vla"), stream_policy(), tok, cfg);
+  auto& store = l.policy().params();
+  const std::size_t lg = static_cast<std::size_t>(
+      std::find_if(store.groups().begin(), store.groups().end(),
+                   [](const auto& g) { return g.name == AdapterGroups::long_term; }) -
+      store.groups().begin());
+  REQUIRE(lg < store.groups().size());
+  const Vec<float> initial = store.groups()[lg].value;
+  l.begin_task(tasks[0]);
+  const int task1_steps = 12;
+  for (int s = 0; s < task1_steps; ++s) l.train_step();
+  l.end_task();
+  CHECK(l.optimizer().group_states()[lg].step == 0);
+  CHECK(store.groups()[lg].value == initial);
+  l.begin_task(tasks[1]);
+  l.train_step();
+  CHECK(l.optimizer().group_states()[lg].step == 1);
+  const auto& g = store.groups()[lg];
+  REQUIRE(g.grad.cwiseAbs().maxCoeff() > 0.0f);
+  const double lr = g.options.lr * l.lr_factor(1), wd = g.options.weight_decay;
+  double worst = 0.0, moved = 0.0;
+  for (Index i = 0; i < g.size(); ++i) {
+    const double gi = g.grad[i];
+    const double expected = initial[i] * (1.0 - lr * wd) - lr * gi / (std::abs(gi) + 1e-8);
+    worst = std::max(worst, std::abs(static_cast<double>(g.value[i]) - expected));
+    moved = std::max(moved, static_cast<double>(std::abs(g.value[i] - initial[i])));
+  }
+  // the step counted from task 1 would have moved elements by 0.1 / (1 - 0.9^13) *
+  // sqrt(1 - 0.999^13) / sqrt(0.001) = 0.55 times the rate instead of 1
+  CHECK(moved > 0.9 * lr);
+  CHECK(worst < 0.02 * lr + 1e-6 * initial.cwiseAbs().maxCoeff());
+}
+
 TEST_CASE("lifelong: the weight average (ema_decay) against a slow reference; end_task commits it", "[lifelong]") {
   Rng rng(21);
   const std::vector<TaskData<float>> tasks = make_stream(rng, 6);

@@ -116,6 +116,8 @@ class PolicyLearner final : public Learner<S> {
   const MethodSpec& method() const override { return method_; }
   VlaPolicy<S>& policy() override { return *policy_; }
   const LearnerConfig& config() const { return cfg_; }
+  /// \brief The optimizer of the policy's parameters (its per-group step counts and moments).
+  const AdamW<S>& optimizer() const { return *opt_; }
   int tasks_done() const override { return tasks_done_; }
 
   void begin_task(const TaskData<S>& data) override {

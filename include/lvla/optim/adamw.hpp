@@ -4,7 +4,11 @@
 // per element, p <- p (1 - lr wd), m <- b1 m + (1 - b1) g, v <- b2 v + (1 - b2) g^2, then
 // p <- p - (lr / (1 - b1^t)) m / (sqrt(v) / sqrt(1 - b2^t) + eps), where lr is the group's rate
 // times the schedule factor and t counts the updates the group has had. Frozen groups are
-// skipped and get no moments. State (moments and step counts) saves to and loads from
+// skipped and get no moments. A group whose gradient is all zeros on a step has received no
+// gradient (the dual LoRA's long-term pathway before the first replay rows, say) and is skipped
+// the same way, as torch.optim skips a parameter whose .grad is None: no decay, no moment
+// update, and its t does not advance, so its first real update has the bias correction of a
+// fresh optimizer. State (moments and step counts) saves to and loads from
 // safetensors so a run resumes bit-identically. It does not clip gradients (clip.hpp) and has
 // no amsgrad, maximize or fused multi-tensor variants.
 #pragma once
@@ -75,7 +79,8 @@ class AdamW {
   struct GroupState {
     std::string name;           ///< the group's name in the store
     Index size = 0;             ///< scalars in the group
-    std::int64_t step = 0;      ///< updates this group has had (t of the bias correction)
+    std::int64_t step = 0;      ///< updates this group has had (t of the bias correction);
+                                ///< steps with an all-zero gradient do not count
     Vec<S> exp_avg;             ///< (size) first moment m; empty until the first update
     Vec<S> exp_avg_sq;          ///< (size) second moment v; empty until the first update
   };
@@ -92,7 +97,8 @@ class AdamW {
     }
   }
 
-  /// \brief One update of every non-frozen group of `store` from its current gradients.
+  /// \brief One update of every non-frozen group of `store` from its current gradients. A group
+  /// whose gradient is exactly zero everywhere is left as it is (weights, moments and step).
   /// \param lr_factor  multiplies every group's lr (a schedule's factor), finite and >= 0
   void step(ParamStore<S>& store, double lr_factor = 1.0) {
     LVLA_CHECK(std::isfinite(lr_factor) && lr_factor >= 0.0,
@@ -108,7 +114,7 @@ class AdamW {
     }
     for (std::size_t gi = 0; gi < groups_.size(); ++gi) {
       auto& g = store.groups()[gi];
-      if (g.options.frozen) continue;
+      if (g.options.frozen || all_zero(g.grad)) continue;
       update_group(groups_[gi], g.value, g.grad, g.options.lr * lr_factor, g.options.weight_decay);
     }
     ++steps_;
@@ -248,6 +254,15 @@ class AdamW {
                  " scalars, the optimizer was built for '", groups_[gi].name, "' with ",
                  groups_[gi].size);
     }
+  }
+
+  // True when every gradient element is exactly zero (stops at the first that is not, so a
+  // group that receives a gradient pays for a few elements).
+  static bool all_zero(const Vec<S>& grad) {
+    const S* g = grad.data();
+    for (Index i = 0, n = grad.size(); i < n; ++i)
+      if (g[i] != S(0)) return false;
+    return true;
   }
 
   void update_group(GroupState& s, Vec<S>& value, const Vec<S>& grad, double lr, double wd) {
