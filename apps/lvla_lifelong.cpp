@@ -31,6 +31,9 @@ struct RunResult {
   std::vector<double> replay_bytes;  // per task
   Index trainable = 0;
   std::vector<double> paraphrase_success;  // final, per task (language robustness)
+  // the last evaluation's outcome of every episode, per task: '1' success, '0' failure (empty:
+  // not recorded, older runs); the pairing of the intervals between methods
+  std::vector<std::string> final_outcomes;
   int completed = 0;
   RunSettings settings;  // what it was made with (run_settings.hpp)
   // Dual LoRA only (empty otherwise): after task t, the gate's mean alpha on each seen task's
@@ -65,6 +68,7 @@ nlohmann::json run_json(const RunResult& r) {
   j["replay_bytes_per_task"] = r.replay_bytes;
   j["trainable_parameters"] = r.trainable;
   j["paraphrase_success"] = r.paraphrase_success;
+  if (!r.final_outcomes.empty()) j["final_episode_success"] = r.final_outcomes;
   if (!r.gate_alpha.empty()) {
     j["gate_alpha"] = r.gate_alpha;
     j["gate_train_alpha"] = r.gate_train_alpha;
@@ -110,6 +114,21 @@ RunResult run_from_json(const nlohmann::json& j, Index tasks) {
   r.replay_bytes = j.at("replay_bytes_per_task").get<std::vector<double>>();
   r.trainable = j.at("trainable_parameters").get<Index>();
   r.paraphrase_success = j.value("paraphrase_success", std::vector<double>{});
+  r.final_outcomes = j.value("final_episode_success", std::vector<std::string>{});
+  if (!r.final_outcomes.empty()) {
+    LVLA_CHECK(static_cast<Index>(r.final_outcomes.size()) == tasks && r.completed == tasks, "final_episode_success must "
+               "have one entry per task, and only in a finished run; got ", r.final_outcomes.size(), " entries after ",
+               r.completed, " of ", tasks, " tasks");
+    for (Index i = 0; i < tasks; ++i) {
+      const std::string& o = r.final_outcomes[static_cast<std::size_t>(i)];
+      LVLA_CHECK(static_cast<int>(o.size()) == r.settings.final_episodes && o.find_first_not_of("01") == std::string::npos,
+                 "final_episode_success[", i, "] must be ", r.settings.final_episodes, " characters 0 or 1, got '", o, "'");
+      const double rate = static_cast<double>(std::count(o.begin(), o.end(), '1')) / static_cast<double>(o.size());
+      LVLA_CHECK(r.acc.evaluated(tasks - 1, i) && std::abs(r.acc.at(tasks - 1, i) - rate) < 1e-9,
+                 "final_episode_success[", i, "] has a success rate of ", rate, ", the accuracy matrix's last row ",
+                 r.acc.at(tasks - 1, i));
+    }
+  }
   r.gate_alpha = number_rows(j, "gate_alpha");
   r.gate_train_alpha = number_rows(j, "gate_train_alpha");
   for (Index t = 0; t < tasks; ++t)
@@ -193,6 +212,107 @@ std::map<std::string, MethodMetrics> method_metrics(const std::map<std::string, 
   return out;
 }
 
+// A run's last-evaluation outcomes as [task][episode] (empty when the run did not record them).
+std::vector<std::vector<std::uint8_t>> run_outcomes(const RunResult& r) {
+  std::vector<std::vector<std::uint8_t>> out;
+  for (const std::string& o : r.final_outcomes) {
+    out.emplace_back();
+    for (char c : o) out.back().push_back(c == '1' ? 1 : 0);
+  }
+  return out;
+}
+
+// The outcomes of a method's runs of `seeds` (every one recorded, else empty), seed by seed.
+EpisodeOutcomes method_outcomes(const std::vector<RunResult>& runs, const std::vector<std::uint64_t>& seeds) {
+  EpisodeOutcomes out;
+  for (std::uint64_t seed : seeds) {
+    const auto it = std::find_if(runs.begin(), runs.end(), [&](const RunResult& r) { return r.seed == seed; });
+    if (it == runs.end() || it->final_outcomes.empty()) return {};
+    out.push_back(run_outcomes(*it));
+  }
+  return out;
+}
+
+std::string pct_interval(const Interval& v, int decimals = 1) {
+  char b[64];
+  std::snprintf(b, sizeof b, "[%.*f, %.*f]", decimals, 100 * v.lo, decimals, 100 * v.hi);
+  return b;
+}
+
+// The intervals of the tables: per task (Wilson, pooled over seeds), each method's SR and each
+// pair's SR difference (bootstrap over seeds and episodes, lvla/lifelong/intervals.hpp).
+void render_intervals(std::ostringstream& md, const std::map<std::string, std::vector<RunResult>>& runs, Index tasks) {
+  md << "\n## Table 4: final success per task (%), pooled over seeds, with Wilson 95 % intervals\n\n"
+     << "| Method | episodes / task |";
+  for (Index i = 0; i < tasks; ++i) md << " " << i + 1 << " |";
+  md << "\n|---|---|";
+  for (Index i = 0; i < tasks; ++i) md << "---|";
+  md << "\n";
+  for (const auto& kv : runs) {
+    std::vector<long long> k(static_cast<std::size_t>(tasks), 0);
+    long long n = 0;
+    bool known = true;
+    for (const RunResult& r : kv.second) {
+      const int e = r.settings.final_episodes;
+      known = known && e > 0;
+      n += e;
+      for (Index i = 0; i < tasks; ++i) k[static_cast<std::size_t>(i)] += std::llround(r.acc.at(tasks - 1, i) * e);
+    }
+    md << "| " << kv.first << " | " << (known ? std::to_string(n) : std::string("-")) << " |";
+    for (Index i = 0; i < tasks; ++i) {
+      if (!known) {
+        md << " - |";
+        continue;
+      }
+      const Interval w = wilson_interval(k[static_cast<std::size_t>(i)], n);
+      char b[64];
+      std::snprintf(b, sizeof b, " %.0f [%.0f, %.0f] |", 100 * w.estimate, 100 * w.lo, 100 * w.hi);
+      md << b;
+    }
+    md << "\n";
+  }
+  // SR with its bootstrap interval, and the paired differences on the seeds both methods ran
+  md << "\n## Table 5: SR (%) with 95 % bootstrap intervals over seeds and episodes, and the paired differences\n\n"
+     << "| Method | seeds | SR | 95 % interval |\n|---|---|---|---|\n";
+  for (const auto& kv : runs) {
+    std::vector<std::uint64_t> seeds;
+    for (const RunResult& r : kv.second) seeds.push_back(r.seed);
+    const EpisodeOutcomes o = method_outcomes(kv.second, seeds);
+    md << "| " << kv.first << " | " << seeds.size() << " | ";
+    if (o.empty()) {
+      md << pct(std::accumulate(kv.second.begin(), kv.second.end(), 0.0,
+                                [&](double a, const RunResult& r) { return a + run_metrics(r).sr; }) /
+                static_cast<double>(kv.second.size()))
+         << " | - (episode outcomes not recorded) |\n";
+      continue;
+    }
+    const Interval v = bootstrap_sr(o);
+    md << pct(v.estimate) << " | " << pct_interval(v) << " |\n";
+  }
+  std::ostringstream pairs;
+  for (auto a = runs.begin(); a != runs.end(); ++a)
+    for (auto b = std::next(a); b != runs.end(); ++b) {
+      std::vector<std::uint64_t> common;
+      for (const RunResult& ra : a->second)
+        for (const RunResult& rb : b->second)
+          if (ra.seed == rb.seed && ra.settings.final_episodes == rb.settings.final_episodes) common.push_back(ra.seed);
+      std::sort(common.begin(), common.end());
+      const EpisodeOutcomes oa = method_outcomes(a->second, common), ob = method_outcomes(b->second, common);
+      if (common.empty() || oa.empty() || ob.empty()) continue;
+      const Interval d = paired_bootstrap_sr_difference(oa, ob);
+      char b1[32];
+      std::snprintf(b1, sizeof b1, "%+.1f", 100 * d.estimate);
+      pairs << "| " << a->first << " - " << b->first << " | " << common.size() << " | " << b1 << " | "
+            << pct_interval(d) << " | "
+            << (d.excludes_zero() ? (d.estimate > 0 ? a->first : b->first) + " ahead" : std::string("not decided"))
+            << " |\n";
+    }
+  if (!pairs.str().empty())
+    md << "\nSR difference (points), paired on the same seeds and episodes:\n\n"
+       << "| Pair | seeds | difference | 95 % interval | verdict |\n|---|---|---|---|---|\n"
+       << pairs.str();
+}
+
 // Tables 1-3 of the paper, as markdown, from the finished runs grouped by method.
 std::string render_tables(const std::map<std::string, std::vector<RunResult>>& runs, Index tasks) {
   const std::map<std::string, MethodMetrics> metrics = method_metrics(runs);
@@ -265,6 +385,7 @@ std::string render_tables(const std::map<std::string, std::vector<RunResult>>& r
       md << " | " << (n ? pct(all / tasks) : "-") << " |\n";
     }
   }
+  render_intervals(md, runs, tasks);
   return md.str();
 }
 
@@ -505,6 +626,7 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   rs.lr_decay_steps = lc.lr_decay_steps;
   rs.replan = P.replan;
   rs.eval_episodes = P.eval_episodes;
+  rs.final_episodes = P.final_episodes;
   rs.steps_per_stage = steps_task;
   rs.demos = P.demos_per_task;
   rs.batch = P.batch;
@@ -696,16 +818,25 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   eval_opt.replan = P.replan;
   eval_opt.batch = o.eval_batch;
   eval_opt.sampler_seed = seed;
-  // success on task i of the order: the same seeded episodes at every evaluation of the stream
-  // (the first n tasks of the order, all their episodes in one lock-step pool)
-  auto evaluate_seen = [&](Index n) {
+  // each episode's success on task i of the order: the same seeded episodes at every evaluation
+  // of the stream, the last one's `episodes` starting with the others' (the first n tasks of the
+  // order, all their episodes in one lock-step pool)
+  auto evaluate_seen = [&](Index n, int episodes) {
     std::vector<std::string> tasks;
     std::vector<std::uint64_t> seeds;
     for (Index i = 0; i < n; ++i) {
       tasks.push_back(order[static_cast<std::size_t>(i)]);
       seeds.push_back(500000 + 1000 * static_cast<std::uint64_t>(i));
     }
-    return evaluate_tasks(act, tasks, P.eval_episodes, seeds, env_options(pc, P.layout), eval_opt);
+    return evaluate_task_outcomes(act, tasks, episodes, seeds, env_options(pc, P.layout), eval_opt);
+  };
+  auto outcome_strings = [](const std::vector<std::vector<bool>>& outcomes) {
+    std::vector<std::string> out;
+    for (const std::vector<bool>& o : outcomes) {
+      out.emplace_back();
+      for (bool ok : o) out.back() += ok ? '1' : '0';
+    }
+    return out;
   };
   if (o.final_eval) {
     // The same episodes (seeds) as the stream's evaluations, with the same samplers (seeded by
@@ -716,7 +847,8 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     fe.method = method;
     fe.seed = seed;
     const auto t0 = std::chrono::steady_clock::now();
-    fe.success = evaluate_seen(T);
+    const std::vector<std::vector<bool>> outcomes = evaluate_seen(T, P.final_episodes);
+    fe.success = success_fractions(outcomes);
     for (Index i = 0; i < T; ++i) {
       fe.stream_success.push_back(r.acc.at(T - 1, i));
       std::printf("%s%s final evaluation: task %lld/%lld %-42s %s%%", o.parallel ? "" : "\r", tag.c_str(),
@@ -727,15 +859,16 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     }
     fe.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     if (!o.parallel) std::printf("\n");
-    const std::string label = final_eval_label(o.want.temperature, P.replan, P.eval_episodes);
+    const std::string label = final_eval_label(o.want.temperature, P.replan, P.final_episodes);
     nlohmann::json j;
     j["method"] = method;
     j["seed"] = seed;
     j["order"] = order;
     j["temperature"] = o.want.temperature;
     j["replan"] = P.replan;
-    j["episodes"] = P.eval_episodes;
+    j["episodes"] = P.final_episodes;
     j["success"] = fe.success;
+    j["episode_success"] = outcome_strings(outcomes);
     j["sr"] = std::accumulate(fe.success.begin(), fe.success.end(), 0.0) / static_cast<double>(T);
     j["stream"] = {{"temperature", r.settings.temperature}, {"replan", r.settings.replan}, {"final_success", fe.stream_success},
                    {"sr", run_metrics(r).sr}};
@@ -751,7 +884,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
       // the stream's own settings and per-episode samplers: a check of the checkpoint and the
       // simulator (older runs did not record their episodes: only a match says anything there)
       if (fe.success == fe.stream_success) std::printf("%s at the stream's own settings: reproduces its last evaluation\n", tag.c_str());
-      else if (P.eval_episodes == r.settings.eval_episodes) std::printf("%s note: at the stream's own settings the success differs from its last evaluation "
+      else if (P.final_episodes == r.settings.final_episodes) std::printf("%s note: at the stream's own settings the success differs from its last evaluation "
                        "(the simulator or the checkpoint changed, or the run predates per-episode samplers)\n", tag.c_str());
     }
     std::fflush(stdout);
@@ -826,8 +959,11 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     const double train_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     const auto t1 = std::chrono::steady_clock::now();
     if (!o.parallel) std::printf("\n");
-    const std::vector<double> seen = evaluate_seen(t + 1);
+    const bool last = t + 1 == T;  // its row gives SR: more episodes (Preset::final_episodes)
+    const std::vector<std::vector<bool>> outcomes = evaluate_seen(t + 1, last ? P.final_episodes : P.eval_episodes);
+    const std::vector<double> seen = success_fractions(outcomes);
     for (Index i = 0; i <= t; ++i) r.acc.set(t, i, seen[static_cast<std::size_t>(i)]);
+    if (last) r.final_outcomes = outcome_strings(outcomes);
     const double eval_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
     std::string line = tag + (spec.offline ? std::string(" after training on all tasks") : " after task " + std::to_string(t + 1)) + ": success";
     for (Index i = 0; i <= t; ++i) line += " " + pct(r.acc.at(t, i));
@@ -879,7 +1015,8 @@ int main(int argc, char** argv) {
   std::vector<long long> seed_args{0};
   std::string order_arg = "canonical";
   // the overrides: 0 (not given) keeps the preset's value; a given value must be >= 1
-  int demos = 0, steps = 0, offline_steps = 0, eval_episodes = 0, tasks_limit = 0, jobs = 1, replan = 0, eval_batch = 16;
+  int demos = 0, steps = 0, offline_steps = 0, eval_episodes = 0, final_episodes = 0, tasks_limit = 0, jobs = 1,
+      replan = 0, eval_batch = 16;
   int threads = 0;
   bool final_eval = false, resume = false, paraphrases = false;
   RunSettings want;  // every setting that changes results: its options come from run_settings.hpp
@@ -902,7 +1039,11 @@ int main(int argc, char** argv) {
   app.add_option("--steps", steps, "override: training steps per task")->check(CLI::Range(1, 1 << 30));
   app.add_option("--offline-steps", offline_steps, "override: joint_offline's training steps (default: 2 x tasks x the "
                  "steps per task; the paper preset's 40,000 are the paper's Joint steps)")->check(CLI::Range(1, 1 << 30));
-  app.add_option("--eval-episodes", eval_episodes, "override: closed-loop episodes per task")->check(CLI::Range(1, 1 << 30));
+  app.add_option("--eval-episodes", eval_episodes, "override: closed-loop episodes per task at every evaluation but the "
+                 "last (small preset 5, paper 50)")->check(CLI::Range(1, 1 << 30));
+  app.add_option("--final-episodes", final_episodes, "override: closed-loop episodes per task at the last evaluation, "
+                 "whose row gives SR (small preset 25: a standard error of at most 3.2 points; paper 50); at least "
+                 "--eval-episodes (default: the larger of the two)")->check(CLI::Range(1, 1 << 30));
   app.add_option("--tasks", tasks_limit, "use only the first N tasks of the order (0: all 10)")->check(CLI::NonNegativeNumber);
   app.add_option("--jobs", jobs, "runs (method x seed) trained at once, sharing the cores; results do not depend on it")
       ->check(CLI::PositiveNumber)->multi_option_policy(last);
@@ -914,7 +1055,7 @@ int main(int argc, char** argv) {
                  "call (1: one after another); results do not depend on it")->check(CLI::Range(1, 1024));
   app.add_flag("--resume", resume, "continue interrupted runs from their last completed task");
   app.add_flag("--final-eval", final_eval, "no training: evaluate the final policy of the finished runs in --out again "
-               "with this call's --temperature, --replan and --eval-episodes (the stream's episodes), writing "
+               "with this call's --temperature, --replan and --final-episodes (the stream's episodes), writing "
                "<run>/final_eval/<settings>.json and final_eval_<settings>.md; the other options must match the runs'");
   app.add_flag("--paraphrases", paraphrases, "also evaluate the final policy with paraphrased instructions");
   app.add_option("--video-task", video_task, "save a rollout video (PNG frames, mp4 with ffmpeg) of this task after the stream")->multi_option_policy(last);
@@ -931,6 +1072,14 @@ int main(int argc, char** argv) {
     if (steps) P.steps_per_task = steps;
     if (offline_steps) P.joint_offline_steps = offline_steps;
     if (eval_episodes) P.eval_episodes = eval_episodes;
+    // the last row's episodes start with the others': never fewer (a --final-eval's own count
+    // may also come from --eval-episodes, as before --final-episodes existed)
+    if (final_episodes) P.final_episodes = final_episodes;
+    else if (final_eval && eval_episodes) P.final_episodes = eval_episodes;
+    else P.final_episodes = std::max(P.final_episodes, P.eval_episodes);
+    LVLA_CHECK(final_eval || P.final_episodes >= P.eval_episodes, "--final-episodes (", P.final_episodes,
+               ") must be at least --eval-episodes (", P.eval_episodes, "): the last evaluation's episodes start with "
+               "the earlier ones'");
     if (replan) P.replan = replan;
     P.layout = sim::layout_spread_from_name(want.layout);
     P.drawer_approach = sim::drawer_approach_from_name(want.drawer_approach);
@@ -980,9 +1129,10 @@ int main(int argc, char** argv) {
     prepare_output_dir(out);
     for (const std::string& name : remove_stale_temporaries(out))
       std::printf("lvla_lifelong: removed %s/%s, a temporary file of an interrupted process\n", out.c_str(), name.c_str());
-    std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task, %s layouts, %s drawer "
-                "approach, %s state), methods %s, %zu seed(s)\n",
-                P.name.c_str(), P.demos_per_task, P.steps_per_task, P.eval_episodes, sim::layout_spread_name(P.layout),
+    std::printf("lvla_lifelong: preset %s (%d demos/task, %d steps/task, %d eval episodes/task, %d at the last "
+                "evaluation, %s layouts, %s drawer approach, %s state), methods %s, %zu seed(s)\n",
+                P.name.c_str(), P.demos_per_task, P.steps_per_task, P.eval_episodes, P.final_episodes,
+                sim::layout_spread_name(P.layout),
                 sim::drawer_approach_name(P.drawer_approach),
                 sim::state_layout_name(sim::state_layout_for_dim(static_cast<long>(pc.state_dim))),
                 methods_arg.c_str(), seeds.size());
@@ -1077,7 +1227,7 @@ int main(int argc, char** argv) {
     for (RunResult& r : results) finished[r.method].push_back(std::move(r));
     std::string tables;
     if (final_eval) {
-      const std::string label = final_eval_label(want.temperature, P.replan, P.eval_episodes);
+      const std::string label = final_eval_label(want.temperature, P.replan, P.final_episodes);
       tables = render_final_eval(final_evals, label);
       write_text_atomic(out + "/final_eval_" + label + ".md", tables);
     } else {
@@ -1145,7 +1295,7 @@ int main(int argc, char** argv) {
     const std::string took = format_duration(std::chrono::duration<double>(std::chrono::steady_clock::now() - t_all).count());
     if (final_eval)
       std::printf("lvla_lifelong: final evaluation done in %s. Results in %s/final_eval_%s.md and <run>/final_eval/\n",
-                  took.c_str(), out.c_str(), final_eval_label(want.temperature, P.replan, P.eval_episodes).c_str());
+                  took.c_str(), out.c_str(), final_eval_label(want.temperature, P.replan, P.final_episodes).c_str());
     else
       std::printf("lvla_lifelong: done in %s. Results in %s/ (tables.md, results.csv, summary.json, runs.json, process.png)\n",
                   took.c_str(), out.c_str());

@@ -39,7 +39,11 @@ struct Preset {
   /// 2 x 10 x 2000 = 40,000, the paper's Joint steps; a lifelong stream takes 20,000 in all)
   int joint_offline_factor = 2;
   int joint_offline_steps = 0;  ///< joint_offline's steps when > 0 (instead of the factor's)
-  int eval_episodes = 5;        ///< closed-loop episodes per task and evaluation
+  int eval_episodes = 5;        ///< closed-loop episodes per task at every evaluation but the last
+  /// closed-loop episodes per task at the last evaluation, whose row gives SR: 25 on the small
+  /// preset, so one run's SR (10 tasks, 250 episodes) has a standard error of at most 3.2 points
+  /// (2.9 at SR 30 %); the earlier rows, which only FOR and ACC_t read, keep eval_episodes
+  int final_episodes = 25;
   int batch = 16;               ///< current samples per step (and replay samples per step)
   int replan = 4;               ///< actions executed from each predicted chunk
   /// initial-state spread of the tasks' episodes (demonstrations and evaluation alike)
@@ -70,6 +74,7 @@ inline Preset preset(const std::string& name) {
     p.demos_per_task = 50;
     p.steps_per_task = 2000;
     p.eval_episodes = 50;
+    p.final_episodes = 50;
     p.batch = 32;
     return p;
   }
@@ -77,6 +82,7 @@ inline Preset preset(const std::string& name) {
     p.demos_per_task = 2;
     p.steps_per_task = 5;
     p.eval_episodes = 1;
+    p.final_episodes = 1;
     p.batch = 4;
     return p;
   }
@@ -317,23 +323,39 @@ inline std::vector<bool> evaluate_episodes(const ChunkPolicy& policy, const std:
 
 /// Closed-loop success rates of `policy` on several tasks, all their episodes in one lock-step
 /// pool (eval::evaluate_episodes across tasks, so a batch fills even with few episodes per
-/// task): task k's `episodes` episodes have seeds seeds[k], seeds[k] + 1, ...; rates in the
-/// order of `tasks`. The same per-episode outcomes as each task evaluated alone.
-inline std::vector<double> evaluate_tasks(const eval::BatchChunkFn& policy, const std::vector<std::string>& tasks,
-                                          int episodes, const std::vector<std::uint64_t>& seeds,
-                                          const sim::EnvOptions& env_opt, const eval::EvalOptions& opt) {
+/// task): task k's `episodes` episodes have seeds seeds[k], seeds[k] + 1, ...; each episode's
+/// success, per task in the order of `tasks`. The same outcomes as each task evaluated alone.
+inline std::vector<std::vector<bool>> evaluate_task_outcomes(const eval::BatchChunkFn& policy,
+                                                            const std::vector<std::string>& tasks, int episodes,
+                                                            const std::vector<std::uint64_t>& seeds,
+                                                            const sim::EnvOptions& env_opt, const eval::EvalOptions& opt) {
   LVLA_CHECK(episodes > 0, "evaluate_tasks: episodes must be > 0, got ", episodes);
   LVLA_CHECK(seeds.size() == tasks.size(), "evaluate_tasks: ", seeds.size(), " seeds for ", tasks.size(), " tasks");
   std::vector<eval::EpisodeSpec> specs;
   for (std::size_t k = 0; k < tasks.size(); ++k)
     for (int e = 0; e < episodes; ++e) specs.push_back({tasks[k], seeds[k] + static_cast<std::uint64_t>(e)});
   const std::vector<bool> ok = eval::evaluate_episodes(policy, specs, env_opt, opt);
-  std::vector<double> sr(tasks.size(), 0.0);
+  std::vector<std::vector<bool>> out(tasks.size());
   for (std::size_t k = 0; k < tasks.size(); ++k)
-    sr[k] = static_cast<double>(std::count(ok.begin() + static_cast<std::ptrdiff_t>(k * episodes),
-                                           ok.begin() + static_cast<std::ptrdiff_t>((k + 1) * episodes), true)) /
-            episodes;
+    out[k].assign(ok.begin() + static_cast<std::ptrdiff_t>(k * episodes),
+                  ok.begin() + static_cast<std::ptrdiff_t>((k + 1) * episodes));
+  return out;
+}
+
+/// The success fraction of each task's outcomes.
+inline std::vector<double> success_fractions(const std::vector<std::vector<bool>>& outcomes) {
+  std::vector<double> sr;
+  for (const std::vector<bool>& o : outcomes)
+    sr.push_back(static_cast<double>(std::count(o.begin(), o.end(), true)) / static_cast<double>(o.size()));
   return sr;
+}
+
+/// Closed-loop success rates of `policy` on each of `tasks`, `episodes` seeded episodes each
+/// (task k's seeds from seeds[k] upwards), all in one lock-step pool (eval::evaluate_episodes).
+inline std::vector<double> evaluate_tasks(const eval::BatchChunkFn& policy, const std::vector<std::string>& tasks,
+                                          int episodes, const std::vector<std::uint64_t>& seeds,
+                                          const sim::EnvOptions& env_opt, const eval::EvalOptions& opt) {
+  return success_fractions(evaluate_task_outcomes(policy, tasks, episodes, seeds, env_opt, opt));
 }
 
 /// Closed-loop success rate of `policy` over `episodes` seeded episodes (seeds from `seed`

@@ -50,6 +50,7 @@ struct RunSettings {
   double temperature = 1.0;            ///< the action sampler's initial-noise scale
   int replan = 4;                      ///< actions executed from each predicted chunk
   int eval_episodes = 0;               ///< closed-loop episodes per task (0: not recorded)
+  int final_episodes = 0;              ///< ... at the last evaluation (runs that did not record it: eval_episodes)
   /// Retired settings as a run read from its run.json recorded them (empty for this call's).
   std::map<std::string, nlohmann::json> retired;
 };
@@ -219,6 +220,16 @@ inline const std::vector<RunSetting>& run_setting_table() {
     }), sampler));
     t.push_back(field<int>("replan", "--replan", &S::replan, 4, nullptr, sampler));
     t.push_back(field<int>("eval_episodes", "--eval-episodes", &S::eval_episodes, 0, nullptr, sampler, true));
+    {  // older runs evaluated their last row with eval_episodes like the others
+      RunSetting fin = field<int>("final_episodes", "--final-episodes", &S::final_episodes, 0, nullptr, sampler, true);
+      fin.read = [](S& r, const nlohmann::json& j) {
+        r.final_episodes = j.contains("final_episodes") ? j.at("final_episodes").get<int>() : j.value("eval_episodes", 0);
+      };
+      t.push_back(fin);
+    }
+    // AdamW skips a parameter group on steps where it has no gradient (the long-term pathway
+    // before the first replay rows); before, its step and bias correction advanced on them
+    t.push_back(fixed("adamw_zero_gradient_steps", "AdamW on steps without a gradient", "skipped", "counted", dual));
     t.push_back(field<double>("lr_short", "--lr-short", &S::lr_short, lc.lr_short, Opt([](CLI::App& a, S& s) {
       a.add_option("--lr-short", s.lr_short, "dual LoRA: short-term pathway rate eta_sh")->check(CLI::PositiveNumber);
     }), dual));

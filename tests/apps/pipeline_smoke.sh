@@ -233,7 +233,33 @@ position_probe() {
   grep -q '"cameras": 2' "$W/wrist.safetensors.json"
 }
 
-checks=(pretrain_backbone stream_tables jobs2_identical threads_eval_batch_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_retired_setting resume_refuses_other_drawer gate_record probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss lr_lora patch16_backbone patch16_stream demo_chunk_replay position_probe)
+# the last evaluation's --final-episodes: every episode's outcome in run.json, the tables' Wilson
+# and paired bootstrap intervals; fewer than --eval-episodes is refused, a damaged outcome string
+# makes --resume use the snapshot's record;
+# a dual-LoRA run records AdamW's convention and one made with the old one is refused
+final_episodes_intervals() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er,lifelong_vla --seeds 0 1 --final-episodes 3 --backbone "$W/backbone.safetensors" --out "$W/final3" > "$W/final3.log" &&
+  grep -q '1 eval episodes/task, 3 at the last evaluation' "$W/final3.log" &&
+  test "$(grep -A3 '"final_episode_success"' "$W/final3/runs/er_seed1/run.json" | grep -c '"[01][01][01]"')" = 2 &&
+  grep -q '"final_episodes": 3' "$W/final3/runs/er_seed1/run.json" &&
+  grep -q 'Wilson 95 % intervals' "$W/final3/tables.md" && grep -q '| er | 6 |' "$W/final3/tables.md" &&
+  grep -q '| er - lifelong_vla | 2 |' "$W/final3/tables.md" &&
+  grep -q '"adamw_zero_gradient_steps": "skipped"' "$W/final3/runs/lifelong_vla_seed0/run.json" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --eval-episodes 4 --final-episodes 3 --out "$W/final_few" > "$W/final_few.log" 2>&1; } &&
+  grep -q -- '--final-episodes (3) must be at least --eval-episodes (4)' "$W/final_few.log" &&
+  cp -r "$W/final3" "$W/final3_bad" &&
+  python3 - "$W/final3_bad/runs/er_seed0/run.json" "$W/final3_bad/runs/lifelong_vla_seed0/run.json" <<'PY' &&
+import json, sys
+j = json.load(open(sys.argv[1])); j["final_episode_success"][0] = "01"; json.dump(j, open(sys.argv[1], "w"))
+j = json.load(open(sys.argv[2])); j["adamw_zero_gradient_steps"] = "counted"; json.dump(j, open(sys.argv[2], "w"))
+PY
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --seeds 0 --final-episodes 3 --backbone "$W/backbone.safetensors" --out "$W/final3_bad" --resume > "$W/final3_bad.log" 2>&1 &&
+  grep -q "final_episode_success\[0\] must be 3 characters 0 or 1, got '01'; using the snapshot's copy" "$W/final3_bad.log" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods lifelong_vla --seeds 0 --final-episodes 3 --backbone "$W/backbone.safetensors" --out "$W/final3_bad" --resume > "$W/final3_old.log" 2>&1; } &&
+  grep -q 'AdamW on steps without a gradient counted (this call: skipped)' "$W/final3_old.log"
+}
+
+checks=(pretrain_backbone stream_tables jobs2_identical threads_eval_batch_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_retired_setting resume_refuses_other_drawer gate_record probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss lr_lora patch16_backbone patch16_stream demo_chunk_replay position_probe final_episodes_intervals)
 [ $# -gt 0 ] && checks=("$@")
 source "$(dirname "$0")/check_runner.sh"
 run_checks "$W" "${checks[@]}"

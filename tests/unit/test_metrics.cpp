@@ -2,7 +2,8 @@
 // matrices whose expected values are worked out by hand in the comments, edge cases (T = 1,
 // perfect retention, total forgetting, NaN = not evaluated), aggregation over runs, JSON / CSV
 // export, and invalid input ([bad-input]); the ridge-regression linear probe against the primal
-// closed form and on exactly linear data.
+// closed form and on exactly linear data; the Wilson interval against hand values and the
+// bootstrap intervals of SR against the analytic standard error ([intervals]).
 #include <catch2/catch.hpp>
 
 #include <cmath>
@@ -16,6 +17,7 @@
 #include "lvla/core/rng.hpp"
 #include "linear_probe.hpp"  // tools/
 #include "lvla/io/metrics_io.hpp"
+#include "lvla/lifelong/intervals.hpp"
 #include "lvla/lifelong/metrics.hpp"
 
 using Catch::Contains;
@@ -435,4 +437,127 @@ TEST_CASE("RidgeProbe and fit_ridge_probe refuse bad input", "[lifelong][probe][
   CHECK_THROWS_WITH(lvla::fit_ridge_probe(X, Y, {0, 0, 1, 1, 2}, {-1.0}), Contains("finite and > 0"));
   CHECK_THROWS_WITH(lvla::grouped_mse(X, Y), Contains("shapes differ"));
   CHECK_THROWS_WITH(lvla::grouped_mse(Y, Y, 3), Contains("groups of 3"));
+}
+
+// ============================================================================================
+// intervals of success rates
+// ============================================================================================
+
+TEST_CASE("wilson_interval: hand-computed ends, the edges 0 and n, and bad input", "[lifelong][intervals]") {
+  // 5 of 10: centre 0.5, half-width 1.96 / (1 + 1.96^2 / 10) * sqrt(0.025 + 1.96^2 / 400)
+  const lvla::Interval half = lvla::wilson_interval(5, 10);
+  CHECK(half.estimate == 0.5);
+  CHECK(half.lo == Approx(0.236593).epsilon(1e-5));
+  CHECK(half.hi == Approx(0.763407).epsilon(1e-5));
+  // 0 of 10: [0, z^2 / (n + z^2)]; 10 of 10 mirrors it
+  const lvla::Interval none = lvla::wilson_interval(0, 10), all = lvla::wilson_interval(10, 10);
+  CHECK(none.lo == 0.0);
+  CHECK(none.hi == Approx(3.841459 / 13.841459).epsilon(1e-6));
+  CHECK(all.hi == 1.0);
+  CHECK(all.lo == Approx(1.0 - none.hi).epsilon(1e-12));
+  // 8 of 10 (a textbook value: [0.490, 0.943])
+  const lvla::Interval eight = lvla::wilson_interval(8, 10);
+  CHECK(eight.lo == Approx(0.4902).margin(1e-4));
+  CHECK(eight.hi == Approx(0.9433).margin(1e-4));
+  // more trials, a narrower interval around the same fraction
+  const lvla::Interval many = lvla::wilson_interval(50, 100);
+  CHECK(many.hi - many.lo < half.hi - half.lo);
+  CHECK_THROWS_WITH(lvla::wilson_interval(1, 0), Catch::Contains("n must be > 0"));
+  CHECK_THROWS_WITH(lvla::wilson_interval(11, 10), Catch::Contains("successes"));
+  CHECK_THROWS_WITH(lvla::wilson_interval(-1, 10), Catch::Contains("successes"));
+}
+
+namespace {
+
+// One seed of `tasks` tasks with `episodes` episodes each, task i succeeding with probability p[i].
+lvla::EpisodeOutcomes random_outcomes(lvla::Rng& rng, const std::vector<double>& p, int episodes) {
+  lvla::EpisodeOutcomes x(1);
+  for (double pi : p) {
+    x[0].emplace_back();
+    for (int e = 0; e < episodes; ++e) x[0].back().push_back(rng.uniform() < pi ? 1 : 0);
+  }
+  return x;
+}
+
+// The analytic standard error of one seed's SR (or paired SR difference) from its per-episode
+// values d: sqrt(sum_i var_i / n_i) / T, with each task's plug-in variance.
+double analytic_se(const std::vector<std::vector<double>>& d) {
+  double var = 0;
+  for (const auto& ep : d) {
+    double m = 0, sq = 0;
+    for (double v : ep) m += v / static_cast<double>(ep.size());
+    for (double v : ep) sq += (v - m) * (v - m) / static_cast<double>(ep.size());
+    var += sq / static_cast<double>(ep.size());
+  }
+  return std::sqrt(var) / static_cast<double>(d.size());
+}
+
+}  // namespace
+
+TEST_CASE("bootstrap_sr and the paired difference: estimates, widths against the analytic error, seeds resampled",
+          "[lifelong][intervals]") {
+  lvla::Rng rng(9);
+  const std::vector<double> p{0.1, 0.4, 0.7, 0.9};
+  const lvla::EpisodeOutcomes a = random_outcomes(rng, p, 400);
+  // b: a with about 15 % of the outcomes redrawn (strongly paired with a)
+  lvla::EpisodeOutcomes b = a;
+  for (std::size_t t = 0; t < p.size(); ++t)
+    for (auto& v : b[0][t])
+      if (rng.uniform() < 0.15) v = rng.uniform() < 0.3 ? 1 : 0;
+  std::vector<std::vector<double>> da, dd;
+  double sr_a = 0, sr_b = 0;
+  for (std::size_t t = 0; t < p.size(); ++t) {
+    da.emplace_back(a[0][t].begin(), a[0][t].end());
+    dd.emplace_back();
+    for (std::size_t e = 0; e < a[0][t].size(); ++e) dd.back().push_back(double(a[0][t][e]) - double(b[0][t][e]));
+    for (std::size_t e = 0; e < a[0][t].size(); ++e) {
+      sr_a += a[0][t][e] / (400.0 * 4.0);
+      sr_b += b[0][t][e] / (400.0 * 4.0);
+    }
+  }
+  const lvla::Interval ia = lvla::bootstrap_sr(a, 4000, 1);
+  CHECK(ia.estimate == Approx(sr_a).epsilon(1e-12));
+  CHECK(ia.lo < ia.estimate);
+  CHECK(ia.hi > ia.estimate);
+  // a one-seed percentile interval is about +- 1.96 analytic standard errors
+  CHECK((ia.hi - ia.lo) / 2 == Approx(1.96 * analytic_se(da)).epsilon(0.1));
+  const lvla::Interval id = lvla::paired_bootstrap_sr_difference(a, b, 4000, 1);
+  CHECK(id.estimate == Approx(sr_a - sr_b).epsilon(1e-12));
+  CHECK((id.hi - id.lo) / 2 == Approx(1.96 * analytic_se(dd)).epsilon(0.1));
+  // pairing: the difference's interval is far narrower than the two SR intervals would make it
+  const lvla::Interval ib = lvla::bootstrap_sr(b, 4000, 1);
+  CHECK(id.hi - id.lo < 0.7 * std::sqrt(std::pow(ia.hi - ia.lo, 2) + std::pow(ib.hi - ib.lo, 2)));
+  // the same seed, the same interval; identical methods differ by exactly 0
+  const lvla::Interval again = lvla::paired_bootstrap_sr_difference(a, b, 4000, 1);
+  CHECK(again.lo == id.lo);
+  CHECK(again.hi == id.hi);
+  const lvla::Interval zero = lvla::paired_bootstrap_sr_difference(a, a, 500, 3);
+  CHECK((zero.estimate == 0.0 && zero.lo == 0.0 && zero.hi == 0.0));
+  CHECK(!zero.excludes_zero());
+  // always succeeding against never: +1, decided
+  lvla::EpisodeOutcomes ones = a, zeros = a;
+  for (auto& t : ones[0]) std::fill(t.begin(), t.end(), 1);
+  for (auto& t : zeros[0]) std::fill(t.begin(), t.end(), 0);
+  const lvla::Interval full = lvla::paired_bootstrap_sr_difference(ones, zeros, 500, 3);
+  CHECK((full.estimate == 1.0 && full.lo == 1.0 && full.hi == 1.0 && full.excludes_zero()));
+  // seeds are resampled: one seed that always fails and one that always succeeds leave the
+  // mean anywhere in [0, 1] (resampled means are 0, 0.5 or 1)
+  lvla::EpisodeOutcomes two = {zeros[0], ones[0]};
+  const lvla::Interval seeds = lvla::bootstrap_sr(two, 2000, 4);
+  CHECK(seeds.estimate == 0.5);
+  CHECK(seeds.lo == 0.0);
+  CHECK(seeds.hi == 1.0);
+}
+
+TEST_CASE("bootstrap intervals: ragged, empty or unpaired outcomes are errors", "[lifelong][intervals][bad-input]") {
+  const lvla::EpisodeOutcomes a = {{{1, 0, 1}, {0, 0}}};
+  CHECK_THROWS_WITH(lvla::bootstrap_sr({}), Catch::Contains("no seeds"));
+  CHECK_THROWS_WITH(lvla::bootstrap_sr({{{1}, {}}}), Catch::Contains("task 1 has no episodes"));
+  CHECK_THROWS_WITH(lvla::bootstrap_sr({{{1}}, {{1}, {0}}}), Catch::Contains("seed 1 has 2 tasks"));
+  CHECK_THROWS_WITH(lvla::bootstrap_sr({{{2}}}), Catch::Contains("outcome 2"));
+  CHECK_THROWS_WITH(lvla::bootstrap_sr(a, 10), Catch::Contains("resamples"));
+  CHECK_THROWS_WITH(lvla::bootstrap_sr(a, 1000, 0, 1.0), Catch::Contains("level"));
+  CHECK_THROWS_WITH(lvla::paired_bootstrap_sr_difference(a, {{{1, 0, 1}, {0}}}), Catch::Contains("same episodes"));
+  CHECK_THROWS_WITH(lvla::paired_bootstrap_sr_difference(a, {{{1, 0, 1}}}), Catch::Contains("tasks"));
+  CHECK_NOTHROW(lvla::paired_bootstrap_sr_difference(a, a, 100));
 }
