@@ -212,10 +212,11 @@ TEST_CASE("embedding: gather forward and scatter-add backward", "[nn][grad]") {
 }
 
 TEST_CASE("attention: gradients with a mask, padding, rotary positions and memory", "[nn][grad]") {
-  for (bool rotary : {true, false}) {
+  for (int variant : {0, 1, 2}) {  // rotary by index, pi0's valid positions, no rotary
+    const bool rotary = variant < 2;
     Harness h;
     h.store.add_group("g");
-    AttentionConfig cfg{8, 2, rotary, 10000.0, true};
+    AttentionConfig cfg{8, 2, rotary, 10000.0, true, variant == 1};
     AttentionParams<double> p;
     attention_register(h.store, "g", "attn", cfg, p);
     h.store.finalize();
@@ -227,7 +228,14 @@ TEST_CASE("attention: gradients with a mask, padding, rotary positions and memor
     Mask full = make_prefix_lm_mask(ar);
     Mask mask = full.bottomRows(tq);
     Mask valid = Mask::Ones(batch, tm + tq);
-    valid(1, 2) = 0;  // a padded memory token of sample 1
+    // a padded memory token of sample 1 (at the memory's end for valid positions, which need
+    // that) and, there, a padded query token in the middle (its position repeats the one before)
+    if (variant == 1) {
+      valid(1, 3) = 0;
+      valid(1, tm + 1) = 0;
+    } else {
+      valid(1, 2) = 0;
+    }
     AttentionMemory<double> mem;
     AttentionMemoryCache<double> mcache;
     AttentionCache<double> cache;
@@ -247,13 +255,82 @@ TEST_CASE("attention: gradients with a mask, padding, rotary positions and memor
       attention_memory_backward(cfg, p, m, batch, mcache, dk, dv, &dm, actx, h.ws);
     };
     h.run_backward();
-    h.check_all(rotary ? "attention+rotary" : "attention");
+    h.check_all(variant == 0 ? "attention+rotary" : variant == 1 ? "attention+valid positions" : "attention");
     const Mat<double> analytic = dm;
     auto r = grad_check(m.data(), analytic.data(), m.size(), [&] { return h.loss(); });
     INFO(r.describe("attention memory tokens"));
     CHECK(r.max_rel_error < kTol);
     // the padded memory token of sample 1 receives no gradient
-    CHECK(dm.row(1 * tm + 2).norm() == 0.0);
+    CHECK(dm.row(1 * tm + (variant == 1 ? 3 : 2)).norm() == 0.0);
+  }
+}
+
+TEST_CASE("rotary_apply_at: the positions' rotation equals rotary_apply's, and its inverse undoes it", "[nn]") {
+  Rng rng(8);
+  Mat<double> x(2 * 5, 12), a = x, b;
+  rng.fill_normal(x);
+  a = x;
+  b = x;
+  RotaryTable<double> ta, tb;
+  rotary_apply(a, 5, 3, 7, 10000.0, ta);  // rows at 7..11 in each of two samples
+  std::vector<Index> pos;
+  for (Index r = 0; r < 10; ++r) pos.push_back(7 + r % 5);
+  rotary_apply_at(b, 3, pos, 10000.0, tb);
+  CHECK(a == b);
+  // repeated and unordered positions; the inverse restores x
+  Mat<double> c = x;
+  std::vector<Index> odd{3, 3, 0, 9, 2, 2, 2, 5, 1, 0};
+  rotary_apply_at(c, 3, odd, 10000.0, tb);
+  CHECK((c - x).norm() > 1e-3);
+  rotary_apply_at(c, 3, odd, 10000.0, tb, true);
+  CHECK((c - x).cwiseAbs().maxCoeff() < 1e-14);
+  CHECK_THROWS_WITH(rotary_apply_at(c, 3, std::vector<Index>{1, 2}, 10000.0, tb), Catch::Contains("2 positions for 10 rows"));
+}
+
+TEST_CASE("attention: with pi0's valid positions the memory's trailing padding changes nothing", "[nn]") {
+  // Sample A reads 3 memory tokens, sample B the same 3 followed by 2 padded ones; the queries
+  // are the same. With valid positions B's output equals A's (the suffix starts right after the
+  // last valid token); by index B's queries sit 2 positions later and the output moves.
+  for (bool valid_positions : {true, false}) {
+    ParamStore<double> store;
+    store.add_group("g");
+    AttentionConfig cfg{8, 2, true, 10000.0, false, valid_positions};
+    AttentionParams<double> p;
+    attention_register(store, "g", "attn", cfg, p);
+    store.finalize();
+    Rng rng(4);
+    for (auto& g : store.groups()) rng.fill_normal(g.value, 0.6);
+    GemmWorkspace<double> ws;
+    AdapterContext<double> actx;
+    const Index tq = 3;
+    Mat<double> mem_a(3, 8), x(tq, 8);
+    rng.fill_normal(mem_a);
+    rng.fill_normal(x);
+    Mat<double> mem_b = Mat<double>::Zero(5, 8);
+    mem_b.topRows(3) = mem_a;
+    mem_b.bottomRows(2).setConstant(7.0);  // padding: whatever it holds
+    auto run = [&](const Mat<double>& m, const Mask& valid) {
+      AttentionMemory<double> mem;
+      AttentionMemoryCache<double> mc;
+      AttentionCache<double> cache;
+      attention_memory_forward(cfg, p, m, 1, mem, mc, actx, ws);
+      Mat<double> y(tq, 8);
+      attention_forward(cfg, p, x, 1, &mem, nullptr, &valid, y, cache, actx, ws);
+      return y;
+    };
+    const Mask valid_a = Mask::Ones(1, 3 + tq);
+    Mask valid_b = Mask::Ones(1, 5 + tq);
+    valid_b(0, 3) = valid_b(0, 4) = 0;
+    const double diff = (run(mem_a, valid_a) - run(mem_b, valid_b)).cwiseAbs().maxCoeff();
+    INFO("valid_positions " << valid_positions << ": max difference " << diff);
+    if (valid_positions) CHECK(diff < 1e-13);
+    else CHECK(diff > 1e-4);
+    if (valid_positions) {
+      // valid positions need the memory's padding at its end
+      Mask holes = valid_b;
+      holes(0, 1) = 0;
+      CHECK_THROWS_WITH(run(mem_b, holes), Catch::Contains("padding must come at its end"));
+    }
   }
 }
 

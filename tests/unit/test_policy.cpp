@@ -514,6 +514,60 @@ TEST_CASE("policy: a checkpoint of a retired action frame is refused with a clea
   }
 }
 
+TEST_CASE("policy: pi0's rotary positions make the prediction independent of the instruction's padding; "
+          "checkpoints record the convention", "[policy][io]") {
+  // The same weights with 3 and with 7 text slots (no parameter depends on the slot count):
+  // with valid positions the velocity of a sample is the same (its padding takes no positions),
+  // by index it is not (the suffix starts 4 positions later).
+  for (const RotaryPositions positions : {RotaryPositions::Valid, RotaryPositions::Index}) {
+    PolicyConfig short_text = tiny_config(), long_text = tiny_config();
+    short_text.positions = long_text.positions = positions;
+    long_text.max_text_tokens = 7;
+    VlaPolicy<double> a(short_text, tiny_vocab(), 1), b(long_text, tiny_vocab(), 1);
+    Rng rng(6);
+    randomize(a, rng, 0.4);
+    REQUIRE(a.params().groups().size() == b.params().groups().size());
+    for (std::size_t g = 0; g < a.params().groups().size(); ++g) {
+      REQUIRE(a.params().groups()[g].size() == b.params().groups()[g].size());
+      b.params().groups()[g].value = a.params().groups()[g].value;
+    }
+    Images imgs(1, 8 * 8 * 3, rng);
+    PolicySample<double> sa = raw_sample(a, imgs.data[0].data(), "push blue", rng);
+    PolicySample<double> sb = sa;
+    sb.text = b.encode_text("push blue");
+    const std::vector<double> times{0.4};
+    Mat<double> eps(2, 2), va, vb, ta, tb;
+    rng.fill_normal(eps);
+    PolicyWorkspace<double> wa, wb;
+    a.forward({sa}, times, eps, va, ta, wa);
+    b.forward({sb}, times, eps, vb, tb, wb);
+    const double diff = (va - vb).cwiseAbs().maxCoeff();
+    INFO(rotary_positions_name(positions) << ": max velocity difference " << diff);
+    if (positions == RotaryPositions::Valid) CHECK(diff < 1e-12);
+    else CHECK(diff > 1e-6);
+  }
+  // the config records the convention; files from before the field read as positions by index
+  CHECK(PolicyConfig{}.positions == RotaryPositions::Valid);
+  nlohmann::json j = tiny_config().to_json();
+  CHECK(j.at("positions") == "valid");
+  j.erase("positions");
+  CHECK(PolicyConfig::from_json(j).positions == RotaryPositions::Index);
+  j["positions"] = "sideways";
+  CHECK_THROWS_WITH(PolicyConfig::from_json(j), Catch::Contains("sideways"));
+  // a checkpoint of one convention does not load into a model of the other, saying why
+  const std::string dir = (std::filesystem::temp_directory_path() / "lvla_policy_positions_test").string();
+  std::filesystem::create_directories(dir);
+  PolicyConfig old_cfg = tiny_config();
+  old_cfg.positions = RotaryPositions::Index;
+  VlaPolicy<float> old_policy(old_cfg, tiny_vocab(), 1);
+  old_policy.save(dir + "/index.safetensors");
+  CHECK(VlaPolicy<float>::read_checkpoint_header(dir + "/index.safetensors").first.positions == RotaryPositions::Index);
+  VlaPolicy<float> fresh(tiny_config(AdapterKind::Lora), tiny_vocab(), 1);
+  CHECK_THROWS_WITH(fresh.load(dir + "/index.safetensors", true),
+                    Catch::Contains("rotary positions 'index'") && Catch::Contains("uses 'valid'"));
+  std::filesystem::remove_all(dir);
+}
+
 TEST_CASE("policy: configs read from files are strict and bounded", "[policy][io][bad-input]") {
   const nlohmann::json good = tiny_config(AdapterKind::Lora).to_json();
   CHECK(PolicyConfig::from_json(good).to_json() == good);

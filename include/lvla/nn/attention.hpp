@@ -1,5 +1,5 @@
 // Multi-head attention with an arbitrary boolean mask, a per-sample key padding mask, rotary
-// positions and "memory" tokens whose keys/values come from elsewhere (a prefix encoded earlier).
+// positions (by index, or pi0's count of valid tokens) and "memory" tokens whose keys/values come from elsewhere (a prefix encoded earlier).
 //
 // Queries come from x (B*Tq, C). Keys/values are [memory ; x] per sample: Tm memory tokens
 // (projected once by attention_memory_forward and reusable across calls: the prefix KV cache of
@@ -26,6 +26,13 @@ struct AttentionConfig {
   bool rotary = true;    ///< rotary positions on q and k
   double rope_base = 10000.0;
   bool bias = false;     ///< biases on q/k/v/o
+  /// Rotary positions count valid tokens only, as pi0 (openpi) does: token j of a sample's
+  /// [memory ; x] sits at (number of valid tokens among 0..j) - 1 by key_valid, so padding
+  /// takes no positions and a token's position does not depend on how much padding precedes
+  /// it. Memory keys keep positions 0..Tm-1 (attention_memory_forward), which is the same for
+  /// every valid memory token when the memory's padding is at its end (attention_forward
+  /// checks it). false: token j at position j (padding counted), as older checkpoints.
+  bool valid_positions = false;
   void validate(const char* who) const {
     LVLA_CHECK(dim > 0, who, ": attention dim must be > 0, got ", dim);
     LVLA_CHECK(heads > 0 && dim % heads == 0, who, ": dim ", dim, " must be divisible by heads ", heads);
@@ -79,6 +86,8 @@ struct AttentionCache {
   Mat<S> ctx;    // (B*Tq, C) concatenated head outputs (input of o)
   LinearCache<S> cq, ck, cv, co;
   RotaryTable<S> rope;
+  std::vector<Index> positions;  // (B*Tq) rotary position of each x row (valid_positions)
+  bool per_row_positions = false;
   // scratch for backward
   Mat<S> dctx, dq, dk, dv, dkx, dvx;
   std::vector<Mat<S>> dscore;  // (Tq, Tk) per thread
@@ -165,7 +174,29 @@ void attention_forward(const AttentionConfig& cfg, const AttentionParams<S>& p, 
   linear_forward(p.q, x, cache.q, cache.cq, actx, ws);
   linear_forward(p.k, x, cache.kx, cache.ck, actx, ws);
   linear_forward(p.v, x, cache.vx, cache.cv, actx, ws);
-  if (cfg.rotary) {
+  cache.per_row_positions = cfg.rotary && cfg.valid_positions && key_valid != nullptr;
+  if (cache.per_row_positions) {
+    // pi0's positions: the count of valid tokens up to and including each one, minus one
+    cache.positions.resize(static_cast<std::size_t>(batch * tq));
+    for (Index b = 0; b < batch; ++b) {
+      Index valid = 0;
+      bool pad_seen = false;
+      for (Index j = 0; j < tm; ++j) {
+        const bool v = (*key_valid)(b, j) != 0;
+        LVLA_CHECK(!(v && pad_seen), "attention_forward: with valid_positions the memory's padding must come at its ",
+                   "end (its keys have positions 0..Tm-1); sample ", b, " has a valid memory token ", j,
+                   " after a padded one");
+        pad_seen = pad_seen || !v;
+        valid += v ? 1 : 0;
+      }
+      for (Index i = 0; i < tq; ++i) {
+        valid += (*key_valid)(b, tm + i) != 0 ? 1 : 0;
+        cache.positions[static_cast<std::size_t>(b * tq + i)] = valid - 1;
+      }
+    }
+    rotary_apply_at(cache.q, h, cache.positions, cfg.rope_base, cache.rope);
+    rotary_apply_at(cache.kx, h, cache.positions, cfg.rope_base, cache.rope);
+  } else if (cfg.rotary) {
     rotary_apply(cache.q, tq, h, tm, cfg.rope_base, cache.rope);
     rotary_apply(cache.kx, tq, h, tm, cfg.rope_base, cache.rope);
   }
@@ -300,7 +331,10 @@ void attention_backward(const AttentionConfig& cfg, const AttentionParams<S>& p,
     if (tm > 0 && dmem_k) dmem_k->middleRows(b * tm, tm) = cache.dk.middleRows(b * tk, tm);
     if (tm > 0 && dmem_v) dmem_v->middleRows(b * tm, tm) = cache.dv.middleRows(b * tk, tm);
   }
-  if (cfg.rotary) {
+  if (cache.per_row_positions) {
+    rotary_apply_at(cache.dq, h, cache.positions, cfg.rope_base, cache.rope, true);
+    rotary_apply_at(cache.dkx, h, cache.positions, cfg.rope_base, cache.rope, true);
+  } else if (cfg.rotary) {
     rotary_apply(cache.dq, tq, h, tm, cfg.rope_base, cache.rope, true);
     rotary_apply(cache.dkx, tq, h, tm, cfg.rope_base, cache.rope, true);
   }

@@ -23,7 +23,8 @@ struct BlockConfig {
   bool rotary = true;
   double rope_base = 10000.0;
   bool bias = false;
-  AttentionConfig attention() const { return AttentionConfig{dim, heads, rotary, rope_base, bias}; }
+  bool valid_positions = false;  ///< AttentionConfig::valid_positions (pi0's rotary positions)
+  AttentionConfig attention() const { return AttentionConfig{dim, heads, rotary, rope_base, bias, valid_positions}; }
   MlpConfig mlp_config() const { return MlpConfig{dim, mlp_hidden, dim, mlp, bias}; }
   void validate(const char* who) const {
     attention().validate(who);

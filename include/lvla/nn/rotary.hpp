@@ -3,7 +3,9 @@
 // pos * base^(-2d/dh). Backward is the inverse rotation. Applied to queries and keys only.
 #pragma once
 
+#include <algorithm>
 #include <cmath>
+#include <vector>
 
 #include "lvla/core/threads.hpp"
 #include "lvla/core/tensor.hpp"
@@ -59,6 +61,45 @@ void rotary_apply(Mat<S>& x, Index tokens_per_sample, Index heads, Index first_p
 #endif
   for (Index r = 0; r < x.rows(); ++r) {
     const Index i = r % tokens_per_sample;
+    for (Index h = 0; h < heads; ++h) {
+      S* a = x.data() + r * c + h * dh;
+      S* b = a + half;
+      for (Index d = 0; d < half; ++d) {
+        const S cs = table.cos(i, d), sn = sign * table.sin(i, d);
+        const S a0 = a[d], b0 = b[d];
+        a[d] = a0 * cs - b0 * sn;
+        b[d] = a0 * sn + b0 * cs;
+      }
+    }
+  }
+}
+
+/// \brief Rotates x (B*T, C) in place, row r at position positions[r] (any integers, e.g.
+/// pi0's count of the valid tokens before a token); the table covers their range.
+/// \param inverse  rotate by -angle (the backward pass of the forward rotation)
+template <class S>
+void rotary_apply_at(Mat<S>& x, Index heads, const std::vector<Index>& positions, double base, RotaryTable<S>& table,
+                     bool inverse = false) {
+  const Index c = x.cols();
+  LVLA_CHECK(heads > 0 && c % heads == 0, "rotary_apply_at: width ", c, " is not divisible by ", heads, " heads");
+  const Index dh = c / heads;
+  LVLA_CHECK(dh % 2 == 0, "rotary_apply_at: head width ", dh, " must be even");
+  LVLA_CHECK(static_cast<Index>(positions.size()) == x.rows(), "rotary_apply_at: ", positions.size(),
+             " positions for ", x.rows(), " rows");
+  if (x.rows() == 0) return;
+  const auto range = std::minmax_element(positions.begin(), positions.end());
+  const Index lo = *range.first, hi = *range.second;
+  // a table that already covers the range is reused as it is
+  if (!(table.head_dim == dh && table.base == base && table.first_pos <= lo && hi < table.first_pos + table.tokens))
+    table.prepare(lo, hi - lo + 1, dh, base);
+  const Index half = dh / 2;
+  const S sign = inverse ? S(-1) : S(1);
+  const int threads = loop_threads(x.rows(), 3.0 * static_cast<double>(x.rows()) * static_cast<double>(c));
+#ifdef _OPENMP
+#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1)
+#endif
+  for (Index r = 0; r < x.rows(); ++r) {
+    const Index i = positions[static_cast<std::size_t>(r)] - table.first_pos;
     for (Index h = 0; h < heads; ++h) {
       S* a = x.data() + r * c + h * dh;
       S* b = a + half;

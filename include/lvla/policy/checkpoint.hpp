@@ -41,6 +41,10 @@ void VlaPolicy<S>::load(const std::string& path, bool backbone_only) {
   const SafetensorsContents f = safetensors_load(path);
   const auto header = header_from(f, path);
   const PolicyConfig& other = header.first;
+  LVLA_CHECK(other.positions == cfg_.positions, "VlaPolicy::load(", path, "): the checkpoint was trained with rotary "
+             "positions '", rotary_positions_name(other.positions), "', this model uses '",
+             rotary_positions_name(cfg_.positions), "' (PolicyConfig::positions; build the model from "
+             "read_checkpoint_header's config)");
   if (backbone_only) {
     LVLA_CHECK(other.backbone_shape_json() == cfg_.backbone_shape_json(), "VlaPolicy::load(", path,
                "): the checkpoint's backbone has another shape: ", other.backbone_shape_json().dump(),

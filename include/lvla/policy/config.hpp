@@ -31,6 +31,24 @@ inline const char* gate_pool_name(GatePool p) { return enum_name(kGatePoolNames,
 /// \throws lvla::Error for anything but "all" and "text".
 inline GatePool gate_pool_from_name(const std::string& name) { return enum_from_name(kGatePoolNames, name, "gate pool"); }
 
+/// \brief The rotary positions of the policy's tokens. `Index`: token j of a sequence at j,
+/// padding counted (the suffix then starts after every prefix slot, padded or not). `Valid`:
+/// pi0's (openpi: the cumulative count of valid tokens minus one), so the instruction's padding
+/// takes no positions and the suffix starts right after the last valid prefix token, whatever
+/// the padding (AttentionConfig::valid_positions). Backbones trained from now on use Valid;
+/// checkpoints without the field were trained with Index and load with it.
+enum class RotaryPositions { Index, Valid };
+
+inline constexpr EnumName<RotaryPositions> kRotaryPositionsNames[] = {{RotaryPositions::Index, "index"},
+                                                                      {RotaryPositions::Valid, "valid"}};
+
+inline const char* rotary_positions_name(RotaryPositions p) { return enum_name(kRotaryPositionsNames, p, "rotary positions"); }
+
+/// \throws lvla::Error for anything but "index" and "valid".
+inline RotaryPositions rotary_positions_from_name(const std::string& name) {
+  return enum_from_name(kRotaryPositionsNames, name, "rotary positions");
+}
+
 struct PolicyConfig {
   // observation
   Index image_size = 64;      ///< square camera images, RGB uint8, HWC
@@ -50,6 +68,7 @@ struct PolicyConfig {
   Index mlp_hidden = 256;
   MlpKind mlp = MlpKind::GeGLU;
   NormKind norm = NormKind::RMSNorm;
+  RotaryPositions positions = RotaryPositions::Valid;  ///< rotary positions (checkpoints record it)
   // flow matching (default) or DDPM / DDIM
   SchedulerConfig scheduler{};
   // normalisation of states and actions
@@ -77,6 +96,7 @@ struct PolicyConfig {
     b.norm.kind = norm;
     b.norm.eps = 1e-6;
     b.rotary = true;
+    b.valid_positions = positions == RotaryPositions::Valid;
     return b;
   }
 
@@ -153,6 +173,7 @@ struct PolicyConfig {
     for (const auto& f : flag_fields()) j[f.first] = this->*f.second;
     j["mlp"] = static_cast<int>(mlp);
     j["norm"] = static_cast<int>(norm);
+    j["positions"] = rotary_positions_name(positions);
     j["scheduler"] = {{"kind", scheduler_kind_name(scheduler.kind)},
                       {"inference_steps", scheduler.inference_steps},
                       {"train_steps", scheduler.train_steps},
@@ -202,6 +223,8 @@ struct PolicyConfig {
                  "delta-action checkpoints only (commit 5277d53 reads the others)");
       c.mlp = static_cast<MlpKind>(integer(j, "mlp", 0, static_cast<int>(MlpKind::SwiGLU)));
       c.norm = static_cast<NormKind>(integer(j, "norm", 0, static_cast<int>(NormKind::RMSNorm)));
+      // files from before the field were trained with positions by index
+      c.positions = rotary_positions_from_name(j.value("positions", std::string("index")));
       const nlohmann::json& s = j.at("scheduler");
       c.scheduler.kind = scheduler_kind_from_name(s.at("kind").get<std::string>());
       c.scheduler.inference_steps = static_cast<int>(integer(s, "inference_steps", 1, 100000));
