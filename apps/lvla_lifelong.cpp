@@ -528,7 +528,7 @@ class SeedData {
   const TaskData<float>& task(Index t) {
     const std::size_t k = static_cast<std::size_t>(t);
     std::call_once(once_[k], [&] {
-      const sim::EnvOptions eo = env_options(pc_, preset_.layout, preset_.drawer_approach);
+      const sim::EnvOptions eo = env_options(pc_, preset_.layout, preset_.drawer_approach, preset_.scenes);
       data_[k] = std::make_unique<TaskData<float>>(collect_task_data(order[k], preset_.demos_per_task,
                                                                      stream_demo_seed(seed, static_cast<std::uint64_t>(t)),
                                                                      pc_.horizon, eo, t, true, nullptr, aux_));
@@ -828,7 +828,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
       tasks.push_back(order[static_cast<std::size_t>(i)]);
       seeds.push_back(500000 + 1000 * static_cast<std::uint64_t>(i));
     }
-    return evaluate_task_outcomes(act, tasks, episodes, seeds, env_options(pc, P.layout), eval_opt);
+    return evaluate_task_outcomes(act, tasks, episodes, seeds, env_options(pc, P.layout, sim::DrawerApproach::Gap, P.scenes), eval_opt);
   };
   auto outcome_strings = [](const std::vector<std::vector<bool>>& outcomes) {
     std::vector<std::string> out;
@@ -990,7 +990,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
       double sr = 0;
       const int variants = static_cast<int>(task.paraphrases.size());
       for (int v = 1; v <= variants; ++v) {
-        sim::EnvOptions eo = env_options(pc, P.layout);
+        sim::EnvOptions eo = env_options(pc, P.layout, sim::DrawerApproach::Gap, P.scenes);
         eo.instruction_variant = v;
         sr += evaluate_task(act, task.name, P.eval_episodes, 700000 + 1000 * static_cast<std::uint64_t>(i), eo,
                             eval_opt) / variants;
@@ -1083,6 +1083,7 @@ int main(int argc, char** argv) {
     if (replan) P.replan = replan;
     P.layout = sim::layout_spread_from_name(want.layout);
     P.drawer_approach = sim::drawer_approach_from_name(want.drawer_approach);
+    P.scenes = sim::scene_set_from_name(want.scenes);
     std::vector<std::string> methods;
     if (methods_arg == "all") methods = method_names();
     else {
@@ -1116,6 +1117,14 @@ int main(int argc, char** argv) {
                "' not found: run lvla_pretrain first (or pass --backbone)");
     const auto header = VlaPolicy<float>::read_checkpoint_header(backbone);
     PolicyConfig pc = header.first;
+    {  // a backbone pretrained in other scenes is allowed (a transfer experiment), and said
+      const Metadata meta = safetensors_load(backbone).metadata;
+      const auto it = meta.find("lvla.pretrain.scenes");
+      const std::string pre = it == meta.end() ? "single" : it->second;  // older backbones: the one tabletop
+      if (pre != want.scenes)
+        std::printf("lvla_lifelong: note: the backbone %s was pretrained with --scenes %s, this stream runs --scenes %s\n",
+                    backbone.c_str(), pre.c_str(), want.scenes.c_str());
+    }
     if (want.lora_rank > 0) {
       pc.adapter.lora.alpha *= static_cast<double>(want.lora_rank) / static_cast<double>(pc.adapter.lora.rank);
       pc.adapter.lora.rank = want.lora_rank;
@@ -1286,7 +1295,7 @@ int main(int argc, char** argv) {
         std::snprintf(name, sizeof name, "/frame_%05d.png", frame++);
         sim::write_png(vdir + name, f.rgb.data(), 256, 256);
       };
-      const double sr = evaluate_task(act, video_task, 1, 123, env_options(pc, P.layout), vopt);
+      const double sr = evaluate_task(act, video_task, 1, 123, env_options(pc, P.layout, sim::DrawerApproach::Gap, P.scenes), vopt);
       const bool mp4 = sim::encode_video(vdir, vdir + ".mp4");
       std::printf("video: %d frames in %s%s (episode %s)\n", frame, vdir.c_str(), mp4 ? (" and " + vdir + ".mp4").c_str() : "",
                   sr > 0 ? "succeeded" : "failed");

@@ -21,7 +21,7 @@ int main(int argc, char** argv) {
   int demos = 20, steps = 3000, batch = 32, eval_episodes = 10, replan = 4;
   double lr = 3e-4;
   long long seed_arg = 1;
-  std::string layout_arg = "narrow", drawer_arg = "gap", state_arg = "pose";
+  std::string layout_arg = "narrow", drawer_arg = "gap", state_arg = "pose", scenes_arg = "single";
   bool canonical_only = false, wrist_camera = false;
   int image_size = 0, patch = 0, threads = 0;
   CLI::App app{"Pretrain the policy backbone on the 10 pretraining tasks of the bundled xArm simulator"};
@@ -42,6 +42,9 @@ int main(int argc, char** argv) {
   app.add_option("--replan", replan, "actions executed from each predicted chunk, 1 to the horizon")->check(CLI::Range(1, 1 << 10));
   app.add_option("--layout", layout_arg, "initial-state spread of the episodes: narrow (LIBERO-like) or wide");
   app.add_option("--drawer-approach", drawer_arg, drawer_approach_help())->check(CLI::IsMember({"gap", "contact"}));
+  app.add_option("--scenes", scenes_arg, "the scenes the pretraining tasks are set in: single (default: the one "
+                 "tabletop) or multi (each task in its scene of four, the lifelong stream's --scenes multi; "
+                 "sim::SceneSet); recorded in the checkpoint")->check(CLI::IsMember({"single", "multi"}));
   app.add_option("--state", state_arg,
                  "what the policy's robot state holds: pose (default; joint positions, finger openings, the TCP's "
                  "position and orientation: 16 features) or gripper (the finger openings alone: 2, so where the arm "
@@ -69,6 +72,7 @@ int main(int argc, char** argv) {
     set_num_threads(threads > 0 ? threads : default_threads(1));
     const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
     const sim::DrawerApproach drawer = sim::drawer_approach_from_name(drawer_arg);
+    const sim::SceneSet scenes = sim::scene_set_from_name(scenes_arg);
     PolicyConfig pc = default_policy_config();
     pc.state_dim = sim::state_dim(sim::state_layout_from_name(state_arg));
     if (wrist_camera) pc.cameras = 2;
@@ -93,7 +97,7 @@ int main(int argc, char** argv) {
     std::vector<TaskData<float>> data;
     for (std::size_t k = 0; k < pre.size(); ++k)
       data.push_back(collect_task_data(pre[k], demos, pretrain_demo_seed(seed, k), pc.horizon,
-                                       env_options(pc, layout, drawer), static_cast<std::int64_t>(k), true));
+                                       env_options(pc, layout, drawer, scenes), static_cast<std::int64_t>(k), true));
     // normalisation statistics of the pretraining data, stored with the backbone
     Index n = 0;
     for (const auto& d : data) n += static_cast<Index>(d.samples.size());
@@ -160,6 +164,7 @@ int main(int argc, char** argv) {
     meta["lvla.pretrain.steps"] = std::to_string(steps);
     meta["lvla.pretrain.layout"] = layout_arg;
     meta["lvla.pretrain.drawer_approach"] = drawer_arg;
+    meta["lvla.pretrain.scenes"] = scenes_arg;
     meta["lvla.pretrain.state"] = state_arg;
     meta["lvla.pretrain.paraphrases"] = canonical_only ? "no" : "yes";
     meta["lvla.pretrain.cameras"] = pc.cameras == 2 ? "agentview+wrist" : "agentview";
@@ -188,7 +193,7 @@ int main(int argc, char** argv) {
       for (auto suite : {std::make_pair("pretrain", pre), std::make_pair("lifelong", life)}) {
         double mean = 0;
         for (const std::string& t : suite.second) {
-          const double sr = evaluate_task(act, t, eval_episodes, 900000, env_options(pc, layout), eopt);
+          const double sr = evaluate_task(act, t, eval_episodes, 900000, env_options(pc, layout, sim::DrawerApproach::Gap, scenes), eopt);
           rep["success"][suite.first][t] = sr;
           mean += sr / static_cast<double>(suite.second.size());
           std::printf("  %-9s %-45s success %5.1f%%\n", suite.first, t.c_str(), 100 * sr);

@@ -50,6 +50,8 @@ struct Preset {
   sim::LayoutSpread layout = sim::LayoutSpread::Narrow;
   /// how that expert gets behind the drawer handle to open the drawer (sim::DrawerApproach)
   sim::DrawerApproach drawer_approach = sim::DrawerApproach::Gap;
+  /// the scenes the tasks are set in (sim::SceneSet: single, or the multi-scene suite)
+  sim::SceneSet scenes = sim::SceneSet::Single;
 };
 
 /// Makes `dir` the output folder (creating it), or throws lvla::Error saying why it cannot be:
@@ -110,9 +112,11 @@ inline const char* drawer_approach_help() {
 /// initial-state spread `layout` and the scripted expert's way of opening the drawer `drawer`
 /// (which matters only where demonstrations are collected).
 inline sim::EnvOptions env_options(const PolicyConfig& pc, sim::LayoutSpread layout,
-                                   sim::DrawerApproach drawer = sim::DrawerApproach::Gap) {
+                                   sim::DrawerApproach drawer = sim::DrawerApproach::Gap,
+                                   sim::SceneSet scenes = sim::SceneSet::Single) {
   sim::EnvOptions opt;
   opt.drawer_approach = drawer;
+  opt.scenes = scenes;
   opt.image_height = static_cast<int>(pc.image_size);
   opt.image_width = static_cast<int>(pc.image_size);
   opt.wrist_camera = pc.cameras == 2;

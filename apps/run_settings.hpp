@@ -27,6 +27,7 @@ struct RunSettings {
   // the stream's data (preset and overrides)
   std::string layout = "narrow";       ///< initial-state spread (sim::LayoutSpread)
   std::string drawer_approach = "gap"; ///< open_drawer's expert (sim::DrawerApproach)
+  std::string scenes = "single";       ///< the scenes the tasks are set in (sim::SceneSet)
   int demos = 0;                       ///< demonstrations per task (0: not recorded, older runs)
   int batch = 0;                       ///< current (and replay) samples per step (0: not recorded)
   int steps_per_stage = 0;             ///< training steps of each stage (0: not recorded)
@@ -151,6 +152,13 @@ inline const std::vector<RunSetting>& run_setting_table() {
                    "straight down) or contact (in over the handle until the drawer front stops the fingers, then "
                    "down; tolerates 2.5 cm of error in x; sim::DrawerApproach)")
           ->check(CLI::IsMember({"gap", "contact"}))->multi_option_policy(last);
+    })));
+    t.push_back(field<std::string>("scenes", "--scenes", &S::scenes, "single", Opt([last](CLI::App& a, S& s) {
+      a.add_option("--scenes", s.scenes, "the scenes the tasks are set in: single (default: every task on the one "
+                   "tabletop) or multi (each task in its scene of four, with its own table, wall, furniture and "
+                   "objects, as LIBERO-10's tasks come from several rooms; sim::SceneSet). Use a backbone pretrained "
+                   "with the same --scenes")
+          ->check(CLI::IsMember({"single", "multi"}))->multi_option_policy(last);
     })));
     t.push_back(fixed("action_frame", "the backbone's action frame", "delta", "delta"));  // docs/experiments/goal-position-actions.md
     t.push_back(field<std::string>("state", "the backbone's robot state", &S::state, "pose"));

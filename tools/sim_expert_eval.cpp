@@ -20,7 +20,7 @@
 int main(int argc, char** argv) {
   using namespace lvla::sim;
   int episodes = 100;
-  std::string only, suite = "all", layout_arg = "narrow", drawer_arg = "gap", report = "success";
+  std::string only, suite = "all", layout_arg = "narrow", drawer_arg = "gap", report = "success", scenes_arg = "single";
   CLI::App app{"Runs the scripted expert of each task for N seeded episodes (seeds 0..N-1) and prints success rate, "
                "mean / max episode length, the step limit and 1.5x the longest successful episode (rounded up to a "
                "multiple of 10) as Markdown"};
@@ -31,6 +31,8 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"narrow", "wide"}));
   app.add_option("--drawer-approach", drawer_arg, "how the expert gets behind the drawer handle: gap (default) or "
                  "contact (sim::DrawerApproach)")->check(CLI::IsMember({"gap", "contact"}));
+  app.add_option("--scenes", scenes_arg, "single (default: every task on the one tabletop) or multi (each task in its "
+                 "scene of four, sim::SceneSet)")->check(CLI::IsMember({"single", "multi"}));
   app.add_option("--report", report, "success (the table) or tracking: per task and expert phase, the mean goal the "
                  "expert's delta sets (goal - TCP), the TCP's motion in the step and TCP - goal after it, in signed cm "
                  "per step along x, y, z")
@@ -56,6 +58,7 @@ int main(int argc, char** argv) {
       o.render = false;
       o.layout = spread;
       o.drawer_approach = drawer;
+      o.scenes = scene_set_from_name(scenes_arg);
       Env env(t, o);
       int ok = 0;
       long steps = 0;

@@ -30,3 +30,12 @@ grep -q '^| +0.0 | 1/1 | [0-9.]* | 1/1 |' tolerance.md && grep -q '^| +20.0 | 0/
 grep -q '\"contact_success\": 1' tolerance.json && \
 { ! ${_bin}/sim_drawer_tolerance --points 0 > points.log 2>&1; } && grep -q 'not in range' points.log"
   WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR})
+# tools/memory_accounting.py: the shipped backbone's cache entry has the bytes the learner's
+# replay memory counts (41,840: 80 x 128 F32 tokens, mask, state, chunk, context), raw 12,640;
+# a file that is not a checkpoint is refused with exit 2 and a message.
+add_test(NAME tools.memory_accounting
+  COMMAND sh -c "python3 ${PROJECT_SOURCE_DIR}/tools/memory_accounting.py ${PROJECT_SOURCE_DIR}/data/backbone.safetensors --out memory.json > memory.md && \
+grep -q '\"F32\": 41840' memory.json && grep -q '\"raw_bytes_per_sample\": 12640' memory.json && grep -q '^| pi0_libero | 560 x 2048 |' memory.md && \
+echo nothing > not_a_checkpoint && { python3 ${PROJECT_SOURCE_DIR}/tools/memory_accounting.py not_a_checkpoint > bad.log 2>&1; test $? -eq 2; } && \
+grep -q 'does not fit the file' bad.log"
+  WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR})

@@ -259,7 +259,20 @@ PY
   grep -q 'AdamW on steps without a gradient counted (this call: skipped)' "$W/final3_old.log"
 }
 
-checks=(pretrain_backbone stream_tables jobs2_identical threads_eval_batch_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_retired_setting resume_refuses_other_drawer gate_record probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss lr_lora patch16_backbone patch16_stream demo_chunk_replay position_probe final_episodes_intervals)
+# the multi-scene suite: a backbone pretrained in it records it; a stream in it records it, notes a
+# backbone of other scenes, and --resume refuses the single scene
+multi_scene_stream() {
+  "$BIN/lvla_pretrain" --scenes multi --demos 1 --steps 2 --batch 2 --eval-episodes 0 --out "$W/multi.safetensors" &&
+  python3 -c "import json,struct,sys; f=open(sys.argv[1],'rb'); n=struct.unpack('<Q',f.read(8))[0]; m=json.loads(f.read(n))['__metadata__']; sys.exit(m['lvla.pretrain.scenes']!='multi')" "$W/multi.safetensors" &&
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --scenes multi --backbone "$W/multi.safetensors" --out "$W/multi_run" > "$W/multi_run.log" &&
+  grep -q '"scenes": "multi"' "$W/multi_run/runs/er_seed0/run.json" && ! grep -q 'was pretrained with --scenes' "$W/multi_run.log" &&
+  "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods sft --scenes multi --backbone "$W/backbone.safetensors" --out "$W/multi_run_single_backbone" > "$W/multi_single.log" &&
+  grep -q 'was pretrained with --scenes single, this stream runs --scenes multi' "$W/multi_single.log" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --backbone "$W/multi.safetensors" --out "$W/multi_run" --resume > "$W/multi_resume.log" 2>&1; } &&
+  grep -q 'was run with --scenes multi (this call: single)' "$W/multi_resume.log"
+}
+
+checks=(pretrain_backbone stream_tables jobs2_identical threads_eval_batch_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_retired_setting resume_refuses_other_drawer gate_record probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss lr_lora patch16_backbone patch16_stream demo_chunk_replay position_probe final_episodes_intervals multi_scene_stream)
 [ $# -gt 0 ] && checks=("$@")
 source "$(dirname "$0")/check_runner.sh"
 run_checks "$W" "${checks[@]}"

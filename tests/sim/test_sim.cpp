@@ -8,6 +8,7 @@
 #include <fstream>
 #include <functional>
 #include <limits>
+#include <algorithm>
 #include <set>
 #include <string>
 #include <vector>
@@ -531,6 +532,108 @@ TEST_CASE("every scripted expert succeeds on fixed seeds", "[sim]") {
       CHECK(res.second <= t.max_steps);
     }
   }
+}
+
+TEST_CASE("the multi-scene suite: every task in one of four scenes, each with its own table, wall, furniture and objects",
+          "[sim][scenes]") {
+  const auto& styles = multi_scene_styles();
+  REQUIRE(styles.size() == 4);
+  std::set<std::string> names;
+  for (const SceneStyle& st : styles) names.insert(st.name);
+  CHECK(names.size() == 4);
+  // every task of both suites is in exactly one scene; each scene holds lifelong and pretraining tasks
+  for (const Task& t : all_tasks()) {
+    int in = 0;
+    for (const SceneStyle& st : styles) in += static_cast<int>(std::count(st.tasks.begin(), st.tasks.end(), t.name));
+    INFO("task " << t.name);
+    CHECK(in == 1);
+  }
+  for (const SceneStyle& st : styles) {
+    int lifelong = 0, pretrain = 0;
+    for (const std::string& name : st.tasks) (find_task(name).suite == TaskSuite::Lifelong ? lifelong : pretrain) += 1;
+    INFO("scene " << st.name);
+    CHECK(lifelong >= 2);
+    CHECK(pretrain >= 2);
+  }
+  CHECK_THROWS_WITH(multi_scene_of("fly_to_the_moon"), Catch::Contains("in none of"));
+  CHECK(scene_set_from_name("multi") == SceneSet::Multi);
+  CHECK_THROWS_WITH(scene_set_from_name("mars"), Catch::Contains("single, multi"));
+  // the scenes look different: the mean colour of the first task's first frame, pairwise far apart
+  std::vector<Eigen::Vector3d> means;
+  for (const SceneStyle& st : styles) {
+    EnvOptions o;
+    o.image_height = o.image_width = 32;
+    o.scenes = SceneSet::Multi;
+    Env env(st.tasks.front(), o);
+    const Observation obs = env.reset(2);
+    Eigen::Vector3d m = Eigen::Vector3d::Zero();
+    for (std::size_t i = 0; i < obs.agentview_rgb.size(); i += 3)
+      for (int k = 0; k < 3; ++k) m[k] += obs.agentview_rgb[i + k] / (32.0 * 32.0);
+    means.push_back(m);
+  }
+  for (std::size_t a = 0; a < means.size(); ++a)
+    for (std::size_t b = a + 1; b < means.size(); ++b) {
+      INFO(styles[a].name << " vs " << styles[b].name << ": mean colours " << means[a].transpose() << " and "
+           << means[b].transpose());
+      CHECK((means[a] - means[b]).norm() > 25.0);
+    }
+}
+
+TEST_CASE("in its scene a task's expert succeeds; what the scene does not hold draws nothing, touches nothing and stays put",
+          "[sim][scenes]") {
+  for (const SceneStyle& st : multi_scene_styles())
+    for (const std::string& name : st.tasks) {
+      const Task& t = find_task(name);
+      EnvOptions o;
+      o.image_height = o.image_width = 32;
+      o.scenes = SceneSet::Multi;
+      Env env(t, o);
+      const mjModel* m = env.model();
+      // the bodies of what the scene leaves out (furniture subtrees and free objects)
+      std::vector<int> absent_roots;
+      if (!st.cabinet) absent_roots.push_back(mj_name2id(m, mjOBJ_BODY, "cabinet"));
+      if (!st.button) absent_roots.push_back(mj_name2id(m, mjOBJ_BODY, "button_base"));
+      if (!st.door) absent_roots.push_back(mj_name2id(m, mjOBJ_BODY, "door_frame"));
+      std::vector<Object> absent_objects;
+      for (int k = 0; k < kNumObjects; ++k)
+        if (!st.objects[static_cast<std::size_t>(k)]) {
+          absent_objects.push_back(static_cast<Object>(k));
+          absent_roots.push_back(env.scene().object_body(static_cast<Object>(k)));
+        }
+      auto absent = [&](int body) {
+        for (int b = body; b > 0; b = m->body_parentid[b])
+          if (std::find(absent_roots.begin(), absent_roots.end(), b) != absent_roots.end()) return true;
+        return false;
+      };
+      for (std::uint64_t seed : {1000u, 1001u}) {
+        env.reset(seed);
+        INFO("scene " << st.name << ", task " << name << ", seed " << seed);
+        CHECK_FALSE(env.success());
+        CpuCamera cam(m, "agentview", 32, 32);
+        const CameraFrame f = cam.render(env.data(), false, true);
+        int drawn = 0;
+        for (int g : f.geom_id) drawn += g >= 0 && absent(m->geom_bodyid[g]) ? 1 : 0;
+        CHECK(drawn == 0);
+        std::vector<Vec3> start;
+        for (Object ob : absent_objects) start.push_back(env.scene().object_pos(env.data(), ob));
+        ScriptedExpert expert;
+        StepResult r;
+        int touching = 0;
+        do {
+          r = env.step(expert.act(env));
+          const mjData* d = env.data();
+          for (int c = 0; c < d->ncon; ++c)
+            touching += absent(m->geom_bodyid[d->contact[c].geom1]) || absent(m->geom_bodyid[d->contact[c].geom2]);
+        } while (!r.done);
+        CHECK(r.success);
+        CHECK(touching == 0);
+        for (std::size_t k = 0; k < absent_objects.size(); ++k)
+          CHECK((env.scene().object_pos(env.data(), absent_objects[k]) - start[k]).norm() < 1e-3);
+      }
+    }
+  // the single scene is the tabletop as it was: no wall, no floor
+  Env single("open_door", state_only());
+  CHECK(mj_name2id(single.model(), mjOBJ_GEOM, "backdrop") < 0);
 }
 
 TEST_CASE("the contact drawer approach opens the drawer, replaces only the opening's phases and tolerates x error", "[sim]") {

@@ -25,6 +25,7 @@
 #include "lvla/sim/controller.hpp"
 #include "lvla/sim/model.hpp"
 #include "lvla/sim/scene.hpp"
+#include "lvla/sim/scenes.hpp"
 #include "lvla/sim/tasks.hpp"
 
 namespace lvla {
@@ -97,6 +98,9 @@ struct EnvOptions {
   /// What Observation::state_vector holds (Pose: the arm's pose and the fingers; Gripper: the
   /// finger openings only).
   StateLayout state_layout = StateLayout::Pose;
+  /// Which scenes the tasks are set in (scenes.hpp): Single, every task on the one tabletop;
+  /// Multi, each task in its scene of four (its table, wall, floor, furniture and objects).
+  SceneSet scenes = SceneSet::Single;
 };
 
 /// \brief One observation. Images are row-major HWC uint8, row 0 at the top.
@@ -208,7 +212,7 @@ class Env {
   }
 
   Env(const Task& task, EnvOptions options)
-      : task_(task), options_(options), model_(load_xarm7_tabletop()) {
+      : task_(task), options_(options), model_(load_task_model(task, options.scenes)) {
     init();
   }
 

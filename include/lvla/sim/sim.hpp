@@ -13,5 +13,6 @@
 #include "lvla/sim/model.hpp"
 #include "lvla/sim/render.hpp"
 #include "lvla/sim/scene.hpp"
+#include "lvla/sim/scenes.hpp"
 #include "lvla/sim/tasks.hpp"
 #include "lvla/sim/xarm7_mjcf.hpp"
