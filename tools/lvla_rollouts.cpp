@@ -54,7 +54,8 @@ nlohmann::json vec3_json(const Eigen::Vector3d& p) { return {p.x(), p.y(), p.z()
 int main(int argc, char** argv) {
   CLI::App app{"Closed-loop rollouts of a saved policy with chosen execution settings (temperature, replanning, "
                "temporal ensembling), with a per-episode trace of how each episode ended"};
-  std::string policy_path, out, tasks_arg = "lifelong", layout_arg = "narrow";
+  std::string policy_path, out, tasks_arg = "lifelong", layout_arg = "narrow", gate_arg = "learned", newest,
+      scenes_arg = "single";
   int episodes = 50, replan = 4, inference_steps = 0;
   double temperature = 1.0, ensemble = std::nan("");
   std::uint64_t seed = 0, first_seed = 0;
@@ -78,6 +79,13 @@ int main(int argc, char** argv) {
   app.add_option("--inference-steps", inference_steps, "network evaluations per sampled chunk (default: the "
                  "policy's config, 10): the same learned flow integrated on a finer or coarser grid")
       ->check(CLI::PositiveNumber);
+  app.add_option("--gate-alpha", gate_arg, "dual LoRA: the gate's alpha at every layer, learned (default), 0 (the "
+                 "short-term pathway alone), 1 (the long-term one alone) or oracle (1 on every task but --newest, 0 "
+                 "on it: the pathways in the roles the paper gives them)")
+      ->check(CLI::IsMember({"learned", "0", "1", "oracle"}));
+  app.add_option("--newest", newest, "--gate-alpha oracle: the task learned last (default: the last of --tasks)");
+  app.add_option("--scenes", scenes_arg, "single (default) or multi: the scenes the tasks are set in (sim::SceneSet); "
+                 "the policy's stream's")->check(CLI::IsMember({"single", "multi"}));
   app.add_flag("--verbose", verbose, "print every episode's trace");
   CLI11_PARSE(app, argc, argv);
   try {
@@ -89,8 +97,15 @@ int main(int argc, char** argv) {
     for (const std::string& t : tasks)  // clear errors before any work
       LVLA_CHECK(!stream_seeds || std::find(life.begin(), life.end(), t) != life.end(), "--tasks: '", t,
                  "' is not a lifelong task, so it has no stream episode seeds; pass --first-seed");
+    LVLA_CHECK(newest.empty() || gate_arg == "oracle", "--newest names the task an oracle gate gives the short-term "
+               "pathway: pass --gate-alpha oracle too");
+    if (gate_arg == "oracle" && newest.empty()) newest = tasks.back();
+    LVLA_CHECK(gate_arg != "oracle" || std::find(tasks.begin(), tasks.end(), newest) != tasks.end(), "--newest '",
+               newest, "' is not one of --tasks");
     const auto header = VlaPolicy<float>::read_checkpoint_header(policy_path);
     const PolicyConfig& pc = header.first;
+    LVLA_CHECK(gate_arg == "learned" || pc.adapter.kind == AdapterKind::DualLora, "--gate-alpha ", gate_arg,
+               " sets a dual-LoRA gate; ", policy_path, " has '", adapter_kind_name(pc.adapter.kind), "' adapters");
     LVLA_CHECK(replan <= pc.horizon, "--replan ", replan, ": the policy predicts chunks of ", pc.horizon, " actions");
     VlaPolicy<float> policy(pc, header.second, 0);
     policy.load(policy_path);
@@ -101,7 +116,7 @@ int main(int argc, char** argv) {
     ChunkPolicy act = [&](const std::uint8_t* img, const std::string& text, const Vec<float>& st) {
       return policy.act(img, policy.encode_text(text), st, rng, ws);
     };
-    const sim::EnvOptions eopt = env_options(pc, layout);
+    const sim::EnvOptions eopt = env_options(pc, layout, sim::DrawerApproach::Gap, sim::scene_set_from_name(scenes_arg));
     char settings[128];
     if (std::isnan(ensemble)) std::snprintf(settings, sizeof settings, "temperature %g, replan %d", temperature, replan);
     else std::snprintf(settings, sizeof settings, "temperature %g, temporal ensemble m = %g", temperature, ensemble);
@@ -117,11 +132,17 @@ int main(int argc, char** argv) {
     report["seed"] = seed;
     report["layout"] = layout_arg;
     report["inference_steps"] = policy.inference_steps();
+    report["gate_alpha"] = gate_arg;
+    if (gate_arg == "oracle") report["newest"] = newest;
+    report["scenes"] = scenes_arg;
     report["tasks"] = nlohmann::json::array();
     double sr_sum = 0;
     const auto t_all = std::chrono::steady_clock::now();
     for (std::size_t ti = 0; ti < tasks.size(); ++ti) {
       const std::string& task = tasks[ti];
+      ws.adapters.gate_override = gate_arg == "learned" ? std::nan("")
+                                  : gate_arg == "oracle" ? (task == newest ? 0.0 : 1.0)
+                                                         : std::stod(gate_arg);
       const auto pos = std::find(life.begin(), life.end(), task);
       const std::uint64_t base = stream_seeds ? 500000 + 1000 * static_cast<std::uint64_t>(pos - life.begin()) : first_seed;
       // one Env for the task's episodes (as the stream evaluates them); the hook opens a new

@@ -152,6 +152,17 @@ rollouts_settings() {
   grep -q '"seed": 3' "$W/rollouts_wrist.json" && grep -q '"inference_steps": 3' "$W/rollouts_wrist.json"
 }
 
+# lvla_rollouts --gate-alpha: an oracle gate on a LifelongVLA policy is recorded; a gate setting on a
+# policy without a gate, and --newest without the oracle, are refused
+rollouts_gate_alpha() {
+  "$BIN/lvla_rollouts" --policy "$W/run/runs/lifelong_vla_seed0/final_policy.safetensors" --tasks open_drawer,press_button --episodes 1 --gate-alpha oracle --out "$W/rollouts_oracle.json" &&
+  grep -q '"gate_alpha": "oracle"' "$W/rollouts_oracle.json" && grep -q '"newest": "press_button"' "$W/rollouts_oracle.json" &&
+  { ! "$BIN/lvla_rollouts" --policy "$W/run/runs/er_seed0/final_policy.safetensors" --tasks open_drawer --gate-alpha 1 --out "$W/r.json" > "$W/gate_er.log" 2>&1; } &&
+  grep -q "sets a dual-LoRA gate" "$W/gate_er.log" &&
+  { ! "$BIN/lvla_rollouts" --policy "$W/run/runs/lifelong_vla_seed0/final_policy.safetensors" --tasks open_drawer --newest open_drawer --out "$W/r.json" > "$W/gate_newest.log" 2>&1; } &&
+  grep -q "pass --gate-alpha oracle" "$W/gate_newest.log"
+}
+
 # lvla_rollouts refuses a backbone without --first-seed
 rollouts_need_first_seed() {
   { ! "$BIN/lvla_rollouts" --policy "$W/backbone.safetensors" --tasks pick_up_red_cube --out "$W/r.json" > "$W/rollouts_seed.log" 2>&1; } &&
@@ -272,7 +283,7 @@ multi_scene_stream() {
   grep -q 'was run with --scenes multi (this call: single)' "$W/multi_resume.log"
 }
 
-checks=(pretrain_backbone stream_tables jobs2_identical threads_eval_batch_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_retired_setting resume_refuses_other_drawer gate_record probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss lr_lora patch16_backbone patch16_stream demo_chunk_replay position_probe final_episodes_intervals multi_scene_stream)
+checks=(pretrain_backbone stream_tables jobs2_identical threads_eval_batch_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_retired_setting resume_refuses_other_drawer gate_record probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_gate_alpha rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss lr_lora patch16_backbone patch16_stream demo_chunk_replay position_probe final_episodes_intervals multi_scene_stream)
 [ $# -gt 0 ] && checks=("$@")
 source "$(dirname "$0")/check_runner.sh"
 run_checks "$W" "${checks[@]}"

@@ -568,6 +568,49 @@ TEST_CASE("policy: pi0's rotary positions make the prediction independent of the
   std::filesystem::remove_all(dir);
 }
 
+TEST_CASE("policy: a gate override of 1 (0) leaves the short-term (long-term) pathway out of the prediction",
+          "[policy][lora]") {
+  VlaPolicy<float> p(tiny_config(AdapterKind::DualLora), tiny_vocab(), 1);
+  Rng rng(12);
+  randomize(p, rng, 0.3);
+  Images imgs(1, 8 * 8 * 3, rng);
+  const PolicySample<float> s = raw_sample(p, imgs.data[0].data(), "pick the red cube", rng);
+  auto chunk = [&](VlaPolicy<float>& q, double override_alpha, bool merged = false) {
+    PolicyWorkspace<float> ws;
+    ws.adapters.gate_override = override_alpha;
+    q.set_merged_sampling(merged);
+    Rng r(3);
+    return q.act(s.images, s.text, s.state, r, ws);
+  };
+  const Mat<float> learned = chunk(p, std::nan("")), long_only = chunk(p, 1.0), short_only = chunk(p, 0.0);
+  CHECK((learned - long_only).cwiseAbs().maxCoeff() > 1e-4f);
+  CHECK((learned - short_only).cwiseAbs().maxCoeff() > 1e-4f);
+  // with the short-term pathway zeroed, alpha 1 predicts the same; with the long-term one zeroed, alpha 0
+  for (const char* group : {AdapterGroups::short_term, AdapterGroups::long_term}) {
+    VlaPolicy<float> q(tiny_config(AdapterKind::DualLora), tiny_vocab(), 1);
+    for (std::size_t g = 0; g < p.params().groups().size(); ++g) q.params().groups()[g].value = p.params().groups()[g].value;
+    q.params().group(group).value.setZero();
+    const bool short_zeroed = std::string(group) == AdapterGroups::short_term;
+    const double a = short_zeroed ? 1.0 : 0.0;
+    INFO("zeroed " << group);
+    CHECK((chunk(q, a) - (short_zeroed ? long_only : short_only)).cwiseAbs().maxCoeff() < 1e-5f);
+    CHECK((chunk(q, a, true) - (short_zeroed ? long_only : short_only)).cwiseAbs().maxCoeff() < 1e-4f);  // merged too
+    CHECK((chunk(q, std::nan("")) - learned).cwiseAbs().maxCoeff() > 1e-4f);
+  }
+  // out of range is an error; a training backward through an override is refused
+  PolicyWorkspace<float> ws;
+  ws.adapters.gate_override = 1.5;
+  Rng r(3);
+  CHECK_THROWS_WITH(p.act(s.images, s.text, s.state, r, ws), Catch::Contains("gate_override must be in [0, 1]"));
+  ws.adapters.gate_override = 0.5;
+  const std::vector<double> times{0.5};
+  Mat<float> eps(2, 2), v, target;
+  rng.fill_normal(eps);
+  p.forward({s}, times, eps, v, target, ws);
+  p.params().zero_grad();
+  CHECK_THROWS_WITH(p.backward(Mat<float>::Ones(v.rows(), v.cols()), ws), Catch::Contains("gate_override set"));
+}
+
 TEST_CASE("policy: configs read from files are strict and bounded", "[policy][io][bad-input]") {
   const nlohmann::json good = tiny_config(AdapterKind::Lora).to_json();
   CHECK(PolicyConfig::from_json(good).to_json() == good);

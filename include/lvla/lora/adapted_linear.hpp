@@ -13,6 +13,8 @@
 #include <functional>
 #include <memory>
 #include <utility>
+#include <cmath>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -185,6 +187,11 @@ template <class S>
 struct AdapterSetCache {
   GateCache<S> gate;
   RouterCache<S> router;
+  /// Evaluation only: when finite (in [0, 1]), every sample's alpha of every layer is this value
+  /// instead of the gate's (1: long-term pathway only, 0: short-term only), e.g. to ask what each
+  /// pathway holds or to give the newest task the short-term pathway (an oracle gate). NaN (the
+  /// default): the gate decides. A backward through a forward with an override throws.
+  double gate_override = std::numeric_limits<double>::quiet_NaN();
 };
 
 /// \brief The adapters of one model, all of the kind config.kind.
@@ -335,6 +342,11 @@ class AdapterSet {
                cfg_.context_dim, ")");
     if (gate_) {
       gate_->forward(*ctx.context, cache.gate);
+      if (!std::isnan(cache.gate_override)) {
+        LVLA_CHECK(cache.gate_override >= 0.0 && cache.gate_override <= 1.0, "AdapterSet::forward_begin: "
+                   "gate_override must be in [0, 1] (or NaN: the gate's own alpha), got ", cache.gate_override);
+        cache.gate.out.values.setConstant(static_cast<S>(cache.gate_override));
+      }
       ctx.batch = &cache.gate.out;
     }
     if (router_) {
@@ -347,6 +359,9 @@ class AdapterSet {
   /// forward_begin on this cache throws if a backward's dL/dalpha was never backpropagated (the
   /// gate would silently not learn).
   void backward_end(AdapterSetCache<S>& cache) {
+    LVLA_CHECK(!gate_ || std::isnan(cache.gate_override), "AdapterSet::backward_end: the forward ran with "
+               "gate_override set (an evaluation setting): alpha was not the gate's, so there is no gradient to give "
+               "it; set gate_override to NaN before training");
     if (gate_) gate_->backward(cache.gate);
     if (router_) router_->backward(cache.router);
   }
