@@ -39,6 +39,26 @@ struct RotaryTable {
   }
 };
 
+namespace detail {
+
+// Rotates one row of `heads` heads of width dh by the table's row i (sign -1: the inverse).
+template <class S>
+inline void rotate_row(S* row, Index heads, Index dh, const RotaryTable<S>& table, Index i, S sign) {
+  const Index half = dh / 2;
+  for (Index h = 0; h < heads; ++h) {
+    S* a = row + h * dh;
+    S* b = a + half;
+    for (Index d = 0; d < half; ++d) {
+      const S cs = table.cos(i, d), sn = sign * table.sin(i, d);
+      const S a0 = a[d], b0 = b[d];
+      a[d] = a0 * cs - b0 * sn;
+      b[d] = a0 * sn + b0 * cs;
+    }
+  }
+}
+
+}  // namespace detail
+
 /// \brief Rotates x (B*T, C) in place; row b*T + i has position first_pos + i.
 /// \param inverse  rotate by -angle (the backward pass of the forward rotation)
 template <class S>
@@ -52,26 +72,13 @@ void rotary_apply(Mat<S>& x, Index tokens_per_sample, Index heads, Index first_p
   LVLA_CHECK(tokens_per_sample > 0 && x.rows() % tokens_per_sample == 0, "rotary_apply: ",
              x.rows(), " rows are not a multiple of ", tokens_per_sample, " tokens per sample");
   table.prepare(first_pos, tokens_per_sample, dh, base);
-  const Index half = dh / 2;
   const S sign = inverse ? S(-1) : S(1);
   // rows split over the threads (element-wise: the bits do not depend on the split)
   const int threads = loop_threads(x.rows(), 3.0 * static_cast<double>(x.rows()) * static_cast<double>(c));
 #ifdef _OPENMP
 #pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1)
 #endif
-  for (Index r = 0; r < x.rows(); ++r) {
-    const Index i = r % tokens_per_sample;
-    for (Index h = 0; h < heads; ++h) {
-      S* a = x.data() + r * c + h * dh;
-      S* b = a + half;
-      for (Index d = 0; d < half; ++d) {
-        const S cs = table.cos(i, d), sn = sign * table.sin(i, d);
-        const S a0 = a[d], b0 = b[d];
-        a[d] = a0 * cs - b0 * sn;
-        b[d] = a0 * sn + b0 * cs;
-      }
-    }
-  }
+  for (Index r = 0; r < x.rows(); ++r) detail::rotate_row(x.data() + r * c, heads, dh, table, r % tokens_per_sample, sign);
 }
 
 /// \brief Rotates x (B*T, C) in place, row r at position positions[r] (any integers, e.g.
@@ -92,25 +99,13 @@ void rotary_apply_at(Mat<S>& x, Index heads, const std::vector<Index>& positions
   // a table that already covers the range is reused as it is
   if (!(table.head_dim == dh && table.base == base && table.first_pos <= lo && hi < table.first_pos + table.tokens))
     table.prepare(lo, hi - lo + 1, dh, base);
-  const Index half = dh / 2;
   const S sign = inverse ? S(-1) : S(1);
   const int threads = loop_threads(x.rows(), 3.0 * static_cast<double>(x.rows()) * static_cast<double>(c));
 #ifdef _OPENMP
 #pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1)
 #endif
-  for (Index r = 0; r < x.rows(); ++r) {
-    const Index i = positions[static_cast<std::size_t>(r)] - table.first_pos;
-    for (Index h = 0; h < heads; ++h) {
-      S* a = x.data() + r * c + h * dh;
-      S* b = a + half;
-      for (Index d = 0; d < half; ++d) {
-        const S cs = table.cos(i, d), sn = sign * table.sin(i, d);
-        const S a0 = a[d], b0 = b[d];
-        a[d] = a0 * cs - b0 * sn;
-        b[d] = a0 * sn + b0 * cs;
-      }
-    }
-  }
+  for (Index r = 0; r < x.rows(); ++r)
+    detail::rotate_row(x.data() + r * c, heads, dh, table, positions[static_cast<std::size_t>(r)] - table.first_pos, sign);
 }
 
 /// \brief rotary_apply with a one-off table (convenience; allocates).
