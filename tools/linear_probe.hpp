@@ -142,4 +142,43 @@ inline ProbeResult fit_ridge_probe(const Mat<double>& X, const Mat<double>& Y, c
   return res;
 }
 
+/// \brief One-hot rows (n, classes) of labels in [0, classes).
+/// \throws lvla::Error for fewer than 2 classes or a label out of range.
+inline Mat<double> one_hot(const std::vector<int>& labels, int classes) {
+  LVLA_CHECK(classes >= 2, "one_hot: need at least 2 classes, got ", classes);
+  Mat<double> Y = Mat<double>::Zero(static_cast<Index>(labels.size()), classes);
+  for (std::size_t i = 0; i < labels.size(); ++i) {
+    LVLA_CHECK(labels[i] >= 0 && labels[i] < classes, "one_hot: label ", labels[i], " of row ", i, " is not in [0, ",
+               classes, ")");
+    Y(static_cast<Index>(i), labels[i]) = 1.0;
+  }
+  return Y;
+}
+
+/// \brief Share of the total variance of X (n, d) that the class means explain: sum over classes
+/// of n_c |mean_c - mean|^2 over sum over rows of |x_i - mean|^2 (between-class over total; 0 when
+/// every class has the same mean, 1 when the rows of each class coincide; 0 for constant X).
+/// \throws lvla::Error when labels and rows differ in number or a label is out of range.
+inline double class_variance_share(const Mat<double>& X, const std::vector<int>& labels, int classes) {
+  LVLA_CHECK(X.rows() > 0 && static_cast<Index>(labels.size()) == X.rows(), "class_variance_share: ", labels.size(),
+             " labels for ", X.rows(), " rows");
+  LVLA_CHECK(classes >= 1, "class_variance_share: need at least 1 class, got ", classes);
+  const Eigen::RowVectorXd mean = X.colwise().mean();
+  Mat<double> sums = Mat<double>::Zero(classes, X.cols());
+  std::vector<double> count(static_cast<std::size_t>(classes), 0.0);
+  for (Index i = 0; i < X.rows(); ++i) {
+    const int c = labels[static_cast<std::size_t>(i)];
+    LVLA_CHECK(c >= 0 && c < classes, "class_variance_share: label ", c, " of row ", i, " is not in [0, ", classes, ")");
+    sums.row(c) += X.row(i);
+    count[static_cast<std::size_t>(c)] += 1;
+  }
+  double between = 0;
+  for (int c = 0; c < classes; ++c) {
+    const double n = count[static_cast<std::size_t>(c)];
+    if (n > 0) between += n * (sums.row(c) / n - mean).squaredNorm();
+  }
+  const double total = (X.rowwise() - mean).squaredNorm();
+  return total > 0 ? between / total : 0.0;
+}
+
 }  // namespace lvla

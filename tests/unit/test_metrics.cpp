@@ -417,6 +417,34 @@ TEST_CASE("fit_ridge_probe: recovers a linear map and picks the smallest penalty
   CHECK(g[1] == Approx(2.5));
 }
 
+TEST_CASE("class_variance_share and one_hot: the share of variance the class means explain", "[lifelong][probe]") {
+  lvla::Rng rng(11);
+  const lvla::Mat<double> A = normal_matrix(6, 4, rng);
+  // two classes holding the same six rows: equal means, share 0
+  lvla::Mat<double> same(12, 4);
+  same << A, A;
+  const std::vector<int> halves = {0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1};
+  CHECK(lvla::class_variance_share(same, halves, 2) == Approx(0.0).margin(1e-12));
+  // rows equal to their class's mean: share 1
+  lvla::Mat<double> tied(6, 4);
+  for (int i = 0; i < 6; ++i) tied.row(i) = A.row(i % 2);
+  CHECK(lvla::class_variance_share(tied, {0, 1, 0, 1, 0, 1}, 2) == Approx(1.0));
+  // by hand: 1-D rows {0, 2 | 4, 6}: means 1 and 5 around 3, between 2 (4 + 4) = 16, total 9 + 1 + 1 + 9 = 20
+  lvla::Mat<double> x(4, 1);
+  x << 0, 2, 4, 6;
+  CHECK(lvla::class_variance_share(x, {0, 0, 1, 1}, 2) == Approx(0.8));
+  CHECK(lvla::class_variance_share(lvla::Mat<double>::Ones(3, 2), {0, 1, 1}, 2) == 0.0);
+  const lvla::Mat<double> Y = lvla::one_hot({2, 0, 1}, 3);
+  CHECK(Y.rowwise().sum().isOnes());
+  CHECK(Y(0, 2) == 1.0);
+  CHECK(Y(1, 0) == 1.0);
+  CHECK(Y(2, 1) == 1.0);
+  CHECK_THROWS_WITH(lvla::one_hot({0, 3}, 3), Contains("label 3 of row 1"));
+  CHECK_THROWS_WITH(lvla::one_hot({0}, 1), Contains("at least 2 classes"));
+  CHECK_THROWS_WITH(lvla::class_variance_share(x, {0, 1}, 2), Contains("2 labels for 4 rows"));
+  CHECK_THROWS_WITH(lvla::class_variance_share(x, {0, 0, 1, 2}, 2), Contains("label 2 of row 3"));
+}
+
 TEST_CASE("RidgeProbe and fit_ridge_probe refuse bad input", "[lifelong][probe][bad-input]") {
   lvla::Rng rng(3);
   lvla::RidgeProbe p;
