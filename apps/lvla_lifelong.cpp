@@ -595,6 +595,8 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   lc.lr_lora = w.lr_lora;
   MethodSpec& spec = st.spec;
   spec = method_spec(method);
+  // the paper's L_dist is a squared L2 norm over the chunk; the learner takes the element mean
+  if (w.distill_reduction == "sum") lc.beta *= static_cast<double>(o.pc.horizon * o.pc.action_dim);
   if (w.train_decoder) {
     spec.adapter = AdapterKind::None;
     spec.train_decoder = true;
@@ -639,7 +641,9 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
 // (--temperature, --replan, --eval-episodes), which --final-eval may change. Behind both
 // --resume's refusals and the folder's tables.
 std::string settings_difference(const RunResult& r, const RunResult& want, bool sampler = true) {
-  return first_difference(r.settings, want.settings, sampler, method_spec(r.method).adapter == AdapterKind::DualLora);
+  const MethodSpec spec = method_spec(r.method);
+  return first_difference(r.settings, want.settings, sampler, spec.adapter == AdapterKind::DualLora,
+                          spec.distill != DistillKind::None);
 }
 
 // Adds to `finished` (this call's runs, per method) every other finished run in <out>/runs that
@@ -813,7 +817,24 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   // Evaluation: the episodes of a task in lock-step, one batched act for all (the batch does
   // not change results); each episode's sampler is seeded by the run's seed and the episode's.
   PolicyWorkspace<float> eval_ws;
-  const eval::BatchChunkFn act = eval::policy_chunks(L.policy(), eval_ws);
+  const eval::BatchChunkFn policy_act = eval::policy_chunks(L.policy(), eval_ws);
+  // lifelong_vla_tied_gate trains no gate: it is evaluated with the oracle of its roles, alpha 0
+  // on the task learned last (any of its instructions) and 1 on every older one
+  std::set<std::string> newest_instructions;
+  auto set_newest = [&](const std::string& task_name) {
+    const sim::Task& task = sim::find_task(task_name);
+    newest_instructions.clear();
+    for (int v = 0; v <= static_cast<int>(task.paraphrases.size()); ++v) newest_instructions.insert(task.instruction_variant(v));
+  };
+  const eval::BatchChunkFn act = !spec.gate_tied_to_replay ? policy_act : eval::BatchChunkFn(
+      [&](const std::vector<eval::ChunkRequest>& req) {
+        eval_ws.adapters.alpha_rows.resize(req.size());
+        for (std::size_t i = 0; i < req.size(); ++i)
+          eval_ws.adapters.alpha_rows[i] = newest_instructions.count(*req[i].instruction) ? 0.0 : 1.0;
+        std::vector<Mat<float>> out = policy_act(req);
+        eval_ws.adapters.alpha_rows.clear();
+        return out;
+      });
   eval::EvalOptions eval_opt;
   eval_opt.replan = P.replan;
   eval_opt.batch = o.eval_batch;
@@ -828,6 +849,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
       tasks.push_back(order[static_cast<std::size_t>(i)]);
       seeds.push_back(500000 + 1000 * static_cast<std::uint64_t>(i));
     }
+    set_newest(order[static_cast<std::size_t>(n - 1)]);
     return evaluate_task_outcomes(act, tasks, episodes, seeds, env_options(pc, P.layout, sim::DrawerApproach::Gap, P.scenes), eval_opt);
   };
   auto outcome_strings = [](const std::vector<std::vector<bool>>& outcomes) {

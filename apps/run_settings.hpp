@@ -47,6 +47,9 @@ struct RunSettings {
   double lr_long = LearnerConfig{}.lr_long;     ///< dual LoRA: eta_lg
   double lr_gate = LearnerConfig{}.lr_gate;     ///< dual LoRA: the gate's rate
   std::string gate_pool = "all";                ///< dual LoRA: tokens of the gate's context (GatePool)
+  /// L_dist's reduction over the action chunk: mean (beta on the per-element mean) or sum (the
+  /// paper's squared L2 norm read literally: beta * H * A on the mean)
+  std::string distill_reduction = "mean";
   // evaluation
   double temperature = 1.0;            ///< the action sampler's initial-noise scale
   int replan = 4;                      ///< actions executed from each predicted chunk
@@ -56,9 +59,10 @@ struct RunSettings {
   std::map<std::string, nlohmann::json> retired;
 };
 
-/// \brief Which runs a setting concerns: every run, dual-LoRA runs only, or the evaluation only
-/// (--final-eval may change those).
-enum class SettingScope { Run, DualLora, Sampler };
+/// \brief Which runs a setting concerns: every run, dual-LoRA runs only, runs of a method that
+/// distils (LifelongVLA and its ablations, LwF-LoRA), or the evaluation only (--final-eval may
+/// change those).
+enum class SettingScope { Run, DualLora, Distill, Sampler };
 
 /// \brief One row of the table.
 struct RunSetting {
@@ -136,7 +140,8 @@ inline const std::vector<RunSetting>& run_setting_table() {
     using S = RunSettings;
     using Opt = std::function<void(CLI::App&, S&)>;
     const auto last = CLI::MultiOptionPolicy::TakeLast;  // a later value overrides (scripts/main.sh's defaults)
-    const SettingScope run = SettingScope::Run, dual = SettingScope::DualLora, sampler = SettingScope::Sampler;
+    const SettingScope run = SettingScope::Run, dual = SettingScope::DualLora, sampler = SettingScope::Sampler,
+                       distill = SettingScope::Distill;
     const LearnerConfig lc;
     std::vector<RunSetting> t;
     t.push_back(field<std::string>("layout", "--layout", &S::layout, "wide", Opt([last](CLI::App& a, S& s) {
@@ -253,6 +258,13 @@ inline const std::vector<RunSetting>& run_setting_table() {
           ->check(CLI::IsMember({"all", "text"}))->multi_option_policy(last);
     }), dual));
     t.push_back(fixed("gate_context", "the gate's context", "standardised", "raw", dual));  // docs/experiments/gate-variants.md
+    t.push_back(field<std::string>("distill_reduction", "--distill-reduction", &S::distill_reduction, "mean",
+                                   Opt([last](CLI::App& a, S& s) {
+      a.add_option("--distill-reduction", s.distill_reduction, "distilling methods: L_dist over the action chunk as "
+                   "the per-element mean (default) or the sum, the paper's squared L2 norm read literally (beta * H * "
+                   "A relative to the mean; docs/experiments/distill-sum.md)")
+          ->check(CLI::IsMember({"mean", "sum"}))->multi_option_policy(last);
+    }), distill));
     return t;
   }();
   return table;
@@ -272,10 +284,14 @@ inline RunSettings read_run_settings(const nlohmann::json& j) {
 
 /// \brief The first setting in which `have` (a run's record) differs from `want` (what this
 /// call would run its method with), or "" when none does. `sampler` false leaves out the
-/// evaluation's settings; `dual` false the dual-LoRA ones (runs of other methods).
-inline std::string first_difference(const RunSettings& have, const RunSettings& want, bool sampler, bool dual) {
+/// evaluation's settings; `dual` false the dual-LoRA ones (runs of other methods); `distill`
+/// false those of distillation (runs of methods that do not distil).
+inline std::string first_difference(const RunSettings& have, const RunSettings& want, bool sampler, bool dual,
+                                    bool distill) {
   for (const RunSetting& r : run_setting_table()) {
-    if ((r.scope == SettingScope::Sampler && !sampler) || (r.scope == SettingScope::DualLora && !dual)) continue;
+    if ((r.scope == SettingScope::Sampler && !sampler) || (r.scope == SettingScope::DualLora && !dual) ||
+        (r.scope == SettingScope::Distill && !distill))
+      continue;
     const std::string d = r.differs(have, want);
     if (!d.empty()) return d;
   }

@@ -163,6 +163,17 @@ rollouts_gate_alpha() {
   grep -q "pass --gate-alpha oracle" "$W/gate_newest.log"
 }
 
+# lvla_gate_probe: a dual-LoRA policy adds the learned gate's probe, a backbone has none; one task
+# is refused
+gate_probe() {
+  "$BIN/lvla_gate_probe" --policy "$W/run/runs/lifelong_vla_seed0/final_policy.safetensors" --tasks open_drawer,press_button --states 10 --max-expert-steps 3 --out "$W/gate_probe.json" > "$W/gate_probe.log" &&
+  grep -q '"features": "gate_alpha"' "$W/gate_probe.json" && grep -q '^| context_one_instruction | ' "$W/gate_probe.log" &&
+  "$BIN/lvla_gate_probe" --policy "$W/backbone.safetensors" --tasks open_drawer,press_button --states 10 --out "$W/gate_probe_bb.json" > /dev/null &&
+  ! grep -q '"gate_alpha"' "$W/gate_probe_bb.json" &&
+  { ! "$BIN/lvla_gate_probe" --policy "$W/backbone.safetensors" --tasks open_drawer --out "$W/g.json" > "$W/gate_probe_one.log" 2>&1; } &&
+  grep -q "needs at least 2 tasks" "$W/gate_probe_one.log"
+}
+
 # lvla_rollouts refuses a backbone without --first-seed
 rollouts_need_first_seed() {
   { ! "$BIN/lvla_rollouts" --policy "$W/backbone.safetensors" --tasks pick_up_red_cube --out "$W/r.json" > "$W/rollouts_seed.log" 2>&1; } &&
@@ -213,6 +224,18 @@ lr_lora() {
   grep -q 'was run with --lr-lora 0.002 (this call: 0.001)' "$W/lr_lora_resume.log" &&
   { ! "$BIN/lvla_lifelong" --preset tiny --methods lifelong_vla --lr-lora 2e-3 --backbone "$W/backbone.safetensors" --out "$W/lr_lora_dual" > "$W/lr_lora_dual.log" 2>&1; } &&
   grep -q 'trains none: the dual pathways' "$W/lr_lora_dual.log"
+}
+
+# the tied-gate ablation runs its stream with the oracle gate; --distill-reduction is recorded,
+# concerns distilling methods only (ER resumes as finished) and refuses another on --resume
+tied_gate_distill_sum() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods lifelong_vla_tied_gate,er --distill-reduction sum --backbone "$W/backbone.safetensors" --out "$W/tied" > "$W/tied.log" &&
+  grep -q '"distill_reduction": "sum"' "$W/tied/runs/lifelong_vla_tied_gate_seed0/run.json" &&
+  grep -q '^| lifelong_vla_tied_gate |' "$W/tied/tables.md" &&
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods er --backbone "$W/backbone.safetensors" --out "$W/tied" --resume > "$W/tied_er.log" &&
+  grep -q 'resuming after task 2' "$W/tied_er.log" &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods lifelong_vla_tied_gate --backbone "$W/backbone.safetensors" --out "$W/tied" --resume > "$W/tied_resume.log" 2>&1; } &&
+  grep -q 'was run with --distill-reduction sum (this call: mean)' "$W/tied_resume.log"
 }
 
 # a backbone with another patch size and the contact drawer expert records both
@@ -283,7 +306,7 @@ multi_scene_stream() {
   grep -q 'was run with --scenes multi (this call: single)' "$W/multi_resume.log"
 }
 
-checks=(pretrain_backbone stream_tables jobs2_identical threads_eval_batch_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_retired_setting resume_refuses_other_drawer gate_record probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_gate_alpha rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss lr_lora patch16_backbone patch16_stream demo_chunk_replay position_probe final_episodes_intervals multi_scene_stream)
+checks=(pretrain_backbone stream_tables jobs2_identical threads_eval_batch_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_retired_setting resume_refuses_other_drawer gate_record probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_gate_alpha gate_probe rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss lr_lora tied_gate_distill_sum patch16_backbone patch16_stream demo_chunk_replay position_probe final_episodes_intervals multi_scene_stream)
 [ $# -gt 0 ] && checks=("$@")
 source "$(dirname "$0")/check_runner.sh"
 run_checks "$W" "${checks[@]}"

@@ -394,6 +394,46 @@ TEST_CASE("lifelong: the long-term pathway's first update at task 2 is a fresh o
   CHECK(worst < 0.02 * lr + 1e-6 * initial.cwiseAbs().maxCoeff());
 }
 
+TEST_CASE("lifelong: the tied-gate ablation puts the pathways in fixed roles and leaves the gate untrained",
+          "[lifelong][grad]") {
+  // lifelong_vla_tied_gate: alpha 0 on current rows (short-term pathway only), 1 on replay rows
+  // (long-term only); no gradient reaches the gate; the teacher gives the task it learned last
+  // alpha 0, so at the first step of task 2 (student = teacher) the distillation is not 0, as it
+  // would be with the student's alphas.
+  Rng rng(17);
+  const std::vector<TaskData<float>> tasks = make_stream(rng, 8);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  PolicyLearner<float> l(method_spec("lifelong_vla_tied_gate"), stream_policy(), tok, small_batches(4));
+  ParamStore<float>& st = l.policy().params();
+  auto grads = [&](const char* g) { return Vec<float>(st.group(g).grad); };
+  const Vec<float> gate_before = st.group(AdapterGroups::gate).value;
+  l.begin_task(tasks[0]);
+  for (int s = 0; s < 3; ++s) l.train_step();
+  CHECK(grads(AdapterGroups::long_term).norm() == 0.0f);
+  CHECK(grads(AdapterGroups::gate).norm() == 0.0f);
+  for (const auto& a : l.last_step_alphas()) CHECK(a.first == 0.0);
+  l.end_task();
+  l.begin_task(tasks[1]);
+  const Rng::State state = l.rng_state();
+  const StepLosses first = l.compute_gradients({true, true});
+  CHECK(first.distill > 0.0);
+  CHECK(grads(AdapterGroups::gate).norm() == 0.0f);
+  const std::vector<std::pair<double, bool>> alphas = l.last_step_alphas();
+  REQUIRE(alphas.size() == 8);
+  for (const auto& a : alphas) CHECK(a.first == (a.second ? 1.0 : 0.0));
+  l.set_rng_state(state);
+  l.compute_gradients({true, false});
+  CHECK(grads(AdapterGroups::short_term).norm() > 0.0f);
+  CHECK(grads(AdapterGroups::long_term).norm() == 0.0f);
+  l.set_rng_state(state);
+  l.compute_gradients({false, true});
+  CHECK(grads(AdapterGroups::short_term).norm() == 0.0f);
+  CHECK(grads(AdapterGroups::long_term).norm() > 0.0f);
+  for (int s = 0; s < 3; ++s) l.train_step();
+  l.end_task();
+  CHECK(st.group(AdapterGroups::gate).value == gate_before);
+}
+
 TEST_CASE("lifelong: the weight average (ema_decay) against a slow reference; end_task commits it", "[lifelong]") {
   Rng rng(21);
   const std::vector<TaskData<float>> tasks = make_stream(rng, 6);
@@ -952,6 +992,16 @@ TEST_CASE("lifelong: load_state is all or nothing; generator words are strict de
   restage_with(good, bad, "learner.json", three.dump());
   CHECK_THROWS_WITH(fresh.load_state(bad), Catch::Contains("array of 4 words"));
   CHECK(w0.find_first_not_of("0123456789") == std::string::npos);
+  // the task finished last (the tied-gate teacher's newest): recorded, and checked on load
+  CHECK(j["last_task_id"].get<long long>() == 1);
+  for (const nlohmann::json& v : {nlohmann::json("1"), nlohmann::json(-2), nlohmann::json(1.5)}) {
+    nlohmann::json k = j;
+    k["last_task_id"] = v;
+    restage_with(good, bad, "learner.json", k.dump());
+    PolicyLearner<float> x(method_spec("lifelong_vla"), stream_policy(), tok, cfg);
+    CHECK_THROWS_WITH(x.load_state(bad), Catch::Contains("last_task_id that is not an integer >= -1"));
+    CHECK(x.tasks_done() == 0);
+  }
   for (const std::string& d : {good, bad, tmp + "/lvla_txn_wide", tmp + "/lvla_txn_er.safetensors"})
     std::filesystem::remove_all(d);
 }

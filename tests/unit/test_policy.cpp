@@ -3,6 +3,8 @@
 // zero-initialised adapters, decoding from a cached prefix, checkpoints, a learning check and
 // invalid input.
 #include <catch2/catch.hpp>
+
+#include <array>
 #include <limits>
 #include <cstring>
 #include <functional>
@@ -609,6 +611,71 @@ TEST_CASE("policy: a gate override of 1 (0) leaves the short-term (long-term) pa
   p.forward({s}, times, eps, v, target, ws);
   p.params().zero_grad();
   CHECK_THROWS_WITH(p.backward(Mat<float>::Ones(v.rows(), v.cols()), ws), Catch::Contains("gate_override set"));
+}
+
+TEST_CASE("policy: per-sample alpha_rows equal the per-batch override row by row and give the gate no gradient",
+          "[policy][lora][grad]") {
+  VlaPolicy<float> p(tiny_config(AdapterKind::DualLora), tiny_vocab(), 1);
+  Rng rng(21);
+  randomize(p, rng, 0.3);
+  Images imgs(2, 8 * 8 * 3, rng);
+  const PolicySample<float> s0 = raw_sample(p, imgs.data[0].data(), "pick the red cube", rng);
+  const PolicySample<float> s1 = raw_sample(p, imgs.data[1].data(), "pick the red cube", rng);
+  const Index h = p.config().horizon, a = p.config().action_dim;
+  Mat<float> eps(2 * h, a), v, target;
+  rng.fill_normal(eps);
+  const std::vector<double> times{0.3, 0.7};
+  // row by row: sample 0 at alpha 0 and sample 1 at alpha 1, as each alone with the override
+  PolicyWorkspace<float> ws;
+  ws.adapters.alpha_rows = {0.0, 1.0};
+  p.forward({s0, s1}, times, eps, v, target, ws);
+  for (int i = 0; i < 2; ++i) {
+    PolicyWorkspace<float> one;
+    one.adapters.gate_override = static_cast<double>(i);
+    Mat<float> vi, ti;
+    p.forward({i == 0 ? s0 : s1}, {times[static_cast<std::size_t>(i)]}, Mat<float>(eps.middleRows(i * h, h)), vi, ti, one);
+    CHECK((vi - v.middleRows(i * h, h)).cwiseAbs().maxCoeff() < 1e-5f);
+  }
+  // backward: the gate gets nothing. Eq. 4 routes a current sample's loss to the short-term
+  // pathway and a replayed one's to the long-term one; alpha 0 (1) leaves the long-term
+  // (short-term) pathway out of a sample's prediction, so the opposite alphas leave both with none
+  PolicySample<float> r1 = s1;
+  r1.replay = true;
+  auto grads = [&](int row, std::vector<double> alphas) {
+    p.params().zero_grad();
+    Mat<float> dv = Mat<float>::Zero(v.rows(), v.cols());
+    dv.middleRows(row * h, h).setOnes();
+    PolicyWorkspace<float> w;
+    w.adapters.alpha_rows = std::move(alphas);
+    Mat<float> vv, tt;
+    p.forward({s0, r1}, times, eps, vv, tt, w);
+    p.backward(dv, w);
+    return std::array<float, 3>{p.params().group(AdapterGroups::short_term).grad.norm(),
+                                p.params().group(AdapterGroups::long_term).grad.norm(),
+                                p.params().group(AdapterGroups::gate).grad.norm()};
+  };
+  const std::array<float, 3> g0 = grads(0, {0.0, 1.0}), g1 = grads(1, {0.0, 1.0});
+  CHECK(g0[0] > 0.0f);
+  CHECK(g0[1] == 0.0f);
+  CHECK(g1[0] == 0.0f);
+  CHECK(g1[1] > 0.0f);
+  CHECK(g0[2] == 0.0f);
+  CHECK(g1[2] == 0.0f);
+  const std::array<float, 3> h0 = grads(0, {1.0, 0.0}), h1 = grads(1, {1.0, 0.0}), m0 = grads(0, {0.5, 0.5});
+  CHECK(h0[0] == 0.0f);
+  CHECK(h1[1] == 0.0f);
+  CHECK(h0[1] + h1[0] + h0[2] + h1[2] == 0.0f);
+  CHECK(m0[0] > 0.0f);  // at 0.5 the current sample trains its pathway again
+  CHECK(m0[2] == 0.0f);
+  // bad input: one value per sample, each in [0, 1], not with gate_override
+  PolicyWorkspace<float> bad;
+  bad.adapters.alpha_rows = {0.0};
+  CHECK_THROWS_WITH(p.forward({s0, s1}, times, eps, v, target, bad), Catch::Contains("1 values for a batch of 2"));
+  bad.adapters.alpha_rows = {0.0, -0.1};
+  CHECK_THROWS_WITH(p.forward({s0, s1}, times, eps, v, target, bad), Catch::Contains("alpha_rows[1] must be in [0, 1]"));
+  bad.adapters.alpha_rows = {0.0, 1.0};
+  bad.adapters.gate_override = 1.0;
+  CHECK_THROWS_WITH(p.forward({s0, s1}, times, eps, v, target, bad), Catch::Contains("both gate_override and alpha_rows"));
 }
 
 TEST_CASE("policy: configs read from files are strict and bounded", "[policy][io][bad-input]") {

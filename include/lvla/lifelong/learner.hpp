@@ -223,6 +223,15 @@ class PolicyLearner final : public Learner<S> {
     eps_.resize(b * h, a);
     rng_.fill_normal(eps_);
     policy_->params().zero_grad();
+    if (method_.gate_tied_to_replay) {  // the pathways in fixed roles (MethodSpec::gate_tied_to_replay)
+      ws_.adapters.alpha_rows.resize(static_cast<std::size_t>(b));
+      teacher_ws_.adapters.alpha_rows.resize(static_cast<std::size_t>(b));
+      for (Index i = 0; i < b; ++i) {
+        const PolicySample<S>& s = batch_[static_cast<std::size_t>(i)];
+        ws_.adapters.alpha_rows[static_cast<std::size_t>(i)] = s.replay ? 1.0 : 0.0;
+        teacher_ws_.adapters.alpha_rows[static_cast<std::size_t>(i)] = s.replay && s.task != last_task_id_ ? 1.0 : 0.0;
+      }
+    }
     policy_->forward(batch_, times_, eps_, v_, target_, ws_);
     // eqs. 11-14: separately normalised new / replay terms
     StepLosses L;
@@ -291,6 +300,7 @@ class PolicyLearner final : public Learner<S> {
         [&](const std::string& instruction) -> const TextTokens& { return texts_.at(instruction); });
     if (method_.ewc) update_fisher();
     if (teacher_) teacher_->copy_from(*policy_);
+    last_task_id_ = data.task_id;
     current_ = nullptr;
     step_in_task_ = 0;
     ++tasks_done_;
@@ -580,6 +590,7 @@ class PolicyLearner final : public Learner<S> {
   WeightAverage<S> average_;  // LearnerConfig::ema_decay
   Vec<S> backbone_before_;
   int tasks_done_ = 0;
+  std::int64_t last_task_id_ = -1;  // the task finished last (the teacher's newest), -1 before the first
   int step_in_task_ = 0;
   bool normalizers_fitted_ = false;
 };

@@ -89,6 +89,7 @@ void PolicyLearner<S>::save_state(const std::string& target,
   nlohmann::json j;
   j["method"] = method_.name;
   j["tasks_done"] = tasks_done_;
+  j["last_task_id"] = last_task_id_;
   j["normalizers_fitted"] = normalizers_fitted_;
   j["rng"] = detail::rng_json(rng_.state());
   j["eval_rng"] = detail::rng_json(eval_rng_.state());
@@ -119,6 +120,12 @@ void PolicyLearner<S>::load_state(const std::string& dir) {
                  j.contains("eval_rng"),
              "Learner::load_state: ", dir, "/learner.json lacks tasks_done (an integer >= 0), normalizers_fitted, rng or eval_rng");
   const int done = j["tasks_done"].get<int>();
+  std::int64_t last_task_id = -1;  // states saved before it was recorded: unknown
+  if (j.contains("last_task_id")) {
+    LVLA_CHECK(j["last_task_id"].is_number_integer() && j["last_task_id"].get<long long>() >= -1,
+               "Learner::load_state: ", dir, "/learner.json has a last_task_id that is not an integer >= -1");
+    last_task_id = j["last_task_id"].get<std::int64_t>();
+  }
   const Rng::State rng_state = detail::rng_from_json(j["rng"]), eval_rng_state = detail::rng_from_json(j["eval_rng"]);
   if (method_.new_expert_per_task)
     LVLA_CHECK(done <= policy_->adapters()->config().max_experts, "Learner::load_state: ", dir, " has ", done,
@@ -174,6 +181,7 @@ void PolicyLearner<S>::load_state(const std::string& dir) {
   eval_rng_.set_state(eval_rng_state);
   normalizers_fitted_ = j.at("normalizers_fitted").get<bool>();
   tasks_done_ = done;
+  last_task_id_ = last_task_id;
 }
 
 }  // namespace lvla

@@ -39,13 +39,19 @@ struct MethodSpec {
   /// row (compute_final_metrics)
   bool offline = false;
   bool new_expert_per_task = false; ///< AtomicVLA-style: freeze old experts, open a new one
+  /// Dual LoRA ablation: alpha is not the gate's but tied to the replay mask, 0 on current samples
+  /// (short-term pathway) and 1 on replayed ones (long-term), so the pathways take the roles the
+  /// paper gives them; the teacher gives the task it learned last alpha 0 and older ones 1. The
+  /// gate stays untrained: evaluate with a known task (lvla_lifelong uses the oracle: 0 on the
+  /// newest task, 1 on the others; docs/experiments/tied-gate.md).
+  bool gate_tied_to_replay = false;
 };
 
 /// \brief The named methods (the paper's Tables 1-3 and the ablations).
 inline std::vector<std::string> method_names() {
   return {"lifelong_vla", "sft",  "lwf_lora", "er",  "info_vla", "atomic_vla",
           "joint",        "ewc",  "lifelong_vla_raw_replay",     "lifelong_vla_single_lora",
-          "joint_offline"};
+          "joint_offline", "lifelong_vla_tied_gate"};
 }
 
 inline MethodSpec method_spec(const std::string& name) {
@@ -80,6 +86,11 @@ inline MethodSpec method_spec(const std::string& name) {
     m.adapter = AdapterKind::DualLora;
     m.replay = ReplayKind::Raw;
     m.distill = DistillKind::OnReplay;
+  } else if (name == "lifelong_vla_tied_gate") {
+    m.adapter = AdapterKind::DualLora;
+    m.replay = ReplayKind::Prefix;
+    m.distill = DistillKind::OnReplay;
+    m.gate_tied_to_replay = true;
   } else if (name == "lifelong_vla_single_lora") {
     m.replay = ReplayKind::Prefix;
     m.distill = DistillKind::OnReplay;

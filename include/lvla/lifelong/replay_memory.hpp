@@ -156,8 +156,10 @@ class ReplayMemory {
       p.context = &d.context;
       p.state = e.state;
       p.actions = e.actions;
+      p.task = e.task_id;
     } else {
       const RawSampleEntry<S>& e = raw_[slot];
+      p.task = e.task_id;
       d.images.clear();
       for (const RgbImage& im : e.images) d.images.insert(d.images.end(), im.pixels.begin(), im.pixels.end());
       p.images = d.images.data();

@@ -192,6 +192,12 @@ struct AdapterSetCache {
   /// pathway holds or to give the newest task the short-term pathway (an oracle gate). NaN (the
   /// default): the gate decides. A backward through a forward with an override throws.
   double gate_override = std::numeric_limits<double>::quiet_NaN();
+  /// Per-sample alpha fixed by the caller, for training or evaluation: when not empty, it holds
+  /// one value in [0, 1] per sample of the batch, and every layer of sample i mixes the pathways
+  /// by alpha_rows[i] instead of the gate's alpha (e.g. 0 on current samples and 1 on replayed
+  /// ones: the pathways in fixed roles). The gate learns nothing from such a batch: backward_end
+  /// discards dL/dalpha. Empty (the default): the gate decides.
+  std::vector<double> alpha_rows;
 };
 
 /// \brief The adapters of one model, all of the kind config.kind.
@@ -345,7 +351,19 @@ class AdapterSet {
       if (!std::isnan(cache.gate_override)) {
         LVLA_CHECK(cache.gate_override >= 0.0 && cache.gate_override <= 1.0, "AdapterSet::forward_begin: "
                    "gate_override must be in [0, 1] (or NaN: the gate's own alpha), got ", cache.gate_override);
+        LVLA_CHECK(cache.alpha_rows.empty(), "AdapterSet::forward_begin: both gate_override and alpha_rows are set; "
+                   "set one of them");
         cache.gate.out.values.setConstant(static_cast<S>(cache.gate_override));
+      }
+      if (!cache.alpha_rows.empty()) {
+        const Index b = cache.gate.out.values.rows();
+        LVLA_CHECK(static_cast<Index>(cache.alpha_rows.size()) == b, "AdapterSet::forward_begin: alpha_rows holds ",
+                   cache.alpha_rows.size(), " values for a batch of ", b, " samples (one per sample, or none)");
+        for (Index i = 0; i < b; ++i) {
+          const double v = cache.alpha_rows[static_cast<std::size_t>(i)];
+          LVLA_CHECK(v >= 0.0 && v <= 1.0, "AdapterSet::forward_begin: alpha_rows[", i, "] must be in [0, 1], got ", v);
+          cache.gate.out.values.row(i).setConstant(static_cast<S>(v));
+        }
       }
       ctx.batch = &cache.gate.out;
     }
@@ -362,7 +380,8 @@ class AdapterSet {
     LVLA_CHECK(!gate_ || std::isnan(cache.gate_override), "AdapterSet::backward_end: the forward ran with "
                "gate_override set (an evaluation setting): alpha was not the gate's, so there is no gradient to give "
                "it; set gate_override to NaN before training");
-    if (gate_) gate_->backward(cache.gate);
+    if (gate_ && !cache.alpha_rows.empty()) cache.gate.out.pending = false;  // alpha was the caller's: no gradient
+    else if (gate_) gate_->backward(cache.gate);
     if (router_) router_->backward(cache.router);
   }
 

@@ -31,6 +31,7 @@ struct PolicySample {
   Vec<S> state;                          ///< (Ds) raw
   Mat<S> actions;                        ///< (H, A) raw action chunk
   bool replay = false;                   ///< routes gradients (eq. 4); never an input
+  std::int64_t task = -1;                ///< a replay sample's task id (bookkeeping; -1: unknown); never an input
   const Vec<S>* aux = nullptr;           ///< the learner's auxiliary target (LearnerConfig::aux_weight); never an input
 };
 
