@@ -238,6 +238,18 @@ tied_gate_distill_sum() {
   grep -q 'was run with --distill-reduction sum (this call: mean)' "$W/tied_resume.log"
 }
 
+# lvla_pool_runs pools folders into paired intervals, names the units it leaves out, and refuses
+# runs of one method made with other settings and unknown methods
+pool_runs() {
+  "$BIN/lvla_pool_runs" --runs "$W/run,$W/tied" --methods er,lifelong_vla --out "$W/pool.json" > "$W/pool.log" &&
+  grep -q '^| er - lifelong_vla | ' "$W/pool.log" && grep -q 'Left out .*tied seed 0;' "$W/pool.log" &&
+  grep -q '"verdict"' "$W/pool.json" &&
+  { ! "$BIN/lvla_pool_runs" --runs "$W/run,$W/lr_lora" --methods er > "$W/pool_bad.log" 2>&1; } &&
+  grep -q 'must agree in every setting but the task order' "$W/pool_bad.log" &&
+  { ! "$BIN/lvla_pool_runs" --runs "$W/run" --methods nope > "$W/pool_unknown.log" 2>&1; } &&
+  grep -q "unknown method 'nope'" "$W/pool_unknown.log"
+}
+
 # a backbone with another patch size and the contact drawer expert records both
 patch16_backbone() {
   "$BIN/lvla_pretrain" --image-size 32 --patch 16 --demos 1 --steps 2 --batch 2 --eval-episodes 1 --drawer-approach contact --out "$W/patch16.safetensors" &&
@@ -306,7 +318,7 @@ multi_scene_stream() {
   grep -q 'was run with --scenes multi (this call: single)' "$W/multi_resume.log"
 }
 
-checks=(pretrain_backbone stream_tables jobs2_identical threads_eval_batch_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_retired_setting resume_refuses_other_drawer gate_record probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_gate_alpha gate_probe rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss lr_lora tied_gate_distill_sum patch16_backbone patch16_stream demo_chunk_replay position_probe final_episodes_intervals multi_scene_stream)
+checks=(pretrain_backbone stream_tables jobs2_identical threads_eval_batch_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_retired_setting resume_refuses_other_drawer gate_record probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_gate_alpha gate_probe rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss lr_lora tied_gate_distill_sum pool_runs patch16_backbone patch16_stream demo_chunk_replay position_probe final_episodes_intervals multi_scene_stream)
 [ $# -gt 0 ] && checks=("$@")
 source "$(dirname "$0")/check_runner.sh"
 run_checks "$W" "${checks[@]}"

@@ -1,0 +1,249 @@
+// Pools finished lvla_lifelong runs from several result folders (e.g. one per task order, or
+// several machines' sweeps) and ranks methods on them: each method's SR with a bootstrap
+// interval over runs and episodes, and for each pair the SR difference with the paired bootstrap
+// interval and its verdict (lvla/lifelong/intervals.hpp, as the tables of one folder do). A unit
+// of the bootstrap is one (folder, seed): the methods of a folder share its task order, seeds and
+// episodes, so their outcomes pair episode by episode; a (folder, seed) that lacks one of the
+// methods is left out (and named). Runs of one method must agree in every recorded setting
+// (apps/run_settings.hpp) but the order; the last evaluation's per-episode outcomes are needed
+// (runs made before they were recorded are refused). Writes a JSON report atomically.
+#include <CLI/CLI.hpp>
+
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <map>
+#include <set>
+#include <sstream>
+
+#include "lvla/lifelong/intervals.hpp"
+#include "pipeline.hpp"
+#include "run_settings.hpp"
+
+using namespace lvla;
+using namespace lvla_pipeline;
+
+namespace {
+
+struct PooledRun {
+  std::string folder, file;
+  std::uint64_t seed = 0;
+  std::vector<std::string> order;
+  RunSettings settings;
+  std::vector<std::vector<std::uint8_t>> outcomes;  // per task of the order, per episode
+};
+
+std::vector<std::string> split_list(const std::string& s) {
+  std::vector<std::string> out;
+  std::stringstream ss(s);
+  std::string item;
+  while (std::getline(ss, item, ','))
+    if (!item.empty()) out.push_back(item);
+  return out;
+}
+
+// A finished run of `method` in `folder`, or nothing when the folder has no such run; throws
+// lvla::Error for a run that is unfinished, damaged or has no per-episode outcomes.
+std::vector<PooledRun> folder_runs(const std::string& folder, const std::string& method) {
+  std::vector<PooledRun> out;
+  const std::filesystem::path runs = std::filesystem::path(folder) / "runs";
+  LVLA_CHECK(std::filesystem::is_directory(runs), "--runs: '", folder, "' has no runs/ folder (an lvla_lifelong --out)");
+  const std::string prefix = method + "_seed";
+  for (const auto& entry : std::filesystem::directory_iterator(runs)) {
+    const std::string name = entry.path().filename().string();
+    if (name.rfind(prefix, 0) != 0 || name.find_first_not_of("0123456789", prefix.size()) != std::string::npos ||
+        name.size() == prefix.size())
+      continue;
+    const std::string file = (entry.path() / "run.json").string();
+    if (!std::filesystem::exists(file)) continue;  // started, nothing recorded yet
+    std::ifstream f(file);
+    nlohmann::json j;
+    try {
+      f >> j;
+    } catch (const std::exception& e) {
+      throw Error(detail::cat(file, " is not valid JSON: ", e.what()));
+    }
+    PooledRun r;
+    r.folder = folder;
+    r.file = file;
+    try {
+      LVLA_CHECK(j.at("method").get<std::string>() == method, "it is a run of '", j.at("method").get<std::string>(), "'");
+      r.seed = j.at("seed").get<std::uint64_t>();
+      r.order = j.at("order").get<std::vector<std::string>>();
+      const int done = j.at("completed_tasks").get<int>();
+      LVLA_CHECK(done == static_cast<int>(r.order.size()), "it has finished ", done, " of ", r.order.size(),
+                 " tasks; finish it with lvla_lifelong --resume");
+      LVLA_CHECK(j.contains("final_episode_success"), "it records no per-episode outcomes of its last evaluation "
+                 "(a run made before they were recorded); evaluate it again with lvla_lifelong --final-eval");
+      const auto strings = j.at("final_episode_success").get<std::vector<std::string>>();
+      LVLA_CHECK(strings.size() == r.order.size(), "final_episode_success has ", strings.size(), " entries for ",
+                 r.order.size(), " tasks");
+      for (const std::string& s : strings) {
+        LVLA_CHECK(!s.empty() && s.find_first_not_of("01") == std::string::npos,
+                   "final_episode_success holds '", s, "', not a string of 0 and 1");
+        std::vector<std::uint8_t> ep;
+        for (char c : s) ep.push_back(c == '1' ? 1 : 0);
+        r.outcomes.push_back(std::move(ep));
+      }
+      r.settings = read_run_settings(j);
+    } catch (const nlohmann::json::exception& e) {
+      throw Error(detail::cat(file, ": ", e.what()));
+    } catch (const Error& e) {
+      throw Error(detail::cat(file, ": ", e.what()));
+    }
+    out.push_back(std::move(r));
+  }
+  return out;
+}
+
+std::string pct(double v) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%.1f", 100 * v);
+  return b;
+}
+std::string signed_pct(double v) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%+.1f", 100 * v);
+  return b;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"Pool finished lvla_lifelong runs from several result folders (e.g. one per task order) and rank "
+               "methods: SR with bootstrap intervals over runs and episodes, and paired differences with verdicts"};
+  std::string runs_arg, methods_arg, out;
+  int resamples = 4000;
+  std::uint64_t seed = 0;
+  app.add_option("--runs", runs_arg, "comma-separated lvla_lifelong --out folders")->required();
+  app.add_option("--methods", methods_arg, "comma-separated methods, at least 1 (pairs need 2)")->required();
+  app.add_option("--out", out, "JSON report to write (atomically)");
+  app.add_option("--resamples", resamples, "bootstrap resamples")->check(CLI::Range(100, 10000000));
+  app.add_option("--seed", seed, "seed of the bootstrap");
+  CLI11_PARSE(app, argc, argv);
+  try {
+    const std::vector<std::string> folders = split_list(runs_arg), methods = split_list(methods_arg);
+    LVLA_CHECK(!folders.empty(), "--runs: no folder given");
+    LVLA_CHECK(!methods.empty(), "--methods: no method given");
+    for (const std::string& m : methods) method_spec(m);  // an unknown name says which are known
+    // per method, its runs by (folder index, seed)
+    std::map<std::string, std::map<std::pair<std::size_t, std::uint64_t>, PooledRun>> by_method;
+    for (const std::string& m : methods) {
+      const PooledRun* ref = nullptr;
+      const MethodSpec spec = method_spec(m);
+      for (std::size_t f = 0; f < folders.size(); ++f)
+        for (PooledRun& r : folder_runs(folders[f], m)) {
+          auto key = std::make_pair(f, r.seed);
+          by_method[m][key] = std::move(r);
+        }
+      for (const auto& kv : by_method[m]) {
+        if (!ref) {
+          ref = &kv.second;
+          continue;
+        }
+        const std::string d = first_difference(kv.second.settings, ref->settings, true,
+                                               spec.adapter == AdapterKind::DualLora, spec.distill != DistillKind::None);
+        LVLA_CHECK(d.empty(), kv.second.file, " was run with ", d.substr(0, d.find(" (this call")), ", ", ref->file,
+                   " otherwise: runs of one method must agree in every setting but the task order to be pooled");
+      }
+      LVLA_CHECK(!by_method[m].empty(), "--methods: no finished run of '", m, "' in ", runs_arg);
+    }
+    // the units every method has
+    std::vector<std::pair<std::size_t, std::uint64_t>> units;
+    std::vector<std::string> left_out;
+    std::set<std::pair<std::size_t, std::uint64_t>> all;
+    for (const auto& mv : by_method)
+      for (const auto& kv : mv.second) all.insert(kv.first);
+    for (const auto& u : all) {
+      bool every = true;
+      for (const std::string& m : methods) every = every && by_method[m].count(u) > 0;
+      if (every) units.push_back(u);
+      else left_out.push_back(folders[u.first] + " seed " + std::to_string(u.second));
+    }
+    LVLA_CHECK(!units.empty(), "no (folder, seed) has a finished run of every method in --methods");
+    for (const auto& u : units) {
+      const PooledRun& a = by_method[methods[0]][u];
+      for (const std::string& m : methods) {
+        const PooledRun& b = by_method[m][u];
+        LVLA_CHECK(b.order == a.order, b.file, " has another task order than ", a.file,
+                   ": the methods of one folder and seed must share it");
+        for (std::size_t t = 0; t < a.outcomes.size(); ++t)
+          LVLA_CHECK(b.outcomes[t].size() == a.outcomes[t].size(), b.file, " has ", b.outcomes[t].size(),
+                     " episodes of task ", t + 1, ", ", a.file, " ", a.outcomes[t].size(), ": they must share them");
+      }
+    }
+    std::map<std::string, EpisodeOutcomes> outcomes;
+    for (const std::string& m : methods)
+      for (const auto& u : units) outcomes[m].push_back(by_method[m][u].outcomes);
+
+    nlohmann::json report;
+    report["folders"] = folders;
+    report["methods"] = methods;
+    report["units"] = nlohmann::json::array();
+    for (const auto& u : units) report["units"].push_back({{"folder", folders[u.first]}, {"seed", u.second}});
+    report["left_out"] = left_out;
+    report["resamples"] = resamples;
+    report["seed"] = seed;
+    std::printf("lvla_pool_runs: %zu folder(s), %zu (folder, seed) unit(s) with every method%s\n\n", folders.size(),
+                units.size(), left_out.empty() ? "" : " (left out, lacking a method: see below)");
+    std::printf("| Method | units | SR | 95 %% interval |");
+    for (const std::string& f : folders) std::printf(" %s |", f.c_str());
+    std::printf("\n|---|---|---|---|");
+    for (std::size_t f = 0; f < folders.size(); ++f) std::printf("---|");
+    std::printf("\n");
+    report["sr"] = nlohmann::json::object();
+    for (const std::string& m : methods) {
+      const Interval ci = bootstrap_sr(outcomes[m], resamples, seed);
+      std::printf("| %s | %zu | %s | [%s, %s] |", m.c_str(), units.size(), pct(ci.estimate).c_str(), pct(ci.lo).c_str(),
+                  pct(ci.hi).c_str());
+      nlohmann::json per_folder = nlohmann::json::object();
+      for (std::size_t f = 0; f < folders.size(); ++f) {
+        double sum = 0;
+        int n = 0;
+        for (std::size_t k = 0; k < units.size(); ++k) {
+          if (units[k].first != f) continue;
+          double sr = 0;
+          for (const auto& ep : outcomes[m][k]) {
+            double s = 0;
+            for (std::uint8_t v : ep) s += v;
+            sr += s / static_cast<double>(ep.size());
+          }
+          sum += sr / static_cast<double>(outcomes[m][k].size());
+          ++n;
+        }
+        std::printf(" %s |", n ? pct(sum / n).c_str() : "-");
+        per_folder[folders[f]] = n ? nlohmann::json(sum / n) : nlohmann::json(nullptr);
+      }
+      std::printf("\n");
+      report["sr"][m] = {{"estimate", ci.estimate}, {"interval", {ci.lo, ci.hi}}, {"per_folder", per_folder}};
+    }
+    report["differences"] = nlohmann::json::array();
+    if (methods.size() > 1) {
+      std::printf("\nSR difference (points), paired on the same (folder, seed) units and episodes:\n\n"
+                  "| Pair | difference | 95 %% interval | verdict |\n|---|---|---|---|\n");
+      for (std::size_t i = 0; i < methods.size(); ++i)
+        for (std::size_t k = i + 1; k < methods.size(); ++k) {
+          const Interval d = paired_bootstrap_sr_difference(outcomes[methods[i]], outcomes[methods[k]], resamples, seed);
+          const std::string verdict = !d.excludes_zero() ? "not decided"
+                                      : (d.lo > 0 ? methods[i] + " ahead" : methods[k] + " ahead");
+          std::printf("| %s - %s | %s | [%s, %s] | %s |\n", methods[i].c_str(), methods[k].c_str(),
+                      signed_pct(d.estimate).c_str(), signed_pct(d.lo).c_str(), signed_pct(d.hi).c_str(), verdict.c_str());
+          report["differences"].push_back({{"pair", {methods[i], methods[k]}}, {"difference", d.estimate},
+                                           {"interval", {d.lo, d.hi}}, {"verdict", verdict}});
+        }
+    }
+    if (!left_out.empty()) {
+      std::printf("\nLeft out (not every method has a finished run there):");
+      for (const std::string& s : left_out) std::printf(" %s;", s.c_str());
+      std::printf("\n");
+    }
+    if (!out.empty()) {
+      write_text_atomic(out, report.dump(1) + "\n");
+      std::printf("\nReport in %s\n", out.c_str());
+    }
+  } catch (const std::exception& e) {
+    std::cerr << "lvla_pool_runs: " << e.what() << "\n";
+    return 1;
+  }
+  return 0;
+}
