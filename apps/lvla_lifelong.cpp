@@ -593,6 +593,7 @@ StreamSetup stream_setup(const std::string& method, const RunOptions& o, Index T
   lc.ema_warmup = w.ema_warmup;
   lc.aux_weight = w.object_loss;
   lc.lr_lora = w.lr_lora;
+  if (w.augment) lc.augment = ImageAugmentation::standard(o.pc.image_size);
   MethodSpec& spec = st.spec;
   spec = method_spec(method);
   // the paper's L_dist is a squared L2 norm over the chunk; the learner takes the element mean

@@ -36,6 +36,7 @@ struct RunSettings {
   Index lora_rank = 0;                 ///< adapter rank r (0: not recorded; the CLI's 0 keeps the backbone's)
   bool adapt_prefix = false;           ///< adapters on the prefix encoder too
   bool train_decoder = false;          ///< joint / joint_offline: the whole decoder fine-tuned instead
+  bool augment = false;                ///< LearnerConfig::augment = ImageAugmentation::standard
   double ema_decay = 0;                ///< LearnerConfig::ema_decay
   bool ema_warmup = false;             ///< LearnerConfig::ema_warmup
   std::string lr_decay = "none";       ///< none or cosine (to LearnerConfig{}.lr_floor)
@@ -181,6 +182,12 @@ inline const std::vector<RunSetting>& run_setting_table() {
     t.push_back(field<bool>("train_decoder", "--train-decoder", &S::train_decoder, false, Opt([](CLI::App& a, S& s) {
       a.add_flag("--train-decoder", s.train_decoder, "joint and joint_offline only: fine-tune the whole action expert "
                  "(at the backbone rate 1e-4) instead of LoRA adapters on it, the prefix encoder frozen as before");
+    })));
+    t.push_back(field<bool>("augment", "--augment", &S::augment, false, Opt([](CLI::App& a, S& s) {
+      a.add_flag("--augment", s.augment, "augment every training sample's camera images (a random shift of up to a "
+                 "sixteenth of the image, brightness, contrast and saturation jitter of 0.2; LearnerConfig::augment): "
+                 "current samples are then encoded afresh at every step, raw replay re-augments, the prefix cache "
+                 "cannot (docs/experiments/augmentation.md)");
     })));
     t.push_back(field<double>("ema_decay", "--ema", &S::ema_decay, 0.0, Opt([](CLI::App& a, S& s) {
       a.add_option("--ema", s.ema_decay, "average the trained weights within each task with this decay (0, the "

@@ -238,6 +238,13 @@ tied_gate_distill_sum() {
   grep -q 'was run with --distill-reduction sum (this call: mean)' "$W/tied_resume.log"
 }
 
+# --augment trains on augmented images (raw replay re-augments) and is recorded
+augment_stream() {
+  "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods lifelong_vla_raw_replay --augment --backbone "$W/backbone.safetensors" --out "$W/augment" > "$W/augment.log" &&
+  grep -q '"augment": true' "$W/augment/runs/lifelong_vla_raw_replay_seed0/run.json" &&
+  grep -q '"augment": false' "$W/run/runs/er_seed0/run.json"
+}
+
 # lvla_pool_runs pools folders into paired intervals, names the units it leaves out, and refuses
 # runs of one method made with other settings and unknown methods
 pool_runs() {
@@ -318,7 +325,7 @@ multi_scene_stream() {
   grep -q 'was run with --scenes multi (this call: single)' "$W/multi_resume.log"
 }
 
-checks=(pretrain_backbone stream_tables jobs2_identical threads_eval_batch_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_retired_setting resume_refuses_other_drawer gate_record probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_gate_alpha gate_probe rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss lr_lora tied_gate_distill_sum pool_runs patch16_backbone patch16_stream demo_chunk_replay position_probe final_episodes_intervals multi_scene_stream)
+checks=(pretrain_backbone stream_tables jobs2_identical threads_eval_batch_identical tables_cover_earlier_seeds tables_leave_out_other_settings resume_refuses_other_demos resume_finished_run resume_refuses_other_layout resume_refuses_retired_setting resume_refuses_other_drawer gate_record probe wrist_ema_cosine_stream resume_refuses_other_decay resume_refuses_other_ema final_eval_deterministic final_eval_refusals rollouts_ensemble rollouts_settings rollouts_gate_alpha gate_probe rollouts_need_first_seed joint_offline joint_offline_resume train_decoder object_loss lr_lora tied_gate_distill_sum augment_stream pool_runs patch16_backbone patch16_stream demo_chunk_replay position_probe final_episodes_intervals multi_scene_stream)
 [ $# -gt 0 ] && checks=("$@")
 source "$(dirname "$0")/check_runner.sh"
 run_checks "$W" "${checks[@]}"

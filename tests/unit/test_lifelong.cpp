@@ -434,6 +434,37 @@ TEST_CASE("lifelong: the tied-gate ablation puts the pathways in fixed roles and
   CHECK(st.group(AdapterGroups::gate).value == gate_before);
 }
 
+TEST_CASE("lifelong: image augmentation changes the training images, deterministically, for every method",
+          "[lifelong][augment]") {
+  Rng rng(19);
+  const std::vector<TaskData<float>> tasks = make_stream(rng, 8);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  LearnerConfig plain = small_batches(4);
+  LearnerConfig aug = plain;
+  aug.augment = ImageAugmentation::standard(stream_policy().image_size);
+  REQUIRE(aug.augment.enabled());
+  for (const char* method : {"lifelong_vla", "er", "sft"}) {
+    INFO(method);
+    auto losses = [&](const LearnerConfig& cfg) {
+      PolicyLearner<float> l(method_spec(method), stream_policy(), tok, cfg);
+      std::vector<double> out;
+      for (int t = 0; t < 2; ++t) {
+        l.begin_task(tasks[static_cast<std::size_t>(t)]);
+        for (int s = 0; s < 2; ++s) out.push_back(l.train_step().total);
+        l.end_task();
+      }
+      return out;
+    };
+    const std::vector<double> a = losses(aug), b = losses(aug), p = losses(plain);
+    CHECK(a == b);          // seeded
+    CHECK(a[0] != p[0]);    // the first step already sees other images
+  }
+  LearnerConfig wide = plain;
+  wide.augment.max_shift = static_cast<int>(stream_policy().image_size);
+  CHECK_THROWS_WITH(PolicyLearner<float>(method_spec("er"), stream_policy(), tok, wide),
+                    Catch::Contains("max_shift must be in [0, "));
+}
+
 TEST_CASE("lifelong: the weight average (ema_decay) against a slow reference; end_task commits it", "[lifelong]") {
   Rng rng(21);
   const std::vector<TaskData<float>> tasks = make_stream(rng, 6);

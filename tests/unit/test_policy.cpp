@@ -678,6 +678,88 @@ TEST_CASE("policy: per-sample alpha_rows equal the per-batch override row by row
   CHECK_THROWS_WITH(p.forward({s0, s1}, times, eps, v, target, bad), Catch::Contains("both gate_override and alpha_rows"));
 }
 
+TEST_CASE("augment_images: shift with edge fill and colour jitter against a slow reference; seeded; refusals",
+          "[policy][augment]") {
+  const Index size = 8, cams = 2, per = size * size * 3;
+  Rng fill(4);
+  std::vector<std::uint8_t> in(static_cast<std::size_t>(cams * per)), out(in.size()), again(in.size());
+  for (std::uint8_t& v : in) v = static_cast<std::uint8_t>(fill.uniform_int(256));
+  // nothing to do: an exact copy
+  Rng r0(1);
+  augment_images(in.data(), out.data(), cams, size, ImageAugmentation{}, r0);
+  CHECK(out == in);
+  // a shift alone: each camera is its input moved by one (dx, dy) in [-2, 2]^2, edges repeated
+  ImageAugmentation shift;
+  shift.max_shift = 2;
+  Rng r1(2);
+  augment_images(in.data(), out.data(), cams, size, shift, r1);
+  int moved = 0;
+  for (Index c = 0; c < cams; ++c) {
+    int matches = 0;
+    for (Index dy = -2; dy <= 2; ++dy)
+      for (Index dx = -2; dx <= 2; ++dx) {
+        bool same = true;
+        for (Index y = 0; y < size && same; ++y)
+          for (Index x = 0; x < size && same; ++x)
+            for (int ch = 0; ch < 3 && same; ++ch) {
+              const Index sy = std::min(std::max(y - dy, Index(0)), size - 1), sx = std::min(std::max(x - dx, Index(0)), size - 1);
+              same = out[static_cast<std::size_t>(c * per + (y * size + x) * 3 + ch)] ==
+                     in[static_cast<std::size_t>(c * per + (sy * size + sx) * 3 + ch)];
+            }
+        if (same) {
+          ++matches;
+          moved += (dx != 0 || dy != 0);
+        }
+      }
+    CHECK(matches >= 1);
+  }
+  CHECK(moved >= 1);  // not every camera left in place
+  // colour jitter by the formulas: brightness b, then saturation s around each pixel's grey, then
+  // contrast k around the image's mean grey, with the generator's draws in that order
+  ImageAugmentation jitter;
+  jitter.brightness = 0.3;
+  jitter.contrast = 0.2;
+  jitter.saturation = 0.4;
+  Rng r2(3), ref(3);
+  augment_images(in.data(), out.data(), cams, size, jitter, r2);
+  int worst = 0;
+  for (Index c = 0; c < cams; ++c) {
+    const double b = ref.uniform(0.7, 1.3), k = ref.uniform(0.8, 1.2), s = ref.uniform(0.6, 1.4);
+    auto grey = [](double r, double g, double bl) { return 0.299 * r + 0.587 * g + 0.114 * bl; };
+    double mean = 0;
+    for (Index i = 0; i < size * size; ++i) {
+      const std::uint8_t* p = in.data() + c * per + i * 3;
+      mean += grey(b * p[0], b * p[1], b * p[2]) / static_cast<double>(size * size);
+    }
+    for (Index i = 0; i < size * size; ++i) {
+      const std::uint8_t* p = in.data() + c * per + i * 3;
+      const double g = grey(b * p[0], b * p[1], b * p[2]);
+      for (int ch = 0; ch < 3; ++ch) {
+        const double v = std::min(255.0, std::max(0.0, mean + k * (g + s * (b * p[ch] - g) - mean)));
+        worst = std::max(worst, std::abs(int(std::lround(v)) - int(out[static_cast<std::size_t>(c * per + i * 3 + ch)])));
+      }
+    }
+  }
+  CHECK(worst == 0);
+  // the same seed, the same images; another seed, others
+  Rng r3(3), r4(4);
+  augment_images(in.data(), again.data(), cams, size, jitter, r3);
+  CHECK(again == out);
+  augment_images(in.data(), again.data(), cams, size, jitter, r4);
+  CHECK(again != out);
+  // the standard setting and refusals
+  CHECK(ImageAugmentation::standard(64).max_shift == 4);
+  CHECK(ImageAugmentation::standard(8).max_shift == 1);
+  ImageAugmentation bad;
+  bad.max_shift = size;
+  CHECK_THROWS_WITH(augment_images(in.data(), out.data(), cams, size, bad, r0), Catch::Contains("max_shift must be in [0, 8)"));
+  bad = ImageAugmentation{};
+  bad.contrast = 1.0;
+  CHECK_THROWS_WITH(augment_images(in.data(), out.data(), cams, size, bad, r0), Catch::Contains("must be in [0, 1)"));
+  CHECK_THROWS_WITH(augment_images(in.data(), in.data(), cams, size, jitter, r0), Catch::Contains("distinct"));
+  CHECK_THROWS_WITH(augment_images(in.data(), out.data(), 0, size, jitter, r0), Catch::Contains("must be > 0"));
+}
+
 TEST_CASE("policy: configs read from files are strict and bounded", "[policy][io][bad-input]") {
   const nlohmann::json good = tiny_config(AdapterKind::Lora).to_json();
   CHECK(PolicyConfig::from_json(good).to_json() == good);

@@ -90,6 +90,7 @@ class PolicyLearner final : public Learner<S> {
         memory_(method.replay, cfg.memory) {
     cfg_.validate();
     PolicyConfig pc = policy_config(method, base, cfg);
+    cfg_.augment.validate(pc.image_size);
     policy_ = std::make_unique<VlaPolicy<S>>(pc, tokenizer, cfg.seed);
     if (!backbone.empty()) policy_->load(backbone, true);
     if (method.train_backbone) policy_->set_backbone_trainable(true);
@@ -211,6 +212,16 @@ class PolicyLearner final : public Learner<S> {
     const bool replay = replay_size() > 0;
     if (replay) {
       memory_.draw(static_cast<std::size_t>(cfg_.batch_replay), rng_, batch_);
+    }
+    if (cfg_.augment.enabled()) {  // every sample with images: a fresh augmented copy
+      const Index bytes = pc.cameras * pc.image_size * pc.image_size * 3;
+      augmented_.resize(batch_.size());
+      for (std::size_t i = 0; i < batch_.size(); ++i) {
+        if (!batch_[i].images) continue;
+        augmented_[i].resize(static_cast<std::size_t>(bytes));
+        augment_images(batch_[i].images, augmented_[i].data(), pc.cameras, pc.image_size, cfg_.augment, rng_);
+        batch_[i].images = augmented_[i].data();
+      }
     }
     rng_.shuffle(batch_);  // current and replay samples shuffled in one mini-batch
     const Index b = static_cast<Index>(batch_.size());
@@ -450,7 +461,7 @@ class PolicyLearner final : public Learner<S> {
   PolicySample<S> current_policy_sample(const TaskData<S>& task, std::size_t idx) const {
     auto it = prefix_of_.find(&task);
     PolicySample<S> p;
-    if (it == prefix_of_.end()) {
+    if (it == prefix_of_.end() || cfg_.augment.enabled()) {  // augmented images need a fresh prefix
       p = raw_policy_sample(task.samples[idx], false);
     } else {
       const LifelongSample<S>& s = task.samples[idx];
@@ -584,6 +595,7 @@ class PolicyLearner final : public Learner<S> {
   std::unique_ptr<AuxHead<S>> aux_;
   std::map<std::string, TextTokens> texts_;
   std::vector<PolicySample<S>> batch_;
+  std::vector<std::vector<std::uint8_t>> augmented_;  // LearnerConfig::augment: this step's images
   std::vector<double> times_;
   Mat<S> eps_, v_, target_, dv_, v_teacher_, teacher_target_;
   OnlineEwc<S> ewc_;

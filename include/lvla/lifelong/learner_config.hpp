@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "lvla/core/error.hpp"
+#include "lvla/policy/augment.hpp"
 #include "lvla/replay/prefix_cache.hpp"
 
 namespace lvla {
@@ -58,6 +59,12 @@ struct LearnerConfig {
   /// of weighing ema_decay^n (5 % after 300 steps at 0.99). Off by default.
   bool ema_warmup = false;
   CachePrecision cache_precision = CachePrecision::F32;
+  /// Augmentation of the camera images of every training sample that has them (off by default):
+  /// current samples are then encoded from their augmented images at every step instead of from
+  /// the precomputed prefix, and raw replay samples are augmented afresh each time they are drawn;
+  /// the prefix cache keeps the un-augmented prefix (latent replay cannot re-augment). The draws
+  /// come from the learner's seeded generator. Validated against the policy's image size.
+  ImageAugmentation augment;
   std::uint64_t seed = 0;
 
   void validate() const {

@@ -2,6 +2,7 @@
 // tokenizer, normalisers and the temporal ensembling of its action chunks.
 #pragma once
 
+#include "lvla/policy/augment.hpp"
 #include "lvla/policy/config.hpp"
 #include "lvla/policy/normalizer.hpp"
 #include "lvla/policy/temporal_ensemble.hpp"
