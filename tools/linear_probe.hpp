@@ -20,6 +20,7 @@
 #include <Eigen/Cholesky>
 
 #include "lvla/core/error.hpp"
+#include "lvla/core/rng.hpp"
 #include "lvla/core/tensor.hpp"
 
 namespace lvla {
@@ -140,6 +141,21 @@ inline ProbeResult fit_ridge_probe(const Mat<double>& X, const Mat<double>& Y, c
   res.probe.fit(take(X, trva), take(Y, trva), res.lambda);
   res.test_pred = res.probe.predict(take(X, rows[2]));
   return res;
+}
+
+/// \brief A random split of n samples into training, validation and test (split labels 0, 1, 2 in
+/// fit_ridge_probe's convention): the first 60 % of a random permutation train, the next 20 %
+/// validate, the rest test.
+inline std::vector<int> three_way_split(std::size_t n, Rng& rng) {
+  std::vector<std::size_t> perm(n);
+  for (std::size_t i = 0; i < n; ++i) perm[i] = i;
+  rng.shuffle(perm);
+  std::vector<int> split(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    const double q = static_cast<double>(i) / static_cast<double>(n);
+    split[perm[i]] = q < 0.6 ? 0 : (q < 0.8 ? 1 : 2);
+  }
+  return split;
 }
 
 /// \brief One-hot rows (n, classes) of labels in [0, classes).

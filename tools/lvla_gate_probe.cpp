@@ -121,13 +121,8 @@ int main(int argc, char** argv) {
     std::vector<int> split(static_cast<std::size_t>(n));
     Rng split_rng = Rng(seed).fork(7);
     for (int t = 0; t < T; ++t) {
-      std::vector<std::size_t> perm(static_cast<std::size_t>(states));
-      for (std::size_t i = 0; i < perm.size(); ++i) perm[i] = i;
-      split_rng.shuffle(perm);
-      for (std::size_t i = 0; i < perm.size(); ++i) {
-        const double q = static_cast<double>(i) / static_cast<double>(perm.size());
-        split[static_cast<std::size_t>(t) * perm.size() + perm[i]] = q < 0.6 ? 0 : (q < 0.8 ? 1 : 2);
-      }
+      const std::vector<int> task_split = three_way_split(static_cast<std::size_t>(states), split_rng);
+      std::copy(task_split.begin(), task_split.end(), split.begin() + static_cast<std::ptrdiff_t>(t) * states);
     }
     const Mat<double> Y = one_hot(label, T);
     std::vector<Index> test_rows;

@@ -135,15 +135,8 @@ int main(int argc, char** argv) {
         Y.row(e) = 100 * object_table_xy(env).transpose();
       }
       // one random split per task
-      std::vector<std::size_t> perm(static_cast<std::size_t>(states));
-      for (std::size_t i = 0; i < perm.size(); ++i) perm[i] = i;
       Rng rng = Rng(seed).fork(1 + ti_task);
-      rng.shuffle(perm);
-      std::vector<int> split(perm.size());
-      for (std::size_t i = 0; i < perm.size(); ++i) {
-        const double q = static_cast<double>(i) / static_cast<double>(perm.size());
-        split[perm[i]] = q < 0.6 ? 0 : (q < 0.8 ? 1 : 2);
-      }
+      const std::vector<int> split = three_way_split(static_cast<std::size_t>(states), rng);
       std::vector<Index> test_rows, train_rows;
       for (std::size_t i = 0; i < split.size(); ++i) {
         if (split[i] == 2) test_rows.push_back(static_cast<Index>(i));

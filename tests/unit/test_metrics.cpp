@@ -443,6 +443,13 @@ TEST_CASE("class_variance_share and one_hot: the share of variance the class mea
   CHECK_THROWS_WITH(lvla::one_hot({0}, 1), Contains("at least 2 classes"));
   CHECK_THROWS_WITH(lvla::class_variance_share(x, {0, 1}, 2), Contains("2 labels for 4 rows"));
   CHECK_THROWS_WITH(lvla::class_variance_share(x, {0, 0, 1, 2}, 2), Contains("label 2 of row 3"));
+  // the probes' splits: 60 / 20 / 20 of a seeded permutation
+  lvla::Rng a(5), b(5);
+  const std::vector<int> split = lvla::three_way_split(10, a);
+  CHECK(split == lvla::three_way_split(10, b));
+  CHECK(std::count(split.begin(), split.end(), 0) == 6);
+  CHECK(std::count(split.begin(), split.end(), 1) == 2);
+  CHECK(std::count(split.begin(), split.end(), 2) == 2);
 }
 
 TEST_CASE("RidgeProbe and fit_ridge_probe refuse bad input", "[lifelong][probe][bad-input]") {
