@@ -6,7 +6,10 @@
 // episodes, so their outcomes pair episode by episode; a (folder, seed) that lacks one of the
 // methods is left out (and named). Runs of one method must agree in every recorded setting
 // (apps/run_settings.hpp) but the order; the last evaluation's per-episode outcomes are needed
-// (runs made before they were recorded are refused). Writes a JSON report atomically.
+// (runs made before they were recorded are refused). With --arm instead, each arm is one
+// method's runs in one folder under a label of its own (e.g. LifelongVLA with two settings, or
+// runs of several methods made in separate folders) and a unit is a seed: the arms must share
+// their seeds' task orders and episodes. Writes a JSON report atomically.
 #include <CLI/CLI.hpp>
 
 #include <filesystem>
@@ -113,26 +116,49 @@ int main(int argc, char** argv) {
   CLI::App app{"Pool finished lvla_lifelong runs from several result folders (e.g. one per task order) and rank "
                "methods: SR with bootstrap intervals over runs and episodes, and paired differences with verdicts"};
   std::string runs_arg, methods_arg, out;
+  std::vector<std::string> arm_args;
   int resamples = 4000;
   std::uint64_t seed = 0;
-  app.add_option("--runs", runs_arg, "comma-separated lvla_lifelong --out folders")->required();
-  app.add_option("--methods", methods_arg, "comma-separated methods, at least 1 (pairs need 2)")->required();
+  CLI::Option* runs_opt = app.add_option("--runs", runs_arg, "comma-separated lvla_lifelong --out folders");
+  CLI::Option* methods_opt = app.add_option("--methods", methods_arg, "comma-separated methods, at least 1 (pairs need 2)");
+  app.add_option("--arm", arm_args, "instead of --runs and --methods: LABEL=FOLDER:METHOD, one arm, paired with the "
+                 "others by seed (repeat it; e.g. mean=results/a:lifelong_vla sum=results/b:lifelong_vla)")
+      ->excludes(runs_opt)->excludes(methods_opt);
   app.add_option("--out", out, "JSON report to write (atomically)");
   app.add_option("--resamples", resamples, "bootstrap resamples")->check(CLI::Range(100, 10000000));
   app.add_option("--seed", seed, "seed of the bootstrap");
   CLI11_PARSE(app, argc, argv);
   try {
-    const std::vector<std::string> folders = split_list(runs_arg), methods = split_list(methods_arg);
+    const bool arms = !arm_args.empty();
+    std::vector<std::string> folders, methods;  // with --arm: methods are the labels, one column per arm
+    std::map<std::string, std::pair<std::string, std::string>> arm_of;  // label -> (folder, method)
+    if (arms) {
+      for (const std::string& a : arm_args) {
+        const std::size_t eq = a.find('='), colon = a.rfind(':');
+        LVLA_CHECK(eq != std::string::npos && colon != std::string::npos && eq > 0 && colon > eq + 1 &&
+                       colon + 1 < a.size(), "--arm '", a, "': expected LABEL=FOLDER:METHOD");
+        const std::string label = a.substr(0, eq);
+        LVLA_CHECK(!arm_of.count(label), "--arm: the label '", label, "' is given twice");
+        arm_of[label] = {a.substr(eq + 1, colon - eq - 1), a.substr(colon + 1)};
+        methods.push_back(label);
+      }
+      folders = {"arms"};
+    } else {
+      LVLA_CHECK(runs_opt->count() && methods_opt->count(), "pass --runs and --methods, or --arm (one per arm)");
+      folders = split_list(runs_arg);
+      methods = split_list(methods_arg);
+    }
     LVLA_CHECK(!folders.empty(), "--runs: no folder given");
     LVLA_CHECK(!methods.empty(), "--methods: no method given");
-    for (const std::string& m : methods) method_spec(m);  // an unknown name says which are known
-    // per method, its runs by (folder index, seed)
+    // per method (arm), its runs by (folder index, seed); an arm's runs all under folder index 0
     std::map<std::string, std::map<std::pair<std::size_t, std::uint64_t>, PooledRun>> by_method;
     for (const std::string& m : methods) {
       const PooledRun* ref = nullptr;
-      const MethodSpec spec = method_spec(m);
-      for (std::size_t f = 0; f < folders.size(); ++f)
-        for (PooledRun& r : folder_runs(folders[f], m)) {
+      const std::string method = arms ? arm_of[m].second : m;
+      const MethodSpec spec = method_spec(method);  // an unknown name says which are known
+      const std::vector<std::string> sources = arms ? std::vector<std::string>{arm_of[m].first} : folders;
+      for (std::size_t f = 0; f < sources.size(); ++f)
+        for (PooledRun& r : folder_runs(sources[f], method)) {
           auto key = std::make_pair(f, r.seed);
           by_method[m][key] = std::move(r);
         }
@@ -146,7 +172,7 @@ int main(int argc, char** argv) {
         LVLA_CHECK(d.empty(), kv.second.file, " was run with ", d.substr(0, d.find(" (this call")), ", ", ref->file,
                    " otherwise: runs of one method must agree in every setting but the task order to be pooled");
       }
-      LVLA_CHECK(!by_method[m].empty(), "--methods: no finished run of '", m, "' in ", runs_arg);
+      LVLA_CHECK(!by_method[m].empty(), "no finished run of '", method, "' in ", arms ? arm_of[m].first : runs_arg);
     }
     // the units every method has
     std::vector<std::pair<std::size_t, std::uint64_t>> units;
@@ -182,14 +208,21 @@ int main(int argc, char** argv) {
     report["units"] = nlohmann::json::array();
     for (const auto& u : units) report["units"].push_back({{"folder", folders[u.first]}, {"seed", u.second}});
     report["left_out"] = left_out;
+    if (arms)
+      for (const auto& kv : arm_of) report["arms"][kv.first] = kv.second.first + ":" + kv.second.second;
     report["resamples"] = resamples;
     report["seed"] = seed;
-    std::printf("lvla_pool_runs: %zu folder(s), %zu (folder, seed) unit(s) with every method%s\n\n", folders.size(),
-                units.size(), left_out.empty() ? "" : " (left out, lacking a method: see below)");
-    std::printf("| Method | units | SR | 95 %% interval |");
-    for (const std::string& f : folders) std::printf(" %s |", f.c_str());
+    if (arms)
+      std::printf("lvla_pool_runs: %zu arm(s), %zu seed(s) with a run of every arm%s\n\n", methods.size(), units.size(),
+                  left_out.empty() ? "" : " (left out, lacking an arm: see below)");
+    else
+      std::printf("lvla_pool_runs: %zu folder(s), %zu (folder, seed) unit(s) with every method%s\n\n", folders.size(),
+                  units.size(), left_out.empty() ? "" : " (left out, lacking a method: see below)");
+    const std::size_t columns = arms ? 0 : folders.size();  // per-folder SR columns
+    std::printf("| %s | units | SR | 95 %% interval |", arms ? "Arm" : "Method");
+    for (std::size_t f = 0; f < columns; ++f) std::printf(" %s |", folders[f].c_str());
     std::printf("\n|---|---|---|---|");
-    for (std::size_t f = 0; f < folders.size(); ++f) std::printf("---|");
+    for (std::size_t f = 0; f < columns; ++f) std::printf("---|");
     std::printf("\n");
     report["sr"] = nlohmann::json::object();
     for (const std::string& m : methods) {
@@ -197,7 +230,7 @@ int main(int argc, char** argv) {
       std::printf("| %s | %zu | %s | [%s, %s] |", m.c_str(), units.size(), pct(ci.estimate).c_str(), pct(ci.lo).c_str(),
                   pct(ci.hi).c_str());
       nlohmann::json per_folder = nlohmann::json::object();
-      for (std::size_t f = 0; f < folders.size(); ++f) {
+      for (std::size_t f = 0; f < columns; ++f) {
         double sum = 0;
         int n = 0;
         for (std::size_t k = 0; k < units.size(); ++k) {
@@ -219,8 +252,9 @@ int main(int argc, char** argv) {
     }
     report["differences"] = nlohmann::json::array();
     if (methods.size() > 1) {
-      std::printf("\nSR difference (points), paired on the same (folder, seed) units and episodes:\n\n"
-                  "| Pair | difference | 95 %% interval | verdict |\n|---|---|---|---|\n");
+      std::printf(arms ? "\nSR difference (points), paired on the same seeds and episodes:\n\n"
+                       : "\nSR difference (points), paired on the same (folder, seed) units and episodes:\n\n");
+      std::printf("| Pair | difference | 95 %% interval | verdict |\n|---|---|---|---|\n");
       for (std::size_t i = 0; i < methods.size(); ++i)
         for (std::size_t k = i + 1; k < methods.size(); ++k) {
           const Interval d = paired_bootstrap_sr_difference(outcomes[methods[i]], outcomes[methods[k]], resamples, seed);

@@ -246,7 +246,7 @@ augment_stream() {
 }
 
 # lvla_pool_runs pools folders into paired intervals, names the units it leaves out, and refuses
-# runs of one method made with other settings and unknown methods
+# runs of one method made with other settings and unknown methods; --arm pairs arms by seed
 pool_runs() {
   "$BIN/lvla_pool_runs" --runs "$W/run,$W/tied" --methods er,lifelong_vla --out "$W/pool.json" > "$W/pool.log" &&
   grep -q '^| er - lifelong_vla | ' "$W/pool.log" && grep -q 'Left out .*tied seed 0;' "$W/pool.log" &&
@@ -254,7 +254,11 @@ pool_runs() {
   { ! "$BIN/lvla_pool_runs" --runs "$W/run,$W/lr_lora" --methods er > "$W/pool_bad.log" 2>&1; } &&
   grep -q 'must agree in every setting but the task order' "$W/pool_bad.log" &&
   { ! "$BIN/lvla_pool_runs" --runs "$W/run" --methods nope > "$W/pool_unknown.log" 2>&1; } &&
-  grep -q "unknown method 'nope'" "$W/pool_unknown.log"
+  grep -q "unknown method 'nope'" "$W/pool_unknown.log" &&
+  "$BIN/lvla_pool_runs" --arm plain=$W/run:lifelong_vla --arm tied=$W/tied:lifelong_vla_tied_gate --out "$W/arms.json" > "$W/arms.log" &&
+  grep -q '^| plain - tied | ' "$W/arms.log" && grep -q '"tied": ".*tied:lifelong_vla_tied_gate"' "$W/arms.json" &&
+  { ! "$BIN/lvla_pool_runs" --arm plain --out "$W/a.json" > "$W/arms_bad.log" 2>&1; } && grep -q 'expected LABEL=FOLDER:METHOD' "$W/arms_bad.log" &&
+  { ! "$BIN/lvla_pool_runs" --arm a=$W/run:er --runs "$W/run" > "$W/arms_both.log" 2>&1; } && grep -q 'excludes' "$W/arms_both.log"
 }
 
 # a backbone with another patch size and the contact drawer expert records both
