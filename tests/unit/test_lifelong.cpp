@@ -432,6 +432,16 @@ TEST_CASE("lifelong: the tied-gate ablation puts the pathways in fixed roles and
   for (int s = 0; s < 3; ++s) l.train_step();
   l.end_task();
   CHECK(st.group(AdapterGroups::gate).value == gate_before);
+  // with adapters on the prefix encoder the tied alphas stay with their batch: caching a
+  // finished task's prefixes one sample at a time works
+  PolicyConfig adapted = stream_policy();
+  adapted.adapt_prefix = true;
+  PolicyLearner<float> a(method_spec("lifelong_vla_tied_gate"), adapted, tok, small_batches(4));
+  for (int t = 0; t < 2; ++t) {
+    a.begin_task(tasks[static_cast<std::size_t>(t)]);
+    a.train_step();
+    CHECK_NOTHROW(a.end_task());
+  }
 }
 
 TEST_CASE("lifelong: image augmentation changes the training images, deterministically, for every method",

@@ -276,6 +276,9 @@ class PolicyLearner final : public Learner<S> {
     const double aux_w = aux_ ? cfg_.aux_weight : 0.0;
     if (aux_) L.aux = aux_loss(w_new, terms.new_task ? static_cast<S>(aux_w) : S(0), d_pooled);
     policy_->backward(dv_, ws_, d_pooled.size() ? &d_pooled : nullptr);
+    // the tied alphas belong to this batch only (the workspaces encode single samples too)
+    ws_.adapters.alpha_rows.clear();
+    teacher_ws_.adapters.alpha_rows.clear();
     if (method_.ewc && !ewc_.empty()) L.ewc = ewc_.penalty(policy_->params(), cfg_.ewc_lambda);
     L.total = L.new_task + cfg_.lambda * L.replay + cfg_.beta * L.distill + cfg_.info_nce_weight * L.nce + L.ewc +
               aux_w * L.aux;
