@@ -187,7 +187,7 @@ inline const std::vector<RunSetting>& run_setting_table() {
       a.add_flag("--augment", s.augment, "augment every training sample's camera images (a random shift of up to a "
                  "sixteenth of the image, brightness, contrast and saturation jitter of 0.2; LearnerConfig::augment): "
                  "current samples are then encoded afresh at every step, raw replay re-augments, the prefix cache "
-                 "cannot (docs/experiments/augmentation.md)");
+                 "cannot (docs/lifelong.md)");
     })));
     t.push_back(field<double>("ema_decay", "--ema", &S::ema_decay, 0.0, Opt([](CLI::App& a, S& s) {
       a.add_option("--ema", s.ema_decay, "average the trained weights within each task with this decay (0, the "
