@@ -213,16 +213,7 @@ class PolicyLearner final : public Learner<S> {
     if (replay) {
       memory_.draw(static_cast<std::size_t>(cfg_.batch_replay), rng_, batch_);
     }
-    if (cfg_.augment.enabled()) {  // every sample with images: a fresh augmented copy
-      const Index bytes = pc.cameras * pc.image_size * pc.image_size * 3;
-      augmented_.resize(batch_.size());
-      for (std::size_t i = 0; i < batch_.size(); ++i) {
-        if (!batch_[i].images) continue;
-        augmented_[i].resize(static_cast<std::size_t>(bytes));
-        augment_images(batch_[i].images, augmented_[i].data(), pc.cameras, pc.image_size, cfg_.augment, rng_);
-        batch_[i].images = augmented_[i].data();
-      }
-    }
+    if (cfg_.augment.enabled()) augment_batch();
     rng_.shuffle(batch_);  // current and replay samples shuffled in one mini-batch
     const Index b = static_cast<Index>(batch_.size());
     const MaskedWeights<S> mw = masked_weights<S>(batch_);  // eqs. 11-14 (objective.hpp)
@@ -234,15 +225,7 @@ class PolicyLearner final : public Learner<S> {
     eps_.resize(b * h, a);
     rng_.fill_normal(eps_);
     policy_->params().zero_grad();
-    if (method_.gate_tied_to_replay) {  // the pathways in fixed roles (MethodSpec::gate_tied_to_replay)
-      ws_.adapters.alpha_rows.resize(static_cast<std::size_t>(b));
-      teacher_ws_.adapters.alpha_rows.resize(static_cast<std::size_t>(b));
-      for (Index i = 0; i < b; ++i) {
-        const PolicySample<S>& s = batch_[static_cast<std::size_t>(i)];
-        ws_.adapters.alpha_rows[static_cast<std::size_t>(i)] = s.replay ? 1.0 : 0.0;
-        teacher_ws_.adapters.alpha_rows[static_cast<std::size_t>(i)] = s.replay && s.task != last_task_id_ ? 1.0 : 0.0;
-      }
-    }
+    if (method_.gate_tied_to_replay) tie_alphas_to_replay();
     policy_->forward(batch_, times_, eps_, v_, target_, ws_);
     // eqs. 11-14: separately normalised new / replay terms
     StepLosses L;
@@ -460,34 +443,14 @@ class PolicyLearner final : public Learner<S> {
 
   bool prefix_is_frozen() const { return !method_.train_backbone && !policy_->config().adapt_prefix; }
 
-  // A current-task sample: its precomputed prefix when the prefix encoder is frozen, else raw.
-  PolicySample<S> current_policy_sample(const TaskData<S>& task, std::size_t idx) const {
-    auto it = prefix_of_.find(&task);
-    PolicySample<S> p;
-    if (it == prefix_of_.end() || cfg_.augment.enabled()) {  // augmented images need a fresh prefix
-      p = raw_policy_sample(task.samples[idx], false);
-    } else {
-      const LifelongSample<S>& s = task.samples[idx];
-      const EncodedPrefix<S>& d = it->second[idx];
-      p.h_pre = &d.h_pre;
-      p.prefix_valid = &d.valid;
-      p.context = &d.context;
-      p.state = s.state;
-      p.actions = s.actions;
-    }
-    p.aux = aux_target(task, idx);
-    return p;
-  }
-
-  PolicySample<S> raw_policy_sample(const LifelongSample<S>& s, bool replay) const {
-    PolicySample<S> p;
-    p.images = s.images.data();
-    p.text = texts_.at(s.instruction);
-    p.state = s.state;
-    p.actions = s.actions;
-    p.replay = replay;
-    return p;
-  }
+  // The batch's inputs (definitions in learner_batch.hpp): a current-task sample (its
+  // precomputed prefix when the prefix encoder is frozen and no augmentation asks for images,
+  // else raw), a raw sample, the augmented images of every sample that has them
+  // (LearnerConfig::augment) and the tied alphas (MethodSpec::gate_tied_to_replay).
+  PolicySample<S> current_policy_sample(const TaskData<S>& task, std::size_t idx) const;
+  PolicySample<S> raw_policy_sample(const LifelongSample<S>& s, bool replay) const;
+  void augment_batch();
+  void tie_alphas_to_replay();
 
   std::size_t replay_size() const { return memory_.size(); }
 
@@ -620,6 +583,7 @@ std::unique_ptr<PolicyLearner<S>> make_learner(const std::string& method, const 
 
 }  // namespace lvla
 
-// The definitions of save_state and load_state, and of the gate diagnostics.
+// The definitions of the batch's inputs, of save_state and load_state, and of the gate diagnostics.
+#include "lvla/lifelong/learner_batch.hpp"
 #include "lvla/lifelong/learner_state.hpp"
 #include "lvla/lifelong/gate_diagnostics.hpp"
