@@ -14,6 +14,7 @@ option(LVLA_BUILD_SIM "Build the MuJoCo xArm7 environment target lvla::sim (need
 option(LVLA_SANITIZE "Build tests with AddressSanitizer + UndefinedBehaviorSanitizer" OFF)
 option(LVLA_BUILD_FUZZERS "Build the libFuzzer targets of tests/fuzz (clang; see scripts/fuzz.sh)" OFF)
 option(LVLA_NATIVE "Compile examples, tests and benchmarks with -march=native" ON)
+# LVLA_BUILD_PYTHON (the Python module, python/) is declared below, once its dependencies are probed.
 
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
@@ -131,6 +132,12 @@ endif()
 if(LVLA_BUILD_APPS AND LVLA_HAVE_SIM)
   add_subdirectory(apps)
   add_subdirectory(tools)
+endif()
+# ---- the Python module `lvla` (python/; needs lvla::sim, pybind11, Python 3 with NumPy) -----------
+# On by default when everything it needs is found; -DLVLA_BUILD_PYTHON=OFF skips the probe.
+include(cmake/lvla_python.cmake)
+if(LVLA_BUILD_PYTHON)
+  add_subdirectory(python)
 endif()
 if(LVLA_BUILD_BENCHMARKS)
   add_subdirectory(benchmarks)

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The whole test suite: installs missing Debian packages, builds and runs the unit tests (and
-# the simulator tests, the pipeline smoke test and the install-consumer test) in build/test,
+# the simulator tests, the pipeline smoke test, the install-consumer test and, when pybind11 and
+# NumPy are there, the Python module with its pytest suite and examples) in build/test,
 # then builds and runs the unit tests again under AddressSanitizer + UndefinedBehaviorSanitizer
 # in build/sanitize. build/test compiles at -O1 (with NDEBUG, like Release): it checks the same
 # code at about half the compile time of -O3 on 2 cores; build/release (scripts/main.sh) stays
@@ -31,7 +32,7 @@ san_cxx=()
 command -v clang++ >/dev/null && san_cxx=(-DCMAKE_CXX_COMPILER=clang++)
 cmake -S . -B build/sanitize "${san_cxx[@]}" -DCMAKE_BUILD_TYPE=Sanitize -DCMAKE_CXX_FLAGS_SANITIZE="-O1 -g1" -DLVLA_SANITIZE=ON \
   -DLVLA_BUILD_TESTS=ON -DLVLA_BUILD_EXAMPLES=OFF -DLVLA_BUILD_BENCHMARKS=OFF \
-  -DLVLA_BUILD_SIM=OFF "${launcher[@]}" >/dev/null
+  -DLVLA_BUILD_SIM=OFF -DLVLA_BUILD_PYTHON=OFF "${launcher[@]}" >/dev/null
 cmake --build build/sanitize -j"$jobs" --target lvla_tests lvla_fuzz_corpus
 export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1:halt_on_error=1
 export LSAN_OPTIONS=suppressions=$PWD/tests/support/lsan.supp  # libomp's thread pool, nothing of ours

@@ -10,7 +10,7 @@ function(run_step)
   endif()
 endfunction()
 run_step(${CMAKE_COMMAND} -S "${LVLA_SOURCE_DIR}" -B "${WORK_DIR}/lvla-build" -G "${CMAKE_GENERATOR}"
-         -DLVLA_BUILD_TESTS=OFF -DLVLA_BUILD_EXAMPLES=OFF -DLVLA_BUILD_BENCHMARKS=OFF
+         -DLVLA_BUILD_TESTS=OFF -DLVLA_BUILD_EXAMPLES=OFF -DLVLA_BUILD_BENCHMARKS=OFF -DLVLA_BUILD_PYTHON=OFF
          -DCMAKE_INSTALL_PREFIX=${prefix})
 run_step(${CMAKE_COMMAND} --install "${WORK_DIR}/lvla-build")
 run_step(${CMAKE_COMMAND} -S "${LVLA_SOURCE_DIR}/tests/consumer" -B "${WORK_DIR}/consumer-build"
