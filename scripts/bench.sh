@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Builds the micro-benchmarks in build/bench and runs them (medians of 5 repetitions, CPU time).
+# Builds the micro-benchmarks in build/bench and runs them (medians of 5 repetitions, CPU time),
+# then the Python module's call overhead (benchmarks/python_overhead.py) when the module is built.
 # Arguments are passed to every benchmark binary (e.g. --benchmark_filter=Block).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -15,4 +16,10 @@ for b in build/bench/benchmarks/bench_nn build/bench/benchmarks/bench_lora build
   echo "== $b"
   "$b" --benchmark_repetitions=5 --benchmark_report_aggregates_only=true "$@"
 done
+# The Python module's call overhead over the C++ calls (when the module was built: pybind11, NumPy).
+py=$(sed -n 's/^Python3_EXECUTABLE:FILEPATH=//p' build/bench/CMakeCache.txt)
+if [ -n "$py" ] && ls build/bench/python/lvla*.so >/dev/null 2>&1; then
+  echo "== benchmarks/python_overhead.py"
+  PYTHONPATH=$PWD/build/bench/python "$py" benchmarks/python_overhead.py
+fi
 echo "PyTorch side-by-side: bash benchmarks/policy_vs_torch.sh (see docs/benchmarks.md)"

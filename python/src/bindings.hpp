@@ -124,8 +124,9 @@ py::array_t<T> view_array(T* data, const std::vector<py::ssize_t>& shape, const 
 }
 
 /// \brief One C++ call at a time per bound object: the GIL is released around long calls, so a
-/// second Python thread could otherwise enter the same environment or workspace. Taken after the
-/// GIL is released (a waiting thread never holds it).
+/// second Python thread could otherwise enter the same environment or workspace. The rule that
+/// keeps it free of deadlocks: the GIL is never taken while the lock is held (a region that
+/// releases the GIL takes the lock after releasing it and lets it go before taking the GIL back).
 struct CallLock {
   std::mutex mutex;
 };

@@ -338,7 +338,7 @@ then equals act() of observation i with rngs[i], bit for bit), or one Rng / seed
             return d;
           },
           "The checkpoint's metadata strings as loaded (lvla.config, lvla.vocab, lvla.normalizers, provenance, ...).")
-      .def_property_readonly("path", [](const PyPolicy& p) { return p.path; })
+      .def_property_readonly("path", [](const PyPolicy& p) { return p.path; }, "The checkpoint it was loaded from.")
       .def_property_readonly("image_size", [](const PyPolicy& p) { return p.policy->config().image_size; },
                              "Side S of the square camera images it reads.")
       .def_property_readonly("cameras", [](const PyPolicy& p) { return p.policy->config().cameras; },
@@ -351,14 +351,16 @@ then equals act() of observation i with rngs[i], bit for bit), or one Rng / seed
                                    sim::state_layout_for_dim(static_cast<long>(p.policy->config().state_dim))));
                              },
                              "The lvla.sim.Env state_layout whose obs['state'] this policy reads.")
-      .def_property_readonly("action_dim", [](const PyPolicy& p) { return p.policy->config().action_dim; })
+      .def_property_readonly("action_dim", [](const PyPolicy& p) { return p.policy->config().action_dim; }, "A, entries per action (7 for lvla.sim).")
       .def_property_readonly("horizon", [](const PyPolicy& p) { return p.policy->config().horizon; },
                              "H, actions per chunk.")
       .def_property_readonly("adapter_kind",
-                             [](const PyPolicy& p) { return std::string(adapter_kind_name(p.policy->config().adapter.kind)); })
+                             [](const PyPolicy& p) { return std::string(adapter_kind_name(p.policy->config().adapter.kind)); },
+                             "The adapters on the backbone: 'none', 'lora', 'dual_lora' or 'experts'.")
       .def_property_readonly("vocabulary", [](const PyPolicy& p) { return p.policy->tokenizer().words(); },
                              "The tokenizer's words.")
-      .def_property_readonly("trainable_parameters", [](const PyPolicy& p) { return p.policy->trainable_parameters(); })
+      .def_property_readonly("trainable_parameters", [](const PyPolicy& p) { return p.policy->trainable_parameters(); },
+                             "Scalars a training step would update (the adapters, or the unfrozen backbone parts).")
       .def_property(
           "inference_steps", [](const PyPolicy& p) { return p.policy->inference_steps(); },
           [](PyPolicy& p, int n) {
@@ -486,6 +488,7 @@ struct StreamRecord {
   std::vector<std::string> final_outcomes;
   std::vector<std::vector<double>> gate_alpha;
   Index trainable = 0;
+  std::string policy_path;  // the saved final policy ("": not saved)
 };
 
 struct StreamOptions {
@@ -495,6 +498,7 @@ struct StreamOptions {
   std::string backbone;
   int eval_batch = 16;
   int progress_every = 10;
+  std::string policy_dir;  // where the final policies go ("": nowhere)
 };
 
 // One seed's task order and its tasks' demonstrations, collected on first use and shared by the
@@ -638,6 +642,10 @@ StreamRecord run_one_stream(const std::string& method, SeedTasks& sd, const Stre
     e.success = seen;
     report(e);
   }
+  if (!o.policy_dir.empty()) {  // as lvla_lifelong's final_policy.safetensors
+    r.policy_path = o.policy_dir + "/" + method + "_seed" + std::to_string(sd.seed) + ".safetensors";
+    L.policy().save(r.policy_path);
+  }
   return r;
 }
 
@@ -655,6 +663,7 @@ py::dict record_dict(StreamRecord&& r) {
   d["replay_bytes"] = r.replay_bytes;
   d["final_outcomes"] = r.final_outcomes;
   d["gate_alpha"] = r.gate_alpha;
+  d["policy_path"] = r.policy_path.empty() ? py::object(py::none()) : py::object(py::str(r.policy_path));
   return d;
 }
 
@@ -704,7 +713,7 @@ void print_progress(const Progress& p) {
 py::list run_stream(const py::object& methods_arg, const std::string& preset_name, const py::object& seeds_arg,
                     const std::string& backbone, const py::object& tasks_arg, const std::string& order_arg,
                     int demos, int steps, int eval_episodes, int final_episodes, int replan, int eval_batch,
-                    const py::object& progress, int progress_every) {
+                    const py::object& progress, int progress_every, const std::string& policy_dir) {
   std::vector<std::string> methods;
   if (py::isinstance<py::str>(methods_arg)) methods = {methods_arg.cast<std::string>()};
   else methods = methods_arg.cast<std::vector<std::string>>();
@@ -738,6 +747,13 @@ py::list run_stream(const py::object& methods_arg, const std::string& preset_nam
   o.eval_batch = eval_batch;
   o.progress_every = progress_every;
   o.backbone = backbone;
+  o.policy_dir = policy_dir;
+  if (!policy_dir.empty()) {
+    std::error_code ec;
+    std::filesystem::create_directories(policy_dir, ec);
+    LVLA_CHECK(std::filesystem::is_directory(policy_dir), "run_stream: cannot create policy_dir '", policy_dir, "'",
+               ec ? ": " + ec.message() : std::string());
+  }
   {
     py::gil_scoped_release nogil;
     const auto header = VlaPolicy<float>::read_checkpoint_header(backbone);  // a missing file throws, naming it
@@ -818,13 +834,14 @@ evaluated (joint_offline).)doc");
         py::arg("seeds") = std::vector<std::uint64_t>{0}, py::arg("backbone") = "data/backbone.safetensors",
         py::arg("tasks") = py::none(), py::arg("order") = "canonical", py::arg("demos") = 0, py::arg("steps") = 0,
         py::arg("eval_episodes") = 0, py::arg("final_episodes") = 0, py::arg("replan") = 0, py::arg("eval_batch") = 16,
-        py::arg("progress") = py::none(), py::arg("progress_every") = 10,
+        py::arg("progress") = py::none(), py::arg("progress_every") = 10, py::arg("policy_dir") = "",
         R"doc(Runs the lifelong stream of lvla_lifelong for each method and seed and returns one dict per run.
 
 methods: a name or a list (lvla.lifelong.methods()); preset 'tiny', 'small' or 'paper' (demos, steps,
 eval_episodes, final_episodes, replan override it when > 0); seeds an int or a list; tasks None (the
 10 lifelong tasks), an int n (the first n of the order) or a list of task names (that order);
-order 'canonical', 'reverse' or 'shuffle' (seeded by the seed). Per task it collects the expert's
+order 'canonical', 'reverse' or 'shuffle' (seeded by the seed); policy_dir, when given, receives
+each run's final policy as <method>_seed<seed>.safetensors (lvla.Policy loads it). Per task it collects the expert's
 demonstrations, trains and evaluates every task seen so far, with the same seeds as
 lvla_lifelong's defaults, so the accuracy matrix is lvla_lifelong's for the same settings.
 
@@ -835,7 +852,8 @@ progress: None, True (a progress bar on stderr) or a callable given a dict {'eve
 
 Each run: {'method', 'seed', 'order', 'accuracy' (T, T) float64, 'metrics' (lvla.lifelong.metrics's
 dict), 'trainable_parameters', 'train_seconds', 'eval_seconds', 'replay_bytes', 'final_outcomes',
-'gate_alpha' (dual LoRA: the gate's mean alpha per seen task after each stage)}.)doc");
+'gate_alpha' (dual LoRA: the gate's mean alpha per seen task after each stage), 'policy_path'
+(the saved final policy, or None)}.)doc");
 }
 
 // ---- lvla._timing -------------------------------------------------------------------------------------

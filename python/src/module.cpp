@@ -540,7 +540,7 @@ The scripted expert of an environment's task, as a callable policy: `action = ex
 the next action (7,) float64 for the env's current state. It restarts its plan whenever the env
 starts a new episode and is deterministic: the same episode gives the same actions.
 )doc")
-      .def(py::init<>())
+      .def(py::init<>(), "A new expert; it follows whichever env it is called with, from that env's episode start.")
       .def(
           "__call__",
           [](PyExpert& x, PyEnv& e) {
@@ -738,12 +738,12 @@ arrays (they are read in place); outputs are new arrays.
 first); the dual kind's gate starts at alpha = initial_alpha for every context.)doc")
       .def_property_readonly("kind", [](const PyAdaptedLinear& l) { return std::string(adapter_kind_name(l.cfg.kind)); },
                              "'lora' or 'dual_lora'.")
-      .def_property_readonly("in_features", [](const PyAdaptedLinear& l) { return l.in; })
-      .def_property_readonly("out_features", [](const PyAdaptedLinear& l) { return l.out; })
-      .def_property_readonly("rank", [](const PyAdaptedLinear& l) { return l.cfg.lora.rank; })
+      .def_property_readonly("in_features", [](const PyAdaptedLinear& l) { return l.in; }, "Inputs of the layer (columns of x).")
+      .def_property_readonly("out_features", [](const PyAdaptedLinear& l) { return l.out; }, "Outputs of the layer (columns of y).")
+      .def_property_readonly("rank", [](const PyAdaptedLinear& l) { return l.cfg.lora.rank; }, "r, the rank of each pathway.")
       .def_property_readonly("scale", [](const PyAdaptedLinear& l) { return l.cfg.lora.scale(); },
                              "g = alpha / r (alpha / sqrt(r) with rslora).")
-      .def_property_readonly("context_dim", [](const PyAdaptedLinear& l) { return l.cfg.context_dim; })
+      .def_property_readonly("context_dim", [](const PyAdaptedLinear& l) { return l.cfg.context_dim; }, "Width of the gate's context (0 for kind 'lora').")
       .def("tensor_names", &adapter_tensor_names, "Names of every tensor, frozen base first.")
       .def(
           "params",
@@ -773,19 +773,18 @@ first); the dual kind's gate starts at alpha = initial_alpha for every context.)
       .def(
           "forward",
           [](PyAdaptedLinear& l, const py::handle& x, const py::object& context, const py::object& replay) {
+            // inputs are checked with the GIL held; the layer's state is touched only under its
+            // lock with the GIL released (a thread waiting for the lock never holds the GIL)
             const auto xa = input_array<float>(x, "AdaptedLinear.forward: x", {-1, l.in}, false);
-            Mat<float> y;
-            std::lock_guard<std::mutex> g(l.lock.mutex);
-            l.x = Eigen::Map<const Mat<float>>(xa.data(), xa.shape(0), xa.shape(1));
-            l.has_replay = false;
-            if (l.dual()) {
+            py::array_t<float> ca;
+            std::vector<unsigned char> mask;
+            const bool dual = l.dual();
+            if (dual) {
               LVLA_CHECK(!context.is_none(), "AdaptedLinear.forward: kind 'dual_lora' needs context (B, ",
                          l.cfg.context_dim, ") float32, one row per sample");
-              const auto ca = input_array<float>(context, "AdaptedLinear.forward: context", {-1, l.cfg.context_dim}, false);
+              ca = input_array<float>(context, "AdaptedLinear.forward: context", {-1, l.cfg.context_dim}, false);
               LVLA_CHECK(ca.shape(0) > 0 && xa.shape(0) % ca.shape(0) == 0, "AdaptedLinear.forward: x has ",
                          xa.shape(0), " rows, not a multiple of the ", ca.shape(0), " samples of context");
-              l.context = Eigen::Map<const Mat<float>>(ca.data(), ca.shape(0), ca.shape(1));
-              l.tokens = xa.shape(0) / ca.shape(0);
               if (!replay.is_none()) {
                 py::module_ np = py::module_::import("numpy");
                 const py::array r = np.attr("asarray")(replay);
@@ -794,22 +793,30 @@ first); the dual kind's gate starts at alpha = initial_alpha for every context.)
                 LVLA_CHECK(np.attr("all")(np.attr("logical_or")(np.attr("equal")(r, 0), np.attr("equal")(r, 1))).cast<bool>(),
                            "AdaptedLinear.forward: replay holds 0 (current) or 1 (replay) per sample");
                 const auto ra = input_array<std::uint8_t>(r.attr("astype")("uint8"), "AdaptedLinear.forward: replay", {ca.shape(0)});
-                l.replay.assign(ra.data(), ra.data() + ra.size());
-                l.has_replay = true;
+                mask.assign(ra.data(), ra.data() + ra.size());
               }
             } else {
               LVLA_CHECK(context.is_none() && replay.is_none(),
                          "AdaptedLinear.forward: context and replay are for kind 'dual_lora' only");
             }
+            Mat<float> y;
             {
               py::gil_scoped_release nogil;
+              std::lock_guard<std::mutex> g(l.lock.mutex);
+              l.x = Eigen::Map<const Mat<float>>(xa.data(), xa.shape(0), xa.shape(1));
+              l.has_replay = !mask.empty();
+              l.replay = std::move(mask);
+              if (dual) {
+                l.context = Eigen::Map<const Mat<float>>(ca.data(), ca.shape(0), ca.shape(1));
+                l.tokens = xa.shape(0) / ca.shape(0);
+              }
               AdapterContext<float> ctx = l.adapter_context();
               l.acache.gate.out.pending = false;  // a forward without backward is allowed here
               l.set->forward_begin(ctx, l.acache);
               y.resize(l.x.rows(), l.out);
               linear_forward(l.base, l.x, y, l.cache, ctx, l.ws);
+              l.has_forward = true;
             }
-            l.has_forward = true;
             return owned_array(std::move(y));
           },
           py::arg("x"), py::arg("context") = py::none(), py::arg("replay") = py::none(),
@@ -820,19 +827,21 @@ samples (1), the gate and dL/dx from all (eq. 4); without a mask both learn from
       .def(
           "backward",
           [](PyAdaptedLinear& l, const py::handle& dy) {
-            std::lock_guard<std::mutex> g(l.lock.mutex);
-            LVLA_CHECK(l.has_forward, "AdaptedLinear.backward: call forward() first (backward reads its inputs)");
-            const auto da = input_array<float>(dy, "AdaptedLinear.backward: dy", {l.x.rows(), l.out}, false);
-            Mat<float> dx = Mat<float>::Zero(l.x.rows(), l.in);
+            const auto da = input_array<float>(dy, "AdaptedLinear.backward: dy", {-1, l.out}, false);
+            Mat<float> dx;
             {
               py::gil_scoped_release nogil;
+              std::lock_guard<std::mutex> g(l.lock.mutex);
+              LVLA_CHECK(l.has_forward, "AdaptedLinear.backward: call forward() first (backward reads its inputs)");
+              check_shape("AdaptedLinear.backward: dy", da.shape(0), da.shape(1), l.x.rows(), l.out);
+              dx = Mat<float>::Zero(l.x.rows(), l.in);
               const Mat<float> dym = Eigen::Map<const Mat<float>>(da.data(), da.shape(0), da.shape(1));
               AdapterContext<float> ctx = l.adapter_context();
               ctx.batch = l.dual() ? &l.acache.gate.out : nullptr;
               linear_backward(l.base, l.x, dym, &dx, l.cache, ctx, l.ws);
               l.set->backward_end(l.acache);
+              l.has_forward = false;
             }
-            l.has_forward = false;
             return owned_array(std::move(dx));
           },
           py::arg("dy"),
@@ -852,8 +861,8 @@ samples (1), the gate and dL/dx from all (eq. 4); without a mask both learn from
       .def(
           "save",
           [](PyAdaptedLinear& l, const std::string& path) {
-            std::lock_guard<std::mutex> g(l.lock.mutex);
             py::gil_scoped_release nogil;
+            std::lock_guard<std::mutex> g(l.lock.mutex);
             save_adapters(path, *l.set, l.store);
           },
           py::arg("path"),
@@ -863,13 +872,9 @@ samples (1), the gate and dL/dx from all (eq. 4); without a mask both learn from
       .def(
           "load",
           [](PyAdaptedLinear& l, const std::string& path) {
+            py::gil_scoped_release nogil;
             std::lock_guard<std::mutex> g(l.lock.mutex);
-            LoadParamsReport rep;
-            {
-              py::gil_scoped_release nogil;
-              rep = load_adapters(path, *l.set, l.store);
-            }
-            (void)rep;
+            load_adapters(path, *l.set, l.store);
           },
           py::arg("path"),
           "Reads an adapter file (ours, or PEFT's for a 'lora' layer) into this layer. A file for another shape, "

@@ -33,6 +33,15 @@ set_tests_properties(python.example.short_stream PROPERTIES PASS_REGULAR_EXPRESS
 set_tests_properties(python.example.rollout python.example.peft_roundtrip python.example.short_stream
   PROPERTIES ENVIRONMENT "${_pyenv}" TIMEOUT 600)
 
+# run_stream against lvla_lifelong itself (when the apps are built): the same stream from both.
+if(TARGET lvla_lifelong)
+  add_test(NAME python.stream_matches_lvla_lifelong
+    COMMAND "${Python3_EXECUTABLE}" ${CMAKE_CURRENT_SOURCE_DIR}/stream_matches_cli.py $<TARGET_FILE:lvla_lifelong>
+            ${PROJECT_SOURCE_DIR}/data/backbone.safetensors ${CMAKE_CURRENT_BINARY_DIR}/stream_matches_cli)
+  set_tests_properties(python.stream_matches_lvla_lifelong PROPERTIES ENVIRONMENT "${_pyenv}" TIMEOUT 600
+    PASS_REGULAR_EXPRESSION "byte-identical final policies")
+endif()
+
 # `cmake --install` of the module (component python) into a staging folder (DESTDIR), imported
 # from there with nothing else on the path.
 add_test(NAME python.install

@@ -1,6 +1,8 @@
 # lvla.lora: an adapted linear layer (LoRA and the dual-timescale LoRA with its gate) against a
 # NumPy reference of the paper's equations, forward and backward, the replay routing, and the
 # PEFT-named adapter files.
+import threading
+
 import numpy as np
 import pytest
 
@@ -179,3 +181,28 @@ def test_peft_files(tmp_path, corrupt_file):
     back.load(dpath)
     for n in names:
         np.testing.assert_array_equal(back.params()[n], dual.params()[n])
+
+
+def test_one_layer_on_two_threads():
+    # calls on one layer from two threads are serialised (its GIL-free sections hold its lock,
+    # never the GIL): no deadlock, and every result is what a lone call gives
+    layer = lora.AdaptedLinear(16, 8, kind="dual_lora", rank=2, context_dim=4, seed=2)
+    randomize(layer, DUAL)
+    x = RNG.normal(size=(6, 16)).astype(np.float32)
+    c = RNG.normal(size=(3, 4)).astype(np.float32)
+    want = layer.forward(x, c)
+    bad = []
+
+    def work():
+        for _ in range(200):
+            if not np.array_equal(layer.forward(x, c), want):
+                bad.append(1)
+            layer.alpha(c)
+
+    threads = [threading.Thread(target=work) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert not any(t.is_alive() for t in threads), "the threads did not finish: a deadlock"
+    assert not bad

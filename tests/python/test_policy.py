@@ -233,30 +233,35 @@ def test_dual_lora_policy(backbone_path):
     assert np.isfinite(p.act(image, INSTRUCTION, state, rng=0)).all()
 
 
-def public_members(obj):
-    for name, member in inspect.getmembers(obj):
-        if not name.startswith("_") and (callable(member) or isinstance(member, property)):
-            yield name, member
+def doc_text(member):
+    """The documentation of a binding, less pybind11's signature line."""
+    doc = (getattr(member, "__doc__", None) or "").strip()
+    if isinstance(member, property):
+        return doc
+    lines = doc.splitlines()
+    if lines and "(" in lines[0] and "->" in lines[0]:
+        lines = lines[1:]  # "name(self: X, ...) -> T" is generated, not written
+    return "\n".join(lines).strip()
 
 
 def test_every_binding_has_a_docstring():
-    undocumented = []
+    undocumented, seen = [], 0
     for mod in (lvla, lvla.sim, lvla.lora, lvla.lifelong):
-        assert mod.__doc__ and len(mod.__doc__) > 40, mod.__name__
-        for name, member in public_members(mod):
-            if inspect.ismodule(member):
+        assert len(doc_text(mod)) > 40, mod.__name__
+        for name, member in inspect.getmembers(mod):
+            if name.startswith("_") or inspect.ismodule(member) or not callable(member):
                 continue
-            if not (member.__doc__ or "").strip():
+            seen += 1
+            if not doc_text(member):
                 undocumented.append(f"{mod.__name__}.{name}")
-            if inspect.isclass(member) and member is not lvla.Error:
-                for mname, m in inspect.getmembers(member):
-                    if mname.startswith("_") and mname not in ("__init__", "__call__"):
-                        continue
-                    doc = (getattr(m, "__doc__", "") or "").strip()
-                    if mname in ("in_features", "out_features", "rank", "context_dim", "path", "action_dim",
-                                 "adapter_kind", "trainable_parameters"):
-                        continue  # self-describing properties
-                    if not doc or doc.startswith("(self:") and "\n" not in doc:
-                        undocumented.append(f"{mod.__name__}.{name}.{mname}")
+            if not inspect.isclass(member) or member is lvla.Error:
+                continue
+            for mname, m in vars(member).items():
+                if mname.startswith("_") and mname not in ("__init__", "__call__"):
+                    continue
+                seen += 1
+                if not doc_text(m):
+                    undocumented.append(f"{mod.__name__}.{name}.{mname}")
+    assert seen > 100
     assert not undocumented, f"bindings without docstrings: {undocumented}"
     assert "Gymnasium" in sim.Env.__doc__ and "bit for bit" in lvla.Policy.act.__doc__
