@@ -27,3 +27,28 @@ def corrupt_file(tmp_path):
     path = tmp_path / "corrupt.bin"
     path.write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{not json at all" + bytes(range(256)))
     return str(path)
+
+
+def python_runs_during(call):
+    """How many Python loop iterations the calling thread makes while `call` runs on another
+    thread: thousands when `call` releases the GIL, next to none when it holds it throughout."""
+    import threading
+
+    inside = threading.Event()
+    done = threading.Event()
+
+    def work():
+        inside.set()
+        try:
+            call()
+        finally:
+            done.set()
+
+    t = threading.Thread(target=work)
+    t.start()
+    inside.wait()
+    count = 0
+    while not done.is_set():
+        count += 1
+    t.join()
+    return count

@@ -124,3 +124,11 @@ def test_stream_arguments(backbone_path, tmp_path):
         lifelong.run_stream("er", replan=9, backbone=backbone_path)
     with pytest.raises(lvla.Error, match="unknown preset"):
         lifelong.run_stream("er", preset="medium", backbone=backbone_path)
+
+
+def test_the_gil_is_released_while_a_stream_runs(backbone_path):
+    from conftest import python_runs_during
+
+    # no progress callback: the whole stream is one GIL-free C++ call
+    assert python_runs_during(lambda: lifelong.run_stream("er", preset="tiny", tasks=1, backbone=backbone_path,
+                                                          steps=2, demos=1)) > 1000

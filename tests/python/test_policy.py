@@ -265,3 +265,11 @@ def test_every_binding_has_a_docstring():
     assert seen > 100
     assert not undocumented, f"bindings without docstrings: {undocumented}"
     assert "Gymnasium" in sim.Env.__doc__ and "bit for bit" in lvla.Policy.act.__doc__
+
+
+def test_the_gil_is_released_while_the_policy_samples(policy):
+    from conftest import python_runs_during
+
+    image, state = pattern_inputs(policy)
+    images, states = np.repeat(image, 16, axis=0), np.repeat(state[None], 16, axis=0)
+    assert python_runs_during(lambda: policy.act_batch(images, INSTRUCTION, states, rngs=list(range(16)))) > 1000

@@ -322,3 +322,11 @@ def test_threads_share_nothing():
     for t in threads:
         t.join()
     assert shared.steps == 40 and not errors
+
+
+def test_the_gil_is_released_while_the_simulator_runs():
+    from conftest import python_runs_during
+
+    with sim.Env("press_button", image_size=32) as e:
+        # one C++ call of about 0.3 s: the main thread runs all along only if the GIL is free
+        assert python_runs_during(lambda: sim.collect_demo(e, 0)) > 1000
