@@ -160,8 +160,9 @@ inline lvla::Rng* rng_argument(const py::handle& rng, lvla::Rng& local, const ch
   if (py::isinstance<lvla::Rng>(rng)) return &rng.cast<lvla::Rng&>();
   if (py::isinstance<py::int_>(rng) && !py::isinstance<py::bool_>(rng)) {
     py::int_ v = py::reinterpret_borrow<py::int_>(rng);
-    if (py::module_::import("operator").attr("lt")(v, 0).cast<bool>())
-      throw lvla::Error(lvla::detail::cat(who, ": a seed must be >= 0, got ", py::str(v).cast<std::string>()));
+    py::module_ op = py::module_::import("operator");
+    if (op.attr("lt")(v, 0).cast<bool>() || op.attr("ge")(v, py::int_(1).attr("__lshift__")(64)).cast<bool>())
+      throw lvla::Error(lvla::detail::cat(who, ": a seed must be >= 0 and < 2**64, got ", py::str(v).cast<std::string>()));
     local = lvla::Rng(v.cast<std::uint64_t>());
     return &local;
   }

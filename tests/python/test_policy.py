@@ -130,6 +130,8 @@ def test_act_bad_inputs(policy):
         policy.act(img, INSTRUCTION, state, rng="seven")
     with pytest.raises(lvla.Error, match="seed must be >= 0"):
         policy.act(img, INSTRUCTION, state, rng=-1)
+    with pytest.raises(lvla.Error, match="< 2\\*\\*64"):
+        policy.act(img, INSTRUCTION, state, rng=2 ** 64)
 
 
 def test_missing_and_corrupt_checkpoints(tmp_path, corrupt_file):
@@ -231,6 +233,9 @@ def test_dual_lora_policy(backbone_path):
     assert any(".lora_A_short.weight" in n for n in names) and any(n.startswith("lora_gate.") for n in names)
     image, state = pattern_inputs(p)
     assert np.isfinite(p.act(image, INSTRUCTION, state, rng=0)).all()
+    experts = lvla.Policy.from_backbone(backbone_path, adapter="experts")
+    assert experts.adapter_kind == "experts" and any("experts." in n for n in experts.adapter_tensors())
+    assert np.isfinite(experts.act(image, INSTRUCTION, state, rng=0)).all()
 
 
 def doc_text(member):
