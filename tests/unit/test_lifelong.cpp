@@ -475,6 +475,36 @@ TEST_CASE("lifelong: image augmentation changes the training images, determinist
                     Catch::Contains("max_shift must be in [0, "));
 }
 
+TEST_CASE("lifelong: raw and prefix-cache replay train the same bits unless images are augmented",
+          "[lifelong][augment]") {
+  // With a frozen prefix encoder the cache holds what encoding the raw images would give, so the
+  // two replay kinds (lifelong_vla, lifelong_vla_raw_replay) are one method; augmentation is what
+  // separates them: raw replay re-augments what it draws, the cache cannot.
+  Rng rng(23);
+  const std::vector<TaskData<float>> tasks = make_stream(rng, 8);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  const LearnerConfig plain = small_batches(6);
+  LearnerConfig aug = plain;
+  aug.augment = ImageAugmentation::standard(stream_policy().image_size);
+  auto losses = [&](const char* method, const LearnerConfig& cfg) {
+    PolicyLearner<float> l(method_spec(method), stream_policy(), tok, cfg);
+    std::vector<double> out;
+    for (int t = 0; t < 3; ++t) {
+      l.begin_task(tasks[static_cast<std::size_t>(t)]);
+      for (int s = 0; s < 2; ++s) out.push_back(l.train_step().total);
+      l.end_task();
+    }
+    return out;
+  };
+  const std::vector<double> prefix = losses("lifelong_vla", plain), raw = losses("lifelong_vla_raw_replay", plain);
+  REQUIRE(prefix.size() == 6);
+  CHECK(prefix == raw);
+  const std::vector<double> prefix_aug = losses("lifelong_vla", aug), raw_aug = losses("lifelong_vla_raw_replay", aug);
+  CHECK(prefix_aug[0] == raw_aug[0]);  // task 1: no replay yet, the same augmented current rows
+  CHECK(prefix_aug[1] == raw_aug[1]);
+  CHECK(prefix_aug[2] != raw_aug[2]);  // task 2: the replay rows differ (re-augmented or cached)
+}
+
 TEST_CASE("lifelong: the weight average (ema_decay) against a slow reference; end_task commits it", "[lifelong]") {
   Rng rng(21);
   const std::vector<TaskData<float>> tasks = make_stream(rng, 6);
