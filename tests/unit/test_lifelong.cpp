@@ -83,6 +83,19 @@ LearnerConfig small_batches(std::size_t quota) {
   return cfg;
 }
 
+// The total loss of `steps` training steps on each of the first `n_tasks` tasks of a fresh learner.
+std::vector<double> stream_losses(const char* method, const LearnerConfig& cfg, const WordTokenizer& tok,
+                                  const std::vector<TaskData<float>>& tasks, int n_tasks, int steps) {
+  PolicyLearner<float> l(method_spec(method), stream_policy(), tok, cfg);
+  std::vector<double> out;
+  for (int t = 0; t < n_tasks; ++t) {
+    l.begin_task(tasks[static_cast<std::size_t>(t)]);
+    for (int s = 0; s < steps; ++s) out.push_back(l.train_step().total);
+    l.end_task();
+  }
+  return out;
+}
+
 double success_rate(PolicyLearner<float>& l, const TaskData<float>& task, int n) {
   int ok = 0;
   for (int i = 0; i < n; ++i) {
@@ -455,16 +468,7 @@ TEST_CASE("lifelong: image augmentation changes the training images, determinist
   REQUIRE(aug.augment.enabled());
   for (const char* method : {"lifelong_vla", "er", "sft"}) {
     INFO(method);
-    auto losses = [&](const LearnerConfig& cfg) {
-      PolicyLearner<float> l(method_spec(method), stream_policy(), tok, cfg);
-      std::vector<double> out;
-      for (int t = 0; t < 2; ++t) {
-        l.begin_task(tasks[static_cast<std::size_t>(t)]);
-        for (int s = 0; s < 2; ++s) out.push_back(l.train_step().total);
-        l.end_task();
-      }
-      return out;
-    };
+    auto losses = [&](const LearnerConfig& cfg) { return stream_losses(method, cfg, tok, tasks, 2, 2); };
     const std::vector<double> a = losses(aug), b = losses(aug), p = losses(plain);
     CHECK(a == b);          // seeded
     CHECK(a[0] != p[0]);    // the first step already sees other images
@@ -486,16 +490,7 @@ TEST_CASE("lifelong: raw and prefix-cache replay train the same bits unless imag
   const LearnerConfig plain = small_batches(6);
   LearnerConfig aug = plain;
   aug.augment = ImageAugmentation::standard(stream_policy().image_size);
-  auto losses = [&](const char* method, const LearnerConfig& cfg) {
-    PolicyLearner<float> l(method_spec(method), stream_policy(), tok, cfg);
-    std::vector<double> out;
-    for (int t = 0; t < 3; ++t) {
-      l.begin_task(tasks[static_cast<std::size_t>(t)]);
-      for (int s = 0; s < 2; ++s) out.push_back(l.train_step().total);
-      l.end_task();
-    }
-    return out;
-  };
+  auto losses = [&](const char* method, const LearnerConfig& cfg) { return stream_losses(method, cfg, tok, tasks, 3, 2); };
   const std::vector<double> prefix = losses("lifelong_vla", plain), raw = losses("lifelong_vla_raw_replay", plain);
   REQUIRE(prefix.size() == 6);
   CHECK(prefix == raw);
