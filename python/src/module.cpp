@@ -683,6 +683,14 @@ py::array_t<float> tensor_view(PyAdaptedLinear& l, const std::string& name, bool
   return view_array<float>(v.data(), {static_cast<py::ssize_t>(t->rows), static_cast<py::ssize_t>(t->cols)}, self);
 }
 
+// {name: view} of every tensor of the layer `self` (an AdaptedLinear): the values, or the gradients.
+py::dict tensor_views(const py::object& self, bool grad) {
+  PyAdaptedLinear& l = self.cast<PyAdaptedLinear&>();
+  py::dict d;
+  for (const std::string& n : adapter_tensor_names(l)) d[py::str(n)] = tensor_view(l, n, grad, self);
+  return d;
+}
+
 void bind_lora_module(py::module_& m) {
   m.doc() = "LoRA and dual-timescale LoRA on NumPy arrays, and adapter files in PEFT's names (docs/lora.md).";
 
@@ -746,22 +754,10 @@ first); the dual kind's gate starts at alpha = initial_alpha for every context.)
       .def_property_readonly("context_dim", [](const PyAdaptedLinear& l) { return l.cfg.context_dim; }, "Width of the gate's context (0 for kind 'lora').")
       .def("tensor_names", &adapter_tensor_names, "Names of every tensor, frozen base first.")
       .def(
-          "params",
-          [](py::object self) {
-            PyAdaptedLinear& l = self.cast<PyAdaptedLinear&>();
-            py::dict d;
-            for (const std::string& n : adapter_tensor_names(l)) d[py::str(n)] = tensor_view(l, n, false, self);
-            return d;
-          },
+          "params", [](py::object self) { return tensor_views(self, false); },
           "Writable views {name: array} of every parameter (write into them to set values; no copies).")
       .def(
-          "grads",
-          [](py::object self) {
-            PyAdaptedLinear& l = self.cast<PyAdaptedLinear&>();
-            py::dict d;
-            for (const std::string& n : adapter_tensor_names(l)) d[py::str(n)] = tensor_view(l, n, true, self);
-            return d;
-          },
+          "grads", [](py::object self) { return tensor_views(self, true); },
           "Views {name: array} of the gradients backward() accumulated (the frozen base's stay zero).")
       .def(
           "zero_grad",
