@@ -1,5 +1,6 @@
 # Installs lvla into a fresh prefix, then configures, builds and runs a consumer project that
-# only does find_package(lvla CONFIG REQUIRED) + target_link_libraries(app PRIVATE lvla::lvla).
+# only does find_package(lvla CONFIG REQUIRED) + target_link_libraries(app PRIVATE lvla::lvla),
+# and, where lvla was built with MPI (MPIEXEC set), one linking lvla::mpi run under MPIEXEC -n 2.
 file(REMOVE_RECURSE "${WORK_DIR}")
 file(MAKE_DIRECTORY "${WORK_DIR}")
 set(prefix "${WORK_DIR}/prefix")
@@ -14,7 +15,19 @@ run_step(${CMAKE_COMMAND} -S "${LVLA_SOURCE_DIR}" -B "${WORK_DIR}/lvla-build" -G
          -DCMAKE_INSTALL_PREFIX=${prefix})
 run_step(${CMAKE_COMMAND} --install "${WORK_DIR}/lvla-build")
 run_step(${CMAKE_COMMAND} -S "${LVLA_SOURCE_DIR}/tests/consumer" -B "${WORK_DIR}/consumer-build"
-         -G "${CMAKE_GENERATOR}" -DCMAKE_PREFIX_PATH=${prefix} -DCMAKE_BUILD_TYPE=Release)
+         -G "${CMAKE_GENERATOR}" -DCMAKE_PREFIX_PATH=${prefix} -DCMAKE_BUILD_TYPE=Release -DEXPECT_MPI=${EXPECT_MPI})
 run_step(${CMAKE_COMMAND} --build "${WORK_DIR}/consumer-build")
 run_step("${WORK_DIR}/consumer-build/lvla_consumer")
-message(STATUS "consumer project built and ran against the installed lvla")
+if(EXPECT_MPI)
+  # Open MPI refuses root unless told (CI runs as root), and has no single-copy shared memory
+  # in containers; no core binding, and more ranks than cores are allowed.
+  run_step(${CMAKE_COMMAND} -E env OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
+           OMPI_MCA_btl_vader_single_copy_mechanism=none OMPI_MCA_rmaps_base_oversubscribe=1
+           OMPI_MCA_hwloc_base_binding_policy=none
+           "${MPIEXEC}" -n 2 "${WORK_DIR}/consumer-build/lvla_consumer_mpi")
+endif()
+if(EXPECT_MPI)
+  message(STATUS "consumer projects (lvla::lvla, and lvla::mpi under ${MPIEXEC} -n 2) built and ran against the installed lvla")
+else()
+  message(STATUS "consumer project built and ran against the installed lvla")
+endif()
