@@ -8,7 +8,9 @@
 //   context_one_instruction the context with one instruction (the first task's) for every task:
 //                           what the scene and the layout alone say;
 //   gate_alpha              with a dual-LoRA policy (a run's final policy), the learned gate's
-//                           per-layer alpha on the context: what the gate makes of it.
+//                           per-layer alpha on the context: what the gate makes of it (the
+//                           report also has each task's mean alpha per adapted layer, the
+//                           figure of tools/plot_gate_alpha.py).
 // For each it fits a linear probe of the task (ridge regression on one-hot labels, argmax;
 // tools/linear_probe.hpp; splits 60 / 20 / 20 per task) and reports the held-out accuracy with
 // its Wilson interval, the accuracy at telling the scene (the multi-scene suite), and the share of
@@ -141,6 +143,21 @@ int main(int argc, char** argv) {
     report["layout"] = layout_arg;
     report["test_observations"] = test_rows.size();
     report["chance"] = 1.0 / T;
+    if (gate) {
+      // each task's mean alpha per adapted layer (gate layer i gates adapted layer i)
+      AdapterSet<float>* set = policy.adapters();
+      std::vector<std::string> layer_names;
+      for (Index l = 0; l < set->size(); ++l) layer_names.push_back(set->layer(l).name());
+      LVLA_CHECK(static_cast<Index>(layer_names.size()) == X[2].cols(), "the gate has ", X[2].cols(),
+                 " layers but the policy ", layer_names.size(), " adapted layers");
+      std::vector<std::vector<double>> means(static_cast<std::size_t>(T));
+      for (int t = 0; t < T; ++t) {
+        const Vec<double> m = X[2].middleRows(static_cast<Index>(t) * states, states).colwise().mean().transpose();
+        means[static_cast<std::size_t>(t)].assign(m.data(), m.data() + m.size());
+      }
+      report["gate_layers"] = layer_names;
+      report["gate_alpha_task_means"] = means;
+    }
     report["probes"] = nlohmann::json::array();
     std::printf("\nTask identity from the gate's inputs: held-out accuracy of a linear probe (%zu test observations, "
                 "chance %.1f %%)\n\n| features | dims | task accuracy (95 %% interval) | scene accuracy | variance share "

@@ -4,6 +4,7 @@
 # Each check is one function; a failure names it. Run from CTest (tests/apps/CMakeLists.txt).
 set -u
 BIN=$1; W=$2; shift 2
+SRC=$(cd "$(dirname "$0")/../.." && pwd)
 
 # lvla_pretrain writes a backbone
 pretrain_backbone() {
@@ -168,6 +169,9 @@ rollouts_gate_alpha() {
 gate_probe() {
   "$BIN/lvla_gate_probe" --policy "$W/run/runs/lifelong_vla_seed0/final_policy.safetensors" --tasks open_drawer,press_button --states 10 --max-expert-steps 3 --out "$W/gate_probe.json" > "$W/gate_probe.log" &&
   grep -q '"features": "gate_alpha"' "$W/gate_probe.json" && grep -q '^| context_one_instruction | ' "$W/gate_probe.log" &&
+  grep -q '"gate_alpha_task_means"' "$W/gate_probe.json" && grep -q '"decoder.blocks.0.attn.q"' "$W/gate_probe.json" &&
+  { ! command -v gnuplot > /dev/null || { python3 "$SRC/tools/plot_gate_alpha.py" --report "t=$W/gate_probe.json" --out "$W/gate_alpha.png" > /dev/null &&
+    [ -s "$W/gate_alpha.png" ] && [ "$(wc -l < "$W/gate_alpha_0.dat")" = 3 ]; }; } &&
   "$BIN/lvla_gate_probe" --policy "$W/backbone.safetensors" --tasks open_drawer,press_button --states 10 --out "$W/gate_probe_bb.json" > /dev/null &&
   ! grep -q '"gate_alpha"' "$W/gate_probe_bb.json" &&
   { ! "$BIN/lvla_gate_probe" --policy "$W/backbone.safetensors" --tasks open_drawer --out "$W/g.json" > "$W/gate_probe_one.log" 2>&1; } &&
