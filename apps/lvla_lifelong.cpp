@@ -1040,7 +1040,9 @@ int main(int argc, char** argv) {
   app.add_option("--preset", preset_name, "small (default: minutes per method), paper (50 demos, 50 episodes), tiny (smoke test)")->multi_option_policy(last);
   app.add_option("--backbone", backbone, "pretrained backbone checkpoint (from lvla_pretrain)")->multi_option_policy(last);
   app.add_option("--out", out, "results directory")->multi_option_policy(last);
-  app.add_option("--seeds", seed_args, "seeds, integers >= 0 (several give mean and standard deviation)")
+  app.add_option("--seeds", seed_args, "seeds, integers >= 0, space- or comma-separated (--seeds 0 1 2 or --seeds "
+                 "0,1,2; several give mean and standard deviation)")
+      ->delimiter(',')
       ->check(CLI::Range(0LL, (1LL << 53)));
   app.add_option("--order", order_arg, "task order: canonical, reverse, or shuffle (per seed)")
       ->check(CLI::IsMember({"canonical", "reverse", "shuffle"}));

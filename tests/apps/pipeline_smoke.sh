@@ -43,7 +43,12 @@ threads_eval_batch_identical() {
 # a later seed's call covers the folder's earlier runs with the same settings
 tables_cover_earlier_seeds() {
   "$BIN/lvla_lifelong" --preset tiny --tasks 2 --methods sft --seeds 1 --backbone "$W/backbone.safetensors" --out "$W/run" > "$W/seed1.log" &&
-  grep -q 'also cover 3 other run(s) .* lifelong_vla_seed0, sft_seed0' "$W/seed1.log" && grep -c '^sft,' "$W/run/results.csv" | grep -qx 2
+  grep -q 'also cover 3 other run(s) .* lifelong_vla_seed0, sft_seed0' "$W/seed1.log" && grep -c '^sft,' "$W/run/results.csv" | grep -qx 2 &&
+  # --seeds also takes a comma-separated list, and refuses a seed given twice
+  "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods sft --seeds 0,1 --backbone "$W/backbone.safetensors" --out "$W/seeds_comma" > /dev/null &&
+  [ -f "$W/seeds_comma/runs/sft_seed0/run.json" ] && [ -f "$W/seeds_comma/runs/sft_seed1/run.json" ] &&
+  { ! "$BIN/lvla_lifelong" --preset tiny --tasks 1 --methods sft --seeds 0,0 --out "$W/seeds_twice" > "$W/seeds_twice.log" 2>&1; } &&
+  grep -q 'give each seed once' "$W/seeds_twice.log"
 }
 
 # runs with other settings are left out of the tables, and say why
