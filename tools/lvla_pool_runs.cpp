@@ -9,7 +9,9 @@
 // (runs made before they were recorded are refused). With --arm instead, each arm is one
 // method's runs in one folder under a label of its own (e.g. LifelongVLA with two settings, or
 // runs of several methods made in separate folders) and a unit is a seed: the arms must share
-// their seeds' task orders and episodes. Writes a JSON report atomically.
+// their seeds' task orders and episodes. A folder may be a group of folders joined by '+' that
+// hold one sweep between them (its methods run in separate calls). Writes a JSON report
+// atomically.
 #include <CLI/CLI.hpp>
 
 #include <filesystem>
@@ -99,6 +101,24 @@ std::vector<PooledRun> folder_runs(const std::string& folder, const std::string&
   return out;
 }
 
+// The runs of `method` in a folder group: one folder, or several joined by '+' that together
+// hold one sweep (e.g. its methods run in two calls with separate --out folders); a seed may
+// come from one folder of the group only.
+std::vector<PooledRun> group_runs(const std::string& group, const std::string& method) {
+  std::vector<PooledRun> out;
+  std::stringstream ss(group);
+  for (std::string folder; std::getline(ss, folder, '+');) {
+    LVLA_CHECK(!folder.empty(), "'", group, "': an empty folder name in a '+' group");
+    for (PooledRun& r : folder_runs(folder, method)) {
+      for (const PooledRun& o : out)
+        LVLA_CHECK(o.seed != r.seed, "'", group, "' has ", method, " seed ", r.seed, " twice (", o.file, " and ",
+                   r.file, "): a seed may come from one folder of a '+' group only");
+      out.push_back(std::move(r));
+    }
+  }
+  return out;
+}
+
 std::string pct(double v) {
   char b[32];
   std::snprintf(b, sizeof b, "%.1f", 100 * v);
@@ -119,10 +139,14 @@ int main(int argc, char** argv) {
   std::vector<std::string> arm_args;
   int resamples = 4000;
   std::uint64_t seed = 0;
-  CLI::Option* runs_opt = app.add_option("--runs", runs_arg, "comma-separated lvla_lifelong --out folders");
+  CLI::Option* runs_opt = app.add_option("--runs", runs_arg, "comma-separated lvla_lifelong --out folders; a unit's "
+                                         "folder may be several joined by '+' that hold one sweep between them (e.g. "
+                                         "results/a+results/b,results/c: the methods of a and b share their seeds' "
+                                         "order and episodes)");
   CLI::Option* methods_opt = app.add_option("--methods", methods_arg, "comma-separated methods, at least 1 (pairs need 2)");
   app.add_option("--arm", arm_args, "instead of --runs and --methods: LABEL=FOLDER:METHOD, one arm, paired with the "
-                 "others by seed (repeat it; e.g. mean=results/a:lifelong_vla sum=results/b:lifelong_vla)")
+                 "others by seed (repeat it; e.g. mean=results/a:lifelong_vla sum=results/b:lifelong_vla; FOLDER may be a '+' "
+                 "group as in --runs)")
       ->excludes(runs_opt)->excludes(methods_opt);
   app.add_option("--out", out, "JSON report to write (atomically)");
   app.add_option("--resamples", resamples, "bootstrap resamples")->check(CLI::Range(100, 10000000));
@@ -158,7 +182,7 @@ int main(int argc, char** argv) {
       const MethodSpec spec = method_spec(method);  // an unknown name says which are known
       const std::vector<std::string> sources = arms ? std::vector<std::string>{arm_of[m].first} : folders;
       for (std::size_t f = 0; f < sources.size(); ++f)
-        for (PooledRun& r : folder_runs(sources[f], method)) {
+        for (PooledRun& r : group_runs(sources[f], method)) {
           auto key = std::make_pair(f, r.seed);
           by_method[m][key] = std::move(r);
         }

@@ -267,7 +267,12 @@ pool_runs() {
   "$BIN/lvla_pool_runs" --arm plain=$W/run:lifelong_vla --arm tied=$W/tied:lifelong_vla_tied_gate --out "$W/arms.json" > "$W/arms.log" &&
   grep -q '^| plain - tied | ' "$W/arms.log" && grep -q '"tied": ".*tied:lifelong_vla_tied_gate"' "$W/arms.json" &&
   { ! "$BIN/lvla_pool_runs" --arm plain --out "$W/a.json" > "$W/arms_bad.log" 2>&1; } && grep -q 'expected LABEL=FOLDER:METHOD' "$W/arms_bad.log" &&
-  { ! "$BIN/lvla_pool_runs" --arm a=$W/run:er --runs "$W/run" > "$W/arms_both.log" 2>&1; } && grep -q 'excludes' "$W/arms_both.log"
+  { ! "$BIN/lvla_pool_runs" --arm a=$W/run:er --runs "$W/run" > "$W/arms_both.log" 2>&1; } && grep -q 'excludes' "$W/arms_both.log" &&
+  # a '+' group of folders holds one sweep between them; a seed may come from one of them only
+  "$BIN/lvla_pool_runs" --arm tied="$W/run+$W/tied:lifelong_vla_tied_gate" --arm plain=$W/run:lifelong_vla > "$W/group.log" &&
+  grep -q '^| tied - plain | ' "$W/group.log" &&
+  { ! "$BIN/lvla_pool_runs" --runs "$W/run+$W/tied" --methods er > "$W/group_twice.log" 2>&1; } &&
+  grep -q 'has er seed 0 twice' "$W/group_twice.log"
 }
 
 # a backbone with another patch size and the contact drawer expert records both
