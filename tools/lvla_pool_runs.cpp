@@ -141,8 +141,8 @@ int main(int argc, char** argv) {
   std::uint64_t seed = 0;
   CLI::Option* runs_opt = app.add_option("--runs", runs_arg, "comma-separated lvla_lifelong --out folders; a unit's "
                                          "folder may be several joined by '+' that hold one sweep between them (e.g. "
-                                         "results/a+results/b,results/c: the methods of a and b share their seeds' "
-                                         "order and episodes)");
+                                         "results/a+results/b,results/c: the methods of a and b must share every "
+                                         "setting, checked, and so their seeds' order and episodes)");
   CLI::Option* methods_opt = app.add_option("--methods", methods_arg, "comma-separated methods, at least 1 (pairs need 2)");
   app.add_option("--arm", arm_args, "instead of --runs and --methods: LABEL=FOLDER:METHOD, one arm, paired with the "
                  "others by seed (repeat it; e.g. mean=results/a:lifelong_vla sum=results/b:lifelong_vla; FOLDER may be a '+' "
@@ -217,6 +217,16 @@ int main(int argc, char** argv) {
         const PooledRun& b = by_method[m][u];
         LVLA_CHECK(b.order == a.order, b.file, " has another task order than ", a.file,
                    ": the methods of one folder and seed must share it");
+        if (!arms) {
+          // the methods of one unit come from one sweep: every setting they all have agrees (the
+          // steps of a stage, and with them the rate decay's, are each method's own: Joint's)
+          RunSettings bs = b.settings;
+          bs.steps_per_stage = a.settings.steps_per_stage;
+          bs.lr_decay_steps = a.settings.lr_decay_steps;
+          const std::string d = first_difference(bs, a.settings, true, false, false);
+          LVLA_CHECK(d.empty(), b.file, " was run with ", d.substr(0, d.find(" (this call")), ", ", a.file,
+                     " otherwise: the methods of one (folder, seed) must come from one sweep to be paired");
+        }
         for (std::size_t t = 0; t < a.outcomes.size(); ++t)
           LVLA_CHECK(b.outcomes[t].size() == a.outcomes[t].size(), b.file, " has ", b.outcomes[t].size(),
                      " episodes of task ", t + 1, ", ", a.file, " ", a.outcomes[t].size(), ": they must share them");

@@ -268,11 +268,16 @@ pool_runs() {
   grep -q '^| plain - tied | ' "$W/arms.log" && grep -q '"tied": ".*tied:lifelong_vla_tied_gate"' "$W/arms.json" &&
   { ! "$BIN/lvla_pool_runs" --arm plain --out "$W/a.json" > "$W/arms_bad.log" 2>&1; } && grep -q 'expected LABEL=FOLDER:METHOD' "$W/arms_bad.log" &&
   { ! "$BIN/lvla_pool_runs" --arm a=$W/run:er --runs "$W/run" > "$W/arms_both.log" 2>&1; } && grep -q 'excludes' "$W/arms_both.log" &&
-  # a '+' group of folders holds one sweep between them; a seed may come from one of them only
-  "$BIN/lvla_pool_runs" --arm tied="$W/run+$W/tied:lifelong_vla_tied_gate" --arm plain=$W/run:lifelong_vla > "$W/group.log" &&
-  grep -q '^| tied - plain | ' "$W/group.log" &&
+  # a '+' group of folders holds one sweep between them (here each method from another folder); a
+  # seed may come from one of them only, and methods run with other settings are not paired
+  "$BIN/lvla_pool_runs" --runs "$W/run+$W/tied" --methods lifelong_vla,lifelong_vla_tied_gate > "$W/group.log" &&
+  grep -q '^| lifelong_vla - lifelong_vla_tied_gate | ' "$W/group.log" && grep -q '1 (folder, seed) unit(s)' "$W/group.log" &&
+  "$BIN/lvla_pool_runs" --arm tied="$W/run+$W/tied:lifelong_vla_tied_gate" --arm plain=$W/run:lifelong_vla > "$W/group_arms.log" &&
+  grep -q '^| tied - plain | ' "$W/group_arms.log" &&
   { ! "$BIN/lvla_pool_runs" --runs "$W/run+$W/tied" --methods er > "$W/group_twice.log" 2>&1; } &&
-  grep -q 'has er seed 0 twice' "$W/group_twice.log"
+  grep -q 'has er seed 0 twice' "$W/group_twice.log" &&
+  { ! "$BIN/lvla_pool_runs" --runs "$W/run+$W/augment" --methods er,lifelong_vla_raw_replay > "$W/group_other.log" 2>&1; } &&
+  grep -q 'was run with --augment true, .* must come from one sweep' "$W/group_other.log"
 }
 
 # a backbone with another patch size and the contact drawer expert records both
