@@ -2,6 +2,7 @@
 // slice of a batch and the ranks all-reduce it; run under mpiexec -n 2 by the consumer test.
 #include <lvla/distributed/mpi.hpp>
 
+#include <cstdlib>
 #include <iostream>
 #include <numeric>
 #include <vector>
@@ -10,8 +11,14 @@ int main(int argc, char** argv) {
   lvla::MpiSession mpi(argc, argv);
   const auto world = mpi.world();
   const int rank = mpi.rank(), size = mpi.size();
+  const int expected = argc > 1 ? std::atoi(argv[1]) : 2;
   if (!world) {
-    std::cerr << "lvla_consumer_mpi: not started by an MPI launcher (run it under mpiexec -n 2)\n";
+    std::cerr << "lvla_consumer_mpi: not started by an MPI launcher (run it under mpiexec -n " << expected << ")\n";
+    return 1;
+  }
+  if (size != expected) {  // e.g. each process a job of its own: a launcher of another MPI library
+    std::cerr << "lvla_consumer_mpi: expected " << expected << " ranks, got " << size
+              << ": the launcher does not match the MPI library the program links\n";
     return 1;
   }
   std::vector<double> batch(10);
