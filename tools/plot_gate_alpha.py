@@ -37,8 +37,8 @@ def load(label, path):
         fail(f"'{path}' has no gate_alpha_task_means: run lvla_gate_probe on a dual-LoRA policy "
              "(a report from before this field must be made again)")
     tasks = rep.get("tasks", [])
-    if len(tasks) != len(means) or any(len(r) != len(means[0]) for r in means):
-        fail(f"'{path}': gate_alpha_task_means is not one row of equal length per task")
+    if len(tasks) != len(means) or not means[0] or any(len(r) != len(means[0]) for r in means):
+        fail(f"'{path}': gate_alpha_task_means is not one non-empty row of equal length per task")
     return label, tasks, means, rep.get("gate_layers", [])
 
 
@@ -47,7 +47,17 @@ def write_atomic(path, text):
     fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp_")
     with os.fdopen(fd, "w") as f:
         f.write(text)
+    os.chmod(tmp, 0o644)  # (mkstemp makes it private)
     os.replace(tmp, path)
+
+
+def quoted(text):
+    """A gnuplot single-quoted string."""
+    return "'" + text.replace("'", "''") + "'"
+
+
+def short(name, n=26):
+    return name if len(name) <= n else name[: n - 3] + "..."
 
 
 def main():
@@ -64,32 +74,42 @@ def main():
         panels.append(load(label, path))
     if not shutil.which("gnuplot"):
         fail("gnuplot not found (Debian: apt-get install gnuplot-nox)")
-    base = os.path.splitext(args.out)[0]
-    tmp_png = os.path.join(os.path.dirname(os.path.abspath(args.out)), ".tmp_" + os.path.basename(args.out))
+    # the script and its data sit beside the image and name each other relative to it, so the
+    # script can be run again from there (gnuplot gate_alpha.gp)
+    out_dir = os.path.dirname(os.path.abspath(args.out))
+    stem = os.path.splitext(os.path.basename(args.out))[0]
+    tmp_png = ".tmp_" + os.path.basename(args.out)
     gp = [f"set terminal png size {620 * len(panels)},480 noenhanced font ',10'",
-          f"set output '{tmp_png}'",
+          # `gnuplot <stem>.gp` in the image's folder draws it again; the tool writes to a
+          # temporary name first (-e "out=...") and renames it into place
+          f"if (!exists('out')) out = {quoted(os.path.basename(args.out))}",
+          "set output out",
           f"set multiplot layout 1,{len(panels)}",
           "set cbrange [0:1]", "set palette defined (0 '#2166ac', 0.5 '#f7f7f7', 1 '#b2182b')",
           "set cblabel 'alpha (1: long-term pathway)'", "unset key", "set xlabel 'adapted layer'",
-          "set lmargin 32", "set rmargin 12"]
+          "set lmargin 34", "set rmargin 12"]
     for k, (label, tasks, means, layers) in enumerate(panels):
-        dat = f"{base}_{k}.dat"
+        dat = f"{stem}_{k}.dat"
         rows = [" ".join(f"{v:.4f}" for v in row) for row in means]
-        write_atomic(dat, "# rows: tasks in stream order; columns: adapted layers "
+        write_atomic(os.path.join(out_dir, dat), "# rows: tasks in stream order; columns: adapted layers "
                      f"({', '.join(layers) if layers else 'policy order'})\n" + "\n".join(rows) + "\n")
         n_t, n_l = len(means), len(means[0])
-        ytics = ", ".join(f"'{i + 1} {t[:22]} ({sum(means[i]) / n_l:.2f})' {i}" for i, t in enumerate(tasks))
-        gp += [f"set title '{label}: mean alpha per task (row) and layer'",
+        ytics = ", ".join(f"{quoted(f'{i + 1} {short(t)} ({sum(means[i]) / n_l:.2f})')} {i}" for i, t in enumerate(tasks))
+        # a decoder block adapts 7 linears (q, k, v, o, mlp up, gate, down)
+        gp += [f"set title {quoted(label + ': mean alpha per task (row) and layer')}",
                f"set xrange [-0.5:{n_l - 0.5}]", f"set yrange [{n_t - 0.5}:-0.5]",
-               f"set ytics ({ytics}) font ',8'", "set xtics 0,6 font ',8'",
-               f"plot '{dat}' matrix with image"]
+               f"set ytics ({ytics}) font ',8'", "set xtics 0,7 font ',8'",
+               f"plot {quoted(dat)} matrix with image"]
     gp.append("unset multiplot")
-    script = base + ".gp"
-    write_atomic(script, "\n".join(gp) + "\n")
-    res = subprocess.run(["gnuplot", script], capture_output=True, text=True)
+    script = stem + ".gp"
+    write_atomic(os.path.join(out_dir, script), "\n".join(gp) + "\n")
+    res = subprocess.run(["gnuplot", "-e", f"out={quoted(tmp_png)}", script], cwd=out_dir, capture_output=True,
+                         text=True)
     if res.returncode != 0:
-        fail(f"gnuplot failed on {script}:\n{res.stderr}")
-    os.replace(tmp_png, args.out)  # the image appears whole or not at all
+        if os.path.exists(os.path.join(out_dir, tmp_png)):
+            os.remove(os.path.join(out_dir, tmp_png))
+        fail(f"gnuplot failed on {os.path.join(out_dir, script)}:\n{res.stderr}")
+    os.replace(os.path.join(out_dir, tmp_png), args.out)  # the image appears whole or not at all
     print(f"plot_gate_alpha: wrote {args.out} ({len(panels)} panel(s)); data and script beside it")
 
 
