@@ -142,7 +142,8 @@ int main(int argc, char** argv) {
   CLI::Option* runs_opt = app.add_option("--runs", runs_arg, "comma-separated lvla_lifelong --out folders; a unit's "
                                          "folder may be several joined by '+' that hold one sweep between them (e.g. "
                                          "results/a+results/b,results/c: the methods of a and b must share every "
-                                         "setting, checked, and so their seeds' order and episodes)");
+                                         "setting, checked, and so their seeds' order and episodes; a folder whose name "
+                                         "has a '+' is read as such a group)");
   CLI::Option* methods_opt = app.add_option("--methods", methods_arg, "comma-separated methods, at least 1 (pairs need 2)");
   app.add_option("--arm", arm_args, "instead of --runs and --methods: LABEL=FOLDER:METHOD, one arm, paired with the "
                  "others by seed (repeat it; e.g. mean=results/a:lifelong_vla sum=results/b:lifelong_vla; FOLDER may be a '+' "
