@@ -4,7 +4,8 @@
 // interval and its verdict (lvla/lifelong/intervals.hpp, as the tables of one folder do). A unit
 // of the bootstrap is one (folder, seed): the methods of a folder share its task order, seeds and
 // episodes, so their outcomes pair episode by episode; a (folder, seed) that lacks one of the
-// methods is left out (and named). Runs of one method must agree in every recorded setting
+// methods, or where one of them is still unfinished (e.g. a sweep that is still running), is
+// left out and named with its reason. Runs of one method must agree in every recorded setting
 // (apps/run_settings.hpp) but the order; the last evaluation's per-episode outcomes are needed
 // (runs made before they were recorded are refused). With --arm instead, each arm is one
 // method's runs in one folder under a label of its own (e.g. LifelongVLA with two settings, or
@@ -36,6 +37,8 @@ struct PooledRun {
   std::vector<std::string> order;
   RunSettings settings;
   std::vector<std::vector<std::uint8_t>> outcomes;  // per task of the order, per episode
+  int completed = 0;  // tasks finished; an unfinished run is left out of the pool and named
+  bool finished() const { return completed == static_cast<int>(order.size()); }
 };
 
 std::vector<std::string> split_list(const std::string& s) {
@@ -47,8 +50,9 @@ std::vector<std::string> split_list(const std::string& s) {
   return out;
 }
 
-// A finished run of `method` in `folder`, or nothing when the folder has no such run; throws
-// lvla::Error for a run that is unfinished, damaged or has no per-episode outcomes.
+// The runs of `method` in `folder` (none when the folder has no such run), finished or not (an
+// unfinished one carries no outcomes); throws lvla::Error for a run that is damaged or, finished,
+// has no per-episode outcomes.
 std::vector<PooledRun> folder_runs(const std::string& folder, const std::string& method) {
   std::vector<PooledRun> out;
   const std::filesystem::path runs = std::filesystem::path(folder) / "runs";
@@ -75,9 +79,14 @@ std::vector<PooledRun> folder_runs(const std::string& folder, const std::string&
       LVLA_CHECK(j.at("method").get<std::string>() == method, "it is a run of '", j.at("method").get<std::string>(), "'");
       r.seed = j.at("seed").get<std::uint64_t>();
       r.order = j.at("order").get<std::vector<std::string>>();
-      const int done = j.at("completed_tasks").get<int>();
-      LVLA_CHECK(done == static_cast<int>(r.order.size()), "it has finished ", done, " of ", r.order.size(),
-                 " tasks; finish it with lvla_lifelong --resume");
+      r.completed = j.at("completed_tasks").get<int>();
+      LVLA_CHECK(r.completed >= 0 && r.completed <= static_cast<int>(r.order.size()), "completed_tasks is ",
+                 r.completed, " for ", r.order.size(), " tasks");
+      r.settings = read_run_settings(j);
+      if (!r.finished()) {
+        out.push_back(std::move(r));
+        continue;
+      }
       LVLA_CHECK(j.contains("final_episode_success"), "it records no per-episode outcomes of its last evaluation "
                  "(a run made before they were recorded); evaluate it again with lvla_lifelong --final-eval");
       const auto strings = j.at("final_episode_success").get<std::vector<std::string>>();
@@ -90,7 +99,6 @@ std::vector<PooledRun> folder_runs(const std::string& folder, const std::string&
         for (char c : s) ep.push_back(c == '1' ? 1 : 0);
         r.outcomes.push_back(std::move(ep));
       }
-      r.settings = read_run_settings(j);
     } catch (const nlohmann::json::exception& e) {
       throw Error(detail::cat(file, ": ", e.what()));
     } catch (const Error& e) {
@@ -197,7 +205,10 @@ int main(int argc, char** argv) {
         LVLA_CHECK(d.empty(), kv.second.file, " was run with ", d.substr(0, d.find(" (this call")), ", ", ref->file,
                    " otherwise: runs of one method must agree in every setting but the task order to be pooled");
       }
-      LVLA_CHECK(!by_method[m].empty(), "no finished run of '", method, "' in ", arms ? arm_of[m].first : runs_arg);
+      bool any_finished = false;
+      for (const auto& kv : by_method[m]) any_finished = any_finished || kv.second.finished();
+      LVLA_CHECK(any_finished, "no finished run of '", method, "' in ", arms ? arm_of[m].first : runs_arg,
+                 by_method[m].empty() ? "" : " (its runs there are unfinished: finish them with lvla_lifelong --resume)");
     }
     // the units every method has
     std::vector<std::pair<std::size_t, std::uint64_t>> units;
@@ -206,10 +217,17 @@ int main(int argc, char** argv) {
     for (const auto& mv : by_method)
       for (const auto& kv : mv.second) all.insert(kv.first);
     for (const auto& u : all) {
-      bool every = true;
-      for (const std::string& m : methods) every = every && by_method[m].count(u) > 0;
-      if (every) units.push_back(u);
-      else left_out.push_back(folders[u.first] + " seed " + std::to_string(u.second));
+      std::string why;  // what keeps the unit out: a method without a run there, or an unfinished one
+      for (const std::string& m : methods) {
+        const auto it = by_method[m].find(u);
+        if (it == by_method[m].end())
+          why += detail::cat(why.empty() ? "" : ", ", "no ", m);
+        else if (!it->second.finished())
+          why += detail::cat(why.empty() ? "" : ", ", m, " unfinished (", it->second.completed, " of ",
+                             it->second.order.size(), " tasks)");
+      }
+      if (why.empty()) units.push_back(u);
+      else left_out.push_back(detail::cat(folders[u.first], " seed ", u.second, " (", why, ")"));
     }
     LVLA_CHECK(!units.empty(), "no (folder, seed) has a finished run of every method in --methods");
     for (const auto& u : units) {

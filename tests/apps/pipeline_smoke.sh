@@ -258,7 +258,7 @@ augment_stream() {
 # runs of one method made with other settings and unknown methods; --arm pairs arms by seed
 pool_runs() {
   "$BIN/lvla_pool_runs" --runs "$W/run,$W/tied" --methods er,lifelong_vla --out "$W/pool.json" > "$W/pool.log" &&
-  grep -q '^| er - lifelong_vla | ' "$W/pool.log" && grep -q 'Left out .*tied seed 0;' "$W/pool.log" &&
+  grep -q '^| er - lifelong_vla | ' "$W/pool.log" && grep -q 'Left out .*tied seed 0 (no lifelong_vla);' "$W/pool.log" &&
   grep -q '"verdict"' "$W/pool.json" &&
   { ! "$BIN/lvla_pool_runs" --runs "$W/run,$W/lr_lora" --methods er > "$W/pool_bad.log" 2>&1; } &&
   grep -q 'must agree in every setting but the task order' "$W/pool_bad.log" &&
@@ -277,7 +277,16 @@ pool_runs() {
   { ! "$BIN/lvla_pool_runs" --runs "$W/run+$W/tied" --methods er > "$W/group_twice.log" 2>&1; } &&
   grep -q 'has er seed 0 twice' "$W/group_twice.log" &&
   { ! "$BIN/lvla_pool_runs" --runs "$W/run+$W/augment" --methods er,lifelong_vla_raw_replay > "$W/group_other.log" 2>&1; } &&
-  grep -q 'was run with --augment true, .* must come from one sweep' "$W/group_other.log"
+  grep -q 'was run with --augment true, .* must come from one sweep' "$W/group_other.log" &&
+  # an unfinished run (a sweep still running) leaves its unit out, named with its reason
+  rm -rf "$W/unfinished" && cp -r "$W/run" "$W/unfinished" &&
+  sed -i 's/"completed_tasks": *[0-9]*/"completed_tasks": 1/' "$W/unfinished/runs/er_seed0/run.json" &&
+  grep -q '"completed_tasks": 1' "$W/unfinished/runs/er_seed0/run.json" &&
+  "$BIN/lvla_pool_runs" --runs "$W/run,$W/unfinished" --methods er,lifelong_vla > "$W/pool_unfinished.log" &&
+  grep -q '1 (folder, seed) unit(s)' "$W/pool_unfinished.log" &&
+  grep -q "Left out .*unfinished seed 0 (er unfinished (1 of [0-9]* tasks));" "$W/pool_unfinished.log" &&
+  { ! "$BIN/lvla_pool_runs" --runs "$W/unfinished" --methods er > "$W/pool_none.log" 2>&1; } &&
+  grep -q "no finished run of 'er' .*its runs there are unfinished" "$W/pool_none.log"
 }
 
 # a backbone with another patch size and the contact drawer expert records both
