@@ -11,3 +11,12 @@ target_include_directories(lvla_python PRIVATE ${PROJECT_SOURCE_DIR}/apps)  # pi
 # computes what they compute, bit for bit (tests/python/test_policy.py checks it).
 target_link_libraries(lvla_python PRIVATE lvla::lvla lvla::sim lvla_dev_flags)
 install(TARGETS lvla_python LIBRARY DESTINATION ${LVLA_PYTHON_INSTALL_DIR} COMPONENT python)
+# Its type stubs, read off the module after every link (python/stubgen.py): the PEP 561 stub-only
+# package lvla-stubs beside it, here and where it is installed, for type checkers and editors.
+if(NOT LVLA_SANITIZE)  # an instrumented module cannot be imported by a plain interpreter
+  add_custom_command(TARGET lvla_python POST_BUILD
+    COMMAND "${Python3_EXECUTABLE}" ${CMAKE_CURRENT_SOURCE_DIR}/stubgen.py $<TARGET_FILE_DIR:lvla_python>
+            ${PROJECT_BINARY_DIR}/python
+    COMMENT "lvla: type stubs of the Python module (python/lvla-stubs)" VERBATIM)
+  install(DIRECTORY ${PROJECT_BINARY_DIR}/python/lvla-stubs DESTINATION ${LVLA_PYTHON_INSTALL_DIR} COMPONENT python)
+endif()

@@ -10,7 +10,7 @@
 # compile time would double the suite's): scripts/bench.sh builds and runs them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/deps.sh
+bash scripts/deps.sh python3-mypy  # mypy: the Python stubs test
 launcher=()
 command -v ccache >/dev/null && launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
 jobs=${LVLA_JOBS:-2}

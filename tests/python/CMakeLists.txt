@@ -21,6 +21,17 @@ else()
       WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR})
     set_tests_properties(python.${_f} PROPERTIES ENVIRONMENT "${_pyenv}" TIMEOUT 900)
   endforeach()
+  # the type stubs against the module: mypy's stubtest (Debian's python3-mypy, which
+  # scripts/test.sh installs)
+  execute_process(COMMAND "${Python3_EXECUTABLE}" -c "import mypy.stubtest" RESULT_VARIABLE _no_mypy OUTPUT_QUIET ERROR_QUIET)
+  if(_no_mypy)
+    message(STATUS "lvla: mypy not found for ${Python3_EXECUTABLE} (python3-mypy): the stub test is skipped")
+  else()
+    add_test(NAME python.stubs
+      COMMAND "${Python3_EXECUTABLE}" -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/test_stubs.py
+      WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR})
+    set_tests_properties(python.stubs PROPERTIES ENVIRONMENT "${_pyenv}" TIMEOUT 900)
+  endif()
 endif()
 
 set(_ex ${PROJECT_SOURCE_DIR}/examples/python)
@@ -46,6 +57,6 @@ endif()
 # from there with nothing else on the path.
 add_test(NAME python.install
   COMMAND sh -c "rm -rf stage && DESTDIR=$PWD/stage \"${CMAKE_COMMAND}\" --install \"${PROJECT_BINARY_DIR}\" --component python > install.log && \
-PYTHONPATH=\"$PWD/stage${LVLA_PYTHON_INSTALL_DIR}\" \"${Python3_EXECUTABLE}\" -c 'import lvla, os; assert os.path.realpath(lvla.__file__).startswith(os.path.realpath(\"stage\")), lvla.__file__; print(\"installed\", lvla.__file__, lvla.sim.task_names()[0])'"
+PYTHONPATH=\"$PWD/stage${LVLA_PYTHON_INSTALL_DIR}\" \"${Python3_EXECUTABLE}\" -c 'import lvla, os; assert os.path.realpath(lvla.__file__).startswith(os.path.realpath(\"stage\")), lvla.__file__; assert os.path.isfile(os.path.join(os.path.dirname(lvla.__file__), \"lvla-stubs\", \"__init__.pyi\")), \"no stubs\"; print(\"installed\", lvla.__file__, lvla.sim.task_names()[0])'"
   WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR})
 set_tests_properties(python.install PROPERTIES PASS_REGULAR_EXPRESSION "installed .*put_red_cube_in_basket")
