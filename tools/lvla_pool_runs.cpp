@@ -119,8 +119,9 @@ std::vector<PooledRun> group_runs(const std::string& group, const std::string& m
     LVLA_CHECK(!folder.empty(), "'", group, "': an empty folder name in a '+' group");
     for (PooledRun& r : folder_runs(folder, method)) {
       for (const PooledRun& o : out)
-        LVLA_CHECK(o.seed != r.seed, "'", group, "' has ", method, " seed ", r.seed, " twice (", o.file, " and ",
-                   r.file, "): a seed may come from one folder of a '+' group only");
+        LVLA_CHECK(o.seed != r.seed, "'", group, "' has ", method, " seed ", r.seed, " twice (", o.file,
+                   o.finished() ? "" : ", unfinished,", " and ", r.file, r.finished() ? "" : ", unfinished",
+                   "): a seed may come from one folder of a '+' group only (remove the copy not to pool)");
       out.push_back(std::move(r));
     }
   }
@@ -213,6 +214,7 @@ int main(int argc, char** argv) {
     // the units every method has
     std::vector<std::pair<std::size_t, std::uint64_t>> units;
     std::vector<std::string> left_out;
+    nlohmann::json unfinished = nlohmann::json::array();  // the unfinished runs of the units left out
     std::set<std::pair<std::size_t, std::uint64_t>> all;
     for (const auto& mv : by_method)
       for (const auto& kv : mv.second) all.insert(kv.first);
@@ -222,9 +224,13 @@ int main(int argc, char** argv) {
         const auto it = by_method[m].find(u);
         if (it == by_method[m].end())
           why += detail::cat(why.empty() ? "" : ", ", "no ", m);
-        else if (!it->second.finished())
+        else if (!it->second.finished()) {
           why += detail::cat(why.empty() ? "" : ", ", m, " unfinished (", it->second.completed, " of ",
                              it->second.order.size(), " tasks)");
+          unfinished.push_back({{"folder", folders[u.first]}, {"seed", u.second}, {"method", m},
+                                {"file", it->second.file}, {"completed_tasks", it->second.completed},
+                                {"tasks", it->second.order.size()}});
+        }
       }
       if (why.empty()) units.push_back(u);
       else left_out.push_back(detail::cat(folders[u.first], " seed ", u.second, " (", why, ")"));
@@ -261,16 +267,19 @@ int main(int argc, char** argv) {
     report["units"] = nlohmann::json::array();
     for (const auto& u : units) report["units"].push_back({{"folder", folders[u.first]}, {"seed", u.second}});
     report["left_out"] = left_out;
+    report["unfinished"] = unfinished;
     if (arms)
       for (const auto& kv : arm_of) report["arms"][kv.first] = kv.second.first + ":" + kv.second.second;
     report["resamples"] = resamples;
     report["seed"] = seed;
     if (arms)
       std::printf("lvla_pool_runs: %zu arm(s), %zu seed(s) with a run of every arm%s\n\n", methods.size(), units.size(),
-                  left_out.empty() ? "" : " (left out, lacking an arm: see below)");
+                  left_out.empty() ? "" : detail::cat(" (", left_out.size(), " left out, ", unfinished.size(),
+                                                      " unfinished run(s) among them: see below)").c_str());
     else
       std::printf("lvla_pool_runs: %zu folder(s), %zu (folder, seed) unit(s) with every method%s\n\n", folders.size(),
-                  units.size(), left_out.empty() ? "" : " (left out, lacking a method: see below)");
+                  units.size(), left_out.empty() ? "" : detail::cat(" (", left_out.size(), " left out, ", unfinished.size(),
+                                                                    " unfinished run(s) among them: see below)").c_str());
     const std::size_t columns = arms ? 0 : folders.size();  // per-folder SR columns
     std::printf("| %s | units | SR | 95 %% interval |", arms ? "Arm" : "Method");
     for (std::size_t f = 0; f < columns; ++f) std::printf(" %s |", folders[f].c_str());
@@ -320,7 +329,7 @@ int main(int argc, char** argv) {
         }
     }
     if (!left_out.empty()) {
-      std::printf("\nLeft out (not every method has a finished run there):");
+      std::printf("\nLeft out (not every %s has a finished run there):", arms ? "arm" : "method");
       for (const std::string& s : left_out) std::printf(" %s;", s.c_str());
       std::printf("\n");
     }

@@ -280,11 +280,22 @@ pool_runs() {
   grep -q 'was run with --augment true, .* must come from one sweep' "$W/group_other.log" &&
   # an unfinished run (a sweep still running) leaves its unit out, named with its reason
   rm -rf "$W/unfinished" && cp -r "$W/run" "$W/unfinished" &&
-  sed -i 's/"completed_tasks": *[0-9]*/"completed_tasks": 1/' "$W/unfinished/runs/er_seed0/run.json" &&
-  grep -q '"completed_tasks": 1' "$W/unfinished/runs/er_seed0/run.json" &&
-  "$BIN/lvla_pool_runs" --runs "$W/run,$W/unfinished" --methods er,lifelong_vla > "$W/pool_unfinished.log" &&
-  grep -q '1 (folder, seed) unit(s)' "$W/pool_unfinished.log" &&
+  python3 - "$W/unfinished/runs/er_seed0/run.json" <<'PY' &&
+import json, sys
+j = json.load(open(sys.argv[1]))
+j["completed_tasks"] = 1  # as a run stands after its first task: no last evaluation yet
+for k in ("final_episode_success", "metrics"):
+    j.pop(k, None)
+json.dump(j, open(sys.argv[1], "w"))
+PY
+  "$BIN/lvla_pool_runs" --runs "$W/run,$W/unfinished" --methods er,lifelong_vla --out "$W/pool_unfinished.json" > "$W/pool_unfinished.log" &&
+  grep -q '^lvla_pool_runs: 2 folder(s), 1 (folder, seed) unit(s) with every method (1 left out, 1 unfinished' "$W/pool_unfinished.log" &&
   grep -q "Left out .*unfinished seed 0 (er unfinished (1 of [0-9]* tasks));" "$W/pool_unfinished.log" &&
+  grep -q '"completed_tasks": 1' "$W/pool_unfinished.json" &&
+  { ! "$BIN/lvla_pool_runs" --arm a="$W/unfinished:er" --arm b="$W/run:er" > "$W/pool_unfinished_arms.log" 2>&1; } &&
+  grep -q "no finished run of 'er' in .*unfinished (its runs there are unfinished" "$W/pool_unfinished_arms.log" &&
+  { ! "$BIN/lvla_pool_runs" --runs "$W/run+$W/unfinished" --methods er > "$W/pool_group_unfinished.log" 2>&1; } &&
+  grep -q "er seed 0 twice (.*, unfinished).*remove the copy not to pool" "$W/pool_group_unfinished.log" &&
   { ! "$BIN/lvla_pool_runs" --runs "$W/unfinished" --methods er > "$W/pool_none.log" 2>&1; } &&
   grep -q "no finished run of 'er' .*its runs there are unfinished" "$W/pool_none.log"
 }
