@@ -18,5 +18,6 @@ if(NOT LVLA_SANITIZE)  # an instrumented module cannot be imported by a plain in
     COMMAND "${Python3_EXECUTABLE}" ${CMAKE_CURRENT_SOURCE_DIR}/stubgen.py $<TARGET_FILE_DIR:lvla_python>
             ${PROJECT_BINARY_DIR}/python
     COMMENT "lvla: type stubs of the Python module (python/lvla-stubs)" VERBATIM)
-  install(DIRECTORY ${PROJECT_BINARY_DIR}/python/lvla-stubs DESTINATION ${LVLA_PYTHON_INSTALL_DIR} COMPONENT python)
+  install(DIRECTORY ${PROJECT_BINARY_DIR}/python/lvla-stubs DESTINATION ${LVLA_PYTHON_INSTALL_DIR} COMPONENT python
+          FILES_MATCHING PATTERN "*.pyi")
 endif()

@@ -22,7 +22,8 @@ ANY_NAMES = {"handle": "typing.Any", "dtype": "numpy.dtype[typing.Any]", "object
 TYPING_NAMES = ("List", "Dict", "Tuple", "Optional", "Union", "Callable", "Iterator", "Iterable", "Sequence",
                 "Set", "Any")
 # dunder methods worth a stub (the others are object's)
-DUNDERS = ("__init__", "__call__", "__enter__", "__exit__", "__len__", "__getitem__", "__iter__", "__repr__")
+DUNDERS = ("__init__", "__call__", "__enter__", "__exit__", "__len__", "__getitem__", "__iter__", "__repr__", "__eq__",
+           "__ne__")
 
 
 class StubError(Exception):
@@ -31,11 +32,15 @@ class StubError(Exception):
 
 def split_top(s, sep=","):
     """Splits s at the separators outside brackets and quotes."""
-    out, depth, quote, cur = [], 0, None, ""
+    out, depth, quote, cur, escaped = [], 0, None, "", False
     for c in s:
         if quote:
             cur += c
-            if c == quote:
+            if escaped:
+                escaped = False
+            elif c == "\\":
+                escaped = True
+            elif c == quote:
                 quote = None
             continue
         if c in "'\"":
@@ -61,6 +66,7 @@ def convert_type(t, here):
     def repl_array(m):
         return "numpy.typing.NDArray[%s]" % m.group(1)
 
+    t = re.sub(r"numpy\.ndarray\[bool(?=[\[\],])", "numpy.ndarray[numpy.bool_", t)
     t = re.sub(r"numpy\.ndarray\[(numpy\.[a-z0-9_]+)(?:\[[^\]]*\])?(?:, flags\.[a-z_]+)*\]", repl_array, t)
     for name, repl in ANY_NAMES.items():
         t = re.sub(r"(?<![\w.])%s(?![\w.\[])" % re.escape(name), repl, t)
@@ -96,7 +102,7 @@ def parse_signature(line, here):
         if default:
             s += " = ..."
         params.append(s)
-    ret = convert_type(m.group(3), here) if m.group(3) else "None"
+    ret = convert_type(m.group(3), here) if m.group(3) else "typing.Any"  # pybind11 writes one when it knows
     return params, ret
 
 
@@ -104,7 +110,9 @@ def doc_parts(obj):
     """(signature lines, the docstring's prose) of a pybind11 function."""
     doc = inspect.getdoc(obj) or ""
     lines = doc.splitlines()
-    if lines and lines[0].strip().endswith("Overloaded function."):
+    # pybind11 writes an overloaded function as 'name(*args, **kwargs)', 'Overloaded function.',
+    # then '1. name(...) -> ...' and its text, '2. ...'
+    if any(l.strip() == "Overloaded function." for l in lines[:2]):
         sigs = [re.sub(r"^\d+\.\s*", "", l) for l in lines if re.match(r"^\d+\.\s+\w+\(", l)]
         return sigs, ""
     if not lines:
@@ -120,11 +128,15 @@ def docstring(text, indent):
     return '%s"""\n%s\n%s"""\n' % (indent, body, indent)
 
 
-def function_stub(name, obj, here, indent="", static=False):
+def function_stub(name, obj, here, indent="", static=False, cls_name=None):
     sigs, prose = doc_parts(obj)
     out = ""
     for sig in sigs:
         params, ret = parse_signature(sig, here)
+        if name in ("__eq__", "__ne__"):
+            params = ["self", "other: object"]  # object's signature, as type checkers require
+        if name == "__enter__" and cls_name and ret == "typing.Any":
+            ret = cls_name  # the bindings' context managers hand back themselves
         if static and params and params[0] == "self":
             params = params[1:]
         if len(sigs) > 1:
@@ -162,6 +174,8 @@ def class_stub(name, cls, here):
     out = "class %s%s:\n" % (name, base)
     out += docstring(inspect.getdoc(cls) or "", "    ")
     body = ""
+    if "__hash__" in cls.__dict__ and cls.__dict__["__hash__"] is None:  # __eq__ without __hash__: unhashable
+        body += "    __hash__: typing.ClassVar[None]  # type: ignore[assignment]\n"
     for key, value in cls.__dict__.items():
         if key.startswith("_") and key not in DUNDERS:
             continue
@@ -170,7 +184,7 @@ def class_stub(name, cls, here):
         elif isinstance(value, staticmethod):
             body += function_stub(key, value.__func__, here, "    ", static=True)
         elif type(value).__name__ == "instancemethod":
-            body += function_stub(key, value.__func__, here, "    ")
+            body += function_stub(key, value.__func__, here, "    ", cls_name=name)
         elif type(value).__name__ == "wrapper_descriptor":
             continue  # object's own slot (no constructor bound)
         elif inspect.isbuiltin(value) or callable(value):
@@ -183,8 +197,8 @@ def class_stub(name, cls, here):
 
 
 def module_stub(mod, here, submodules=()):
-    out = '"""%s"""\n' % (inspect.getdoc(mod) or here).replace('"""', "'''")
-    out += "import typing\n\nimport numpy\nimport numpy.typing\n\nimport lvla\n"
+    out = docstring(inspect.getdoc(mod) or here, "").replace('"""\n', '"""', 1)
+    out += "import os\nimport typing\n\nimport numpy\nimport numpy.typing\n\nimport lvla\n"
     for s in submodules:
         out += "from . import %s as %s\n" % (s, s)
     out += "\n"
@@ -209,11 +223,16 @@ def module_stub(mod, here, submodules=()):
 
 
 def write_atomic(path, text):
-    d = os.path.dirname(path)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path), prefix=".tmp-", suffix=".part")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp's 0600 would keep the stubs from other users
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
 
 
 def main(argv):
@@ -233,8 +252,17 @@ def main(argv):
         print("stubgen.py: %s" % e, file=sys.stderr)
         return 1
     for name, text in files.items():
-        compile(text, name, "exec")  # a stub that is not Python fails the build here
+        try:
+            compile(text, name, "exec")  # a stub that is not Python fails the build here
+        except SyntaxError as e:
+            print("stubgen.py: the stub %s would not be Python at line %s: %r (a C++ type without a Python name "
+                  "in a binding's signature?)" % (name, e.lineno, (e.text or "").strip()), file=sys.stderr)
+            return 1
+    for name, text in files.items():
         write_atomic(os.path.join(out, name), text)
+    for old in os.listdir(out):  # stubs of submodules that are gone
+        if old.endswith(".pyi") and old not in files:
+            os.remove(os.path.join(out, old))
     return 0
 
 

@@ -1,19 +1,27 @@
 # The type stubs the build writes beside the module (python/stubgen.py -> <build>/python/lvla-stubs):
-# they are those of the module as built now; mypy's stubtest checks them against the module (every
-# public class, function, method and property is in them and nothing else; pybind11 functions carry
-# no runtime signature, so their parameters come from the docstrings' signatures, which the
-# examples and a misuse check exercise); the Python examples type-check against them.
+# they are those of the module as built now; they name every public class, function, method and
+# property of the module and nothing else (compared here by name, and by mypy's stubtest); the
+# signature reader is checked on pybind11's forms, since stubtest cannot compare the parameters of
+# pybind11 functions (they carry no runtime signature); and the Python examples type-check
+# against the stubs, which report a wrong argument type and an unknown method.
+import ast
 import inspect
 import os
 import pathlib
+import re
 import shutil
 import subprocess
 import sys
 
+import pytest
+
 import lvla
 
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 STUBS = pathlib.Path(lvla.__file__).resolve().parent / "lvla-stubs"
-EXAMPLES = pathlib.Path(__file__).resolve().parents[2] / "examples" / "python"
+EXAMPLES = ROOT / "examples" / "python"
+sys.path.insert(0, str(ROOT / "python"))
+import stubgen  # noqa: E402
 
 
 def mypy_tree(tmp_path):
@@ -43,22 +51,83 @@ def test_the_stubs_are_those_of_the_module_as_built(tmp_path):
     assert sorted(p.name for p in (tmp_path / "lvla-stubs").glob("*.pyi")) == sorted(p.name for p in STUBS.glob("*.pyi"))
 
 
+def stub_names(path):
+    """{name: set of member names} of a stub file's classes, and its top-level names under ''."""
+    tree = ast.parse(path.read_text())
+    out = {"": set()}
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+            out[""].add(node.name)
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            out[""].add(node.target.id)
+        if isinstance(node, ast.ClassDef):
+            members = set()
+            for m in node.body:
+                if isinstance(m, ast.FunctionDef):
+                    members.add(m.name)
+                elif isinstance(m, ast.AnnAssign) and isinstance(m.target, ast.Name):
+                    members.add(m.target.id)
+            out[node.name] = members
+    return out
+
+
+@pytest.mark.parametrize("mod", [lvla, lvla.sim, lvla.lora, lvla.lifelong], ids=lambda m: m.__name__)
+def test_the_stubs_name_what_the_module_has(mod):
+    stub = STUBS / ("__init__.pyi" if mod is lvla else mod.__name__.split(".")[1] + ".pyi")
+    names = stub_names(stub)
+    public = {n for n in dir(mod) if not n.startswith("_") and not inspect.ismodule(getattr(mod, n))}
+    assert names[""] - {"__version__"} == public
+    for n in public:
+        cls = getattr(mod, n)
+        if not inspect.isclass(cls) or issubclass(cls, BaseException):
+            continue
+        members = {k for k in cls.__dict__ if (not k.startswith("_") or k in stubgen.DUNDERS)
+                   and type(cls.__dict__[k]).__name__ != "wrapper_descriptor"}
+        if cls.__dict__.get("__hash__", 0) is None:
+            members.add("__hash__")
+        assert names[n] == members, f"{mod.__name__}.{n}"
+
+
 def test_stubtest_finds_the_stubs_consistent_with_the_module(tmp_path):
     env = mypy_tree(tmp_path)
-    # pybind11 classes have pybind11's metaclass, which stubs do not spell; a class without a
-    # bound constructor keeps object's __init__ at runtime (its stub does too)
-    allow = []
-    for mod in (lvla, lvla.sim, lvla.lora, lvla.lifelong):
-        for name, obj in vars(mod).items():
-            if inspect.isclass(obj) and type(obj).__name__ == "pybind11_type":
-                allow.append(f"{mod.__name__}.{name}")
-                if type(obj.__dict__.get("__init__")).__name__ == "wrapper_descriptor":
-                    allow.append(f"{mod.__name__}.{name}.__init__")
-    (tmp_path / "allow.txt").write_text("\n".join(allow) + "\n")
-    r = subprocess.run([sys.executable, "-m", "mypy.stubtest", "lvla", "--allowlist", str(tmp_path / "allow.txt"),
-                        "--mypy-config-file", os.devnull], cwd=tmp_path, env=env, capture_output=True, text=True,
-                       timeout=600)
-    assert r.returncode == 0, r.stdout + r.stderr
+    r = subprocess.run([sys.executable, "-m", "mypy.stubtest", "lvla", "--mypy-config-file", os.devnull],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    # Expected, and only these: pybind11 classes have pybind11's metaclass, which stubs do not
+    # spell; a class without a bound constructor keeps object's __init__ at runtime.
+    errors = re.findall(r"^error: (\S+) (.*)$", r.stdout, re.M)
+    assert errors, r.stdout + r.stderr  # (stubtest ran and reported the metaclasses)
+    for path, what in errors:
+        obj = eval(path, {"lvla": lvla})  # noqa: S307 (a dotted name stubtest printed)
+        if what == "is inconsistent, metaclass differs":
+            assert inspect.isclass(obj) and type(obj).__name__ == "pybind11_type", path
+        else:
+            assert path.endswith(".__init__") and type(obj).__name__ == "wrapper_descriptor" and \
+                "stub does not have *args argument" in what, f"{path} {what}\n{r.stdout}"
+
+
+@pytest.mark.parametrize("line,params,ret", [
+    ("f(self: lvla.sim.Env, a: int, b: str = 'x, y', *, c: Dict[str, List[int]] = {'a': [1, 2]}) -> None",
+     ["self", "a: int", "b: str = ...", "*", "c: typing.Dict[str, typing.List[int]] = ..."], "None"),
+    ("g(x: numpy.ndarray[numpy.float32[m, n], flags.writeable, flags.c_contiguous], /, *args, **kwargs) -> lvla.sim.Env",
+     ["x: numpy.typing.NDArray[numpy.float32]", "/", "*args", "**kwargs"], "Env"),
+    ("h(m: numpy.ndarray[bool], d: str = 'it\\'s, quoted', e: Optional[lvla.Rng] = None) -> Tuple[int, float]",
+     ["m: numpy.typing.NDArray[numpy.bool_]", "d: str = ...", "e: typing.Optional[lvla.Rng] = ..."],
+     "typing.Tuple[int, float]"),
+    ("k(cb: Callable[[int, str], bool], h: handle, o: object, p: os.PathLike)",
+     ["cb: typing.Callable[[int, str], bool]", "h: typing.Any", "o: typing.Any", "p: os.PathLike"], "typing.Any"),
+])
+def test_the_signature_reader_on_pybind11s_forms(line, params, ret):
+    assert stubgen.parse_signature(line, "lvla.sim") == (params, ret)
+
+
+def test_overloads_become_typing_overloads():
+    def f():
+        pass
+    f.__doc__ = ("f(*args, **kwargs)\nOverloaded function.\n\n1. f(self: lvla.Rng, a: int) -> int\n\nOne.\n\n"
+                 "2. f(self: lvla.Rng, a: str) -> str\n\nTwo.\n")
+    out = stubgen.function_stub("f", f, "lvla", "    ")
+    assert out.count("@typing.overload") == 2
+    assert "def f(self, a: int) -> int: ..." in out and "def f(self, a: str) -> str: ..." in out
 
 
 def test_the_examples_type_check_against_the_stubs(tmp_path):
