@@ -130,6 +130,8 @@ def docstring(text, indent):
 
 def function_stub(name, obj, here, indent="", static=False, cls_name=None):
     sigs, prose = doc_parts(obj)
+    if name in ("__eq__", "__ne__"):
+        sigs = sigs[:1]  # one plain (self, other: object) stands for all of them
     out = ""
     for sig in sigs:
         params, ret = parse_signature(sig, here)
@@ -227,7 +229,9 @@ def write_atomic(path, text):
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp's 0600 would keep the stubs from other users
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # as open() would make it (mkstemp's 0600 keeps others out)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -260,8 +264,8 @@ def main(argv):
             return 1
     for name, text in files.items():
         write_atomic(os.path.join(out, name), text)
-    for old in os.listdir(out):  # stubs of submodules that are gone
-        if old.endswith(".pyi") and old not in files:
+    for old in os.listdir(out):  # stubs of submodules that are gone, temporaries of a killed run
+        if (old.endswith(".pyi") and old not in files) or (old.startswith(".tmp-") and old.endswith(".part")):
             os.remove(os.path.join(out, old))
     return 0
 

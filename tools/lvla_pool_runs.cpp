@@ -227,13 +227,15 @@ int main(int argc, char** argv) {
         else if (!it->second.finished()) {
           why += detail::cat(why.empty() ? "" : ", ", m, " unfinished (", it->second.completed, " of ",
                              it->second.order.size(), " tasks)");
-          unfinished.push_back({{"folder", folders[u.first]}, {"seed", u.second}, {"method", m},
-                                {"file", it->second.file}, {"completed_tasks", it->second.completed},
-                                {"tasks", it->second.order.size()}});
+          nlohmann::json e = {{"folder", arms ? arm_of[m].first : folders[u.first]}, {"seed", u.second},
+                              {"method", arms ? arm_of[m].second : m}, {"file", it->second.file},
+                              {"completed_tasks", it->second.completed}, {"tasks", it->second.order.size()}};
+          if (arms) e["arm"] = m;
+          unfinished.push_back(std::move(e));
         }
       }
       if (why.empty()) units.push_back(u);
-      else left_out.push_back(detail::cat(folders[u.first], " seed ", u.second, " (", why, ")"));
+      else left_out.push_back(detail::cat(arms ? std::string() : folders[u.first] + " ", "seed ", u.second, " (", why, ")"));
     }
     LVLA_CHECK(!units.empty(), "no (folder, seed) has a finished run of every method in --methods");
     for (const auto& u : units) {

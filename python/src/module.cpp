@@ -280,7 +280,7 @@ void bind_sim_module(py::module_& m) {
       .def("instruction_variant", [](const TaskRef& t, int v) { return t.task().instruction_variant(v); },
            py::arg("variant"), "Variant 0 is the canonical instruction, 1..n the paraphrases.")
       .def("__repr__", [](const TaskRef& t) { return "lvla.sim.Task('" + t.task().name + "')"; })
-      .def("__eq__", [](const TaskRef& a, const TaskRef& b) { return a.id == b.id; });
+      .def("__eq__", [](const TaskRef& a, const TaskRef& b) { return a.id == b.id; }, py::is_operator());  // another type: False
 
   m.def(
       "tasks",

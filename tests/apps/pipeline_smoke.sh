@@ -271,7 +271,7 @@ pool_runs() {
   # a '+' group of folders holds one sweep between them (here each method from another folder); a
   # seed may come from one of them only, and methods run with other settings are not paired
   "$BIN/lvla_pool_runs" --runs "$W/run+$W/tied" --methods lifelong_vla,lifelong_vla_tied_gate > "$W/group.log" &&
-  grep -q '^| lifelong_vla - lifelong_vla_tied_gate | ' "$W/group.log" && grep -q '1 (folder, seed) unit(s)' "$W/group.log" &&
+  grep -q '^| lifelong_vla - lifelong_vla_tied_gate | ' "$W/group.log" && grep -q '^lvla_pool_runs: 1 folder(s), 1 (folder, seed) unit(s)' "$W/group.log" &&
   "$BIN/lvla_pool_runs" --arm tied="$W/run+$W/tied:lifelong_vla_tied_gate" --arm plain=$W/run:lifelong_vla > "$W/group_arms.log" &&
   grep -q '^| tied - plain | ' "$W/group_arms.log" &&
   { ! "$BIN/lvla_pool_runs" --runs "$W/run+$W/tied" --methods er > "$W/group_twice.log" 2>&1; } &&
@@ -291,7 +291,26 @@ PY
   "$BIN/lvla_pool_runs" --runs "$W/run,$W/unfinished" --methods er,lifelong_vla --out "$W/pool_unfinished.json" > "$W/pool_unfinished.log" &&
   grep -q '^lvla_pool_runs: 2 folder(s), 1 (folder, seed) unit(s) with every method (1 left out, 1 unfinished' "$W/pool_unfinished.log" &&
   grep -q "Left out .*unfinished seed 0 (er unfinished (1 of [0-9]* tasks));" "$W/pool_unfinished.log" &&
-  grep -q '"completed_tasks": 1' "$W/pool_unfinished.json" &&
+  python3 - "$W/pool_unfinished.json" <<'PY' &&
+import json, sys
+j = json.load(open(sys.argv[1]))
+u = j["unfinished"]
+assert len(u) == 1 and u[0]["method"] == "er" and u[0]["seed"] == 0 and u[0]["completed_tasks"] == 1, u
+assert len(j["left_out"]) == 1 and len(j["units"]) == 1, j
+PY
+  # with --arm: an arm's unfinished seed is left out, named by the arm's folder and method (arm a
+  # has a finished seed 0 and an unfinished seed 1, arm b seed 0 alone)
+  rm -rf "$W/arm2" && mkdir -p "$W/arm2/runs" && cp -r "$W/run/runs/er_seed0" "$W/arm2/runs/" &&
+  cp -r "$W/unfinished/runs/er_seed0" "$W/arm2/runs/er_seed1" &&
+  python3 -c 'import json, sys; f = sys.argv[1]; j = json.load(open(f)); j["seed"] = 1; json.dump(j, open(f, "w"))' "$W/arm2/runs/er_seed1/run.json" &&
+  "$BIN/lvla_pool_runs" --arm a="$W/arm2:er" --arm b="$W/run:lifelong_vla" --out "$W/pool_arms_unfinished.json" > "$W/pool_arms_unfinished.log" &&
+  grep -q '^lvla_pool_runs: 2 arm(s), 1 seed(s) with a run of every arm (1 left out, 1 unfinished' "$W/pool_arms_unfinished.log" &&
+  grep -q 'Left out (not every arm has a finished run there): seed 1 (a unfinished (1 of [0-9]* tasks), no b);' "$W/pool_arms_unfinished.log" &&
+  python3 - "$W/pool_arms_unfinished.json" "$W/arm2" <<'PY' &&
+import json, sys
+u = json.load(open(sys.argv[1]))["unfinished"]
+assert len(u) == 1 and u[0]["arm"] == "a" and u[0]["method"] == "er" and u[0]["folder"] == sys.argv[2] and u[0]["seed"] == 1, u
+PY
   { ! "$BIN/lvla_pool_runs" --arm a="$W/unfinished:er" --arm b="$W/run:er" > "$W/pool_unfinished_arms.log" 2>&1; } &&
   grep -q "no finished run of 'er' in .*unfinished (its runs there are unfinished" "$W/pool_unfinished_arms.log" &&
   { ! "$BIN/lvla_pool_runs" --runs "$W/run+$W/unfinished" --methods er > "$W/pool_group_unfinished.log" 2>&1; } &&

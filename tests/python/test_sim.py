@@ -20,6 +20,7 @@ def test_suites_and_tasks():
     assert [t.name for t in sim.tasks("pretrain")] == pretrain
     t = sim.Task("open_drawer")
     assert t == sim.Task(t.id) and t.suite == "lifelong"
+    assert (t == 5) is False and (t != None) is True and t not in [1, "open_drawer"]  # another type: unequal, no error
     assert t.instruction == "open the drawer" and t.instruction_variant(0) == t.instruction
     assert len(t.paraphrases) >= 3 and t.instruction_variant(1) == t.paraphrases[0]
     assert t.max_steps == 90

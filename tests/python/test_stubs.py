@@ -97,9 +97,13 @@ def test_stubtest_finds_the_stubs_consistent_with_the_module(tmp_path):
     errors = re.findall(r"^error: (\S+) (.*)$", r.stdout, re.M)
     assert errors, r.stdout + r.stderr  # (stubtest ran and reported the metaclasses)
     for path, what in errors:
-        obj = eval(path, {"lvla": lvla})  # noqa: S307 (a dotted name stubtest printed)
+        assert re.fullmatch(r"lvla(\.\w+)+", path), r.stdout
+        obj = lvla
+        for part in path.split(".")[1:]:
+            obj = getattr(obj, part, None)
+        assert obj is not None, f"{path} {what}\n{r.stdout}"
         if what == "is inconsistent, metaclass differs":
-            assert inspect.isclass(obj) and type(obj).__name__ == "pybind11_type", path
+            assert inspect.isclass(obj) and type(obj).__name__ == "pybind11_type", f"{path}\n{r.stdout}"
         else:
             assert path.endswith(".__init__") and type(obj).__name__ == "wrapper_descriptor" and \
                 "stub does not have *args argument" in what, f"{path} {what}\n{r.stdout}"
@@ -146,10 +150,13 @@ def test_a_misuse_is_caught_by_the_stubs(tmp_path):
     bad = tmp_path / "bad.py"
     bad.write_text("import lvla\n"
                    "env = lvla.sim.Env('open_drawer', image_size='64')\n"
-                   "lvla.Policy('x').act_chunk()\n")
+                   "lvla.Policy('x').act_chunk()\n"
+                   "with lvla.sim.Env('open_drawer') as e:\n"
+                   "    e.no_such_method()\n")
     r = subprocess.run([sys.executable, "-m", "mypy", "--no-incremental", "--cache-dir", os.devnull,
                         "--config-file", os.devnull, str(bad)], cwd=tmp_path, env=env, capture_output=True, text=True,
                        timeout=600)
     assert r.returncode == 1, r.stdout + r.stderr
     assert 'Argument "image_size" to "Env" has incompatible type "str"; expected "int"' in r.stdout, r.stdout
     assert '"Policy" has no attribute "act_chunk"' in r.stdout, r.stdout
+    assert '"Env" has no attribute "no_such_method"' in r.stdout, r.stdout  # __enter__ gives the Env
