@@ -274,14 +274,14 @@ int main(int argc, char** argv) {
       for (const auto& kv : arm_of) report["arms"][kv.first] = kv.second.first + ":" + kv.second.second;
     report["resamples"] = resamples;
     report["seed"] = seed;
+    const std::string left_note = left_out.empty() ? "" : detail::cat(" (", left_out.size(), " left out, ", unfinished.size(),
+                                                                      " unfinished run(s) among them: see below)");
     if (arms)
       std::printf("lvla_pool_runs: %zu arm(s), %zu seed(s) with a run of every arm%s\n\n", methods.size(), units.size(),
-                  left_out.empty() ? "" : detail::cat(" (", left_out.size(), " left out, ", unfinished.size(),
-                                                      " unfinished run(s) among them: see below)").c_str());
+                  left_note.c_str());
     else
       std::printf("lvla_pool_runs: %zu folder(s), %zu (folder, seed) unit(s) with every method%s\n\n", folders.size(),
-                  units.size(), left_out.empty() ? "" : detail::cat(" (", left_out.size(), " left out, ", unfinished.size(),
-                                                                    " unfinished run(s) among them: see below)").c_str());
+                  units.size(), left_note.c_str());
     const std::size_t columns = arms ? 0 : folders.size();  // per-folder SR columns
     std::printf("| %s | units | SR | 95 %% interval |", arms ? "Arm" : "Method");
     for (std::size_t f = 0; f < columns; ++f) std::printf(" %s |", folders[f].c_str());
