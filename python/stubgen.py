@@ -92,15 +92,14 @@ def parse_signature(line, here):
         if not pm:
             raise StubError("cannot read the parameter %r of %r" % (p, line))
         name, ann, default = pm.group(1), pm.group(2), pm.group(3)
-        # a default is written as `...` (its repr may not be Python)
-        if name == "self" or (ann and name.lstrip("*") == "self"):
+        if name == "self":
             params.append("self")
             continue
         s = name
         if ann:
             s += ": " + convert_type(split_top(ann, "=")[0], here)
         if default:
-            s += " = ..."
+            s += " = ..."  # its repr may not be Python
         params.append(s)
     ret = convert_type(m.group(3), here) if m.group(3) else "typing.Any"  # pybind11 writes one when it knows
     return params, ret
@@ -151,18 +150,21 @@ def function_stub(name, obj, here, indent="", static=False, cls_name=None):
     return out
 
 
-def property_stub(name, prop, here, indent):
-    sigs, prose = doc_parts(prop.fget)
-    prose = prose or (prop.__doc__ or "").strip()  # pybind11 puts a property's text on the property
-    # a property getter's signature is '(self: lvla.X) -> T' without a name
+def accessor_signature(name, fn, here):
+    """(params, return) of a property's getter or setter, whose signature pybind11 writes without a
+    name: '(arg0: lvla.X) -> T'."""
+    sigs, prose = doc_parts(fn)
     sig = sigs[0] if sigs[0].lstrip().startswith(name) else name + sigs[0].strip()
-    _, ret = parse_signature(sig, here)
+    return parse_signature(sig, here), prose
+
+
+def property_stub(name, prop, here, indent):
+    (_, ret), prose = accessor_signature(name, prop.fget, here)
+    prose = prose or (prop.__doc__ or "").strip()  # pybind11 puts a property's text on the property
     out = "%s@property\n%sdef %s(self) -> %s:%s\n" % (indent, indent, name, ret, "" if prose else " ...")
     out += docstring(prose, indent + "    ")
     if prop.fset is not None:
-        ssigs, _ = doc_parts(prop.fset)
-        ssig = ssigs[0] if ssigs[0].lstrip().startswith(name) else name + ssigs[0].strip()
-        params, _ = parse_signature(ssig, here)
+        (params, _), _ = accessor_signature(name, prop.fset, here)
         last = [q for q in params if q not in ("*", "/")][-1]  # (instance, value)
         value = last.split(":", 1)[1].split(" = ")[0].strip() if ":" in last else "typing.Any"
         out += "%s@%s.setter\n%sdef %s(self, value: %s) -> None: ...\n" % (indent, name, indent, name, value)
