@@ -34,8 +34,15 @@ def mypy_tree(tmp_path):
     return env
 
 
+def run_mypy(tmp_path, *args):
+    """mypy on args with the stubs as the package `lvla` (no cache, no config file)."""
+    return subprocess.run([sys.executable, "-m", "mypy", "--no-incremental", "--cache-dir", os.devnull,
+                           "--config-file", os.devnull, *args], cwd=tmp_path, env=mypy_tree(tmp_path),
+                          capture_output=True, text=True, timeout=600)
+
+
 def test_every_submodule_has_its_stub():
-    for name in ("sim", "lora", "lifelong"):
+    for name in stubgen.SUBMODULES:
         assert (STUBS / f"{name}.pyi").is_file()
         assert f"from . import {name} as {name}" in (STUBS / "__init__.pyi").read_text()
     # docstrings are kept: an editor shows the bindings' own help
@@ -135,27 +142,21 @@ def test_overloads_become_typing_overloads():
 
 
 def test_the_examples_type_check_against_the_stubs(tmp_path):
-    env = mypy_tree(tmp_path)
     files = sorted(str(p) for p in EXAMPLES.glob("*.py"))
     assert files
-    r = subprocess.run([sys.executable, "-m", "mypy", "--no-incremental", "--cache-dir", os.devnull,
-                        "--check-untyped-defs", "--config-file", os.devnull, *files], cwd=tmp_path, env=env,
-                       capture_output=True, text=True, timeout=600)
+    r = run_mypy(tmp_path, "--check-untyped-defs", *files)
     assert r.returncode == 0, r.stdout + r.stderr
 
 
 def test_a_misuse_is_caught_by_the_stubs(tmp_path):
     # the check has teeth: a wrong argument type and an unknown method are type errors
-    env = mypy_tree(tmp_path)
     bad = tmp_path / "bad.py"
     bad.write_text("import lvla\n"
                    "env = lvla.sim.Env('open_drawer', image_size='64')\n"
                    "lvla.Policy('x').act_chunk()\n"
                    "with lvla.sim.Env('open_drawer') as e:\n"
                    "    e.no_such_method()\n")
-    r = subprocess.run([sys.executable, "-m", "mypy", "--no-incremental", "--cache-dir", os.devnull,
-                        "--config-file", os.devnull, str(bad)], cwd=tmp_path, env=env, capture_output=True, text=True,
-                       timeout=600)
+    r = run_mypy(tmp_path, str(bad))
     assert r.returncode == 1, r.stdout + r.stderr
     assert 'Argument "image_size" to "Env" has incompatible type "str"; expected "int"' in r.stdout, r.stdout
     assert '"Policy" has no attribute "act_chunk"' in r.stdout, r.stdout
