@@ -834,15 +834,6 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   L.policy().set_sampling_temperature(o.want.temperature);  // an inference setting: checkpoints do not hold it
   // the stream's evaluations: its seeded episodes, the tied gate's oracle (pipeline.hpp)
   StreamEvaluator evaluator(L.policy(), spec.gate_tied_to_replay, order, P, pc, o.eval_batch, seed, o.comm.get());
-  auto evaluate_seen = [&](Index n, int episodes) { return evaluator.seen(n, episodes); };
-  auto outcome_strings = [](const std::vector<std::vector<bool>>& outcomes) {
-    std::vector<std::string> out;
-    for (const std::vector<bool>& o : outcomes) {
-      out.emplace_back();
-      for (bool ok : o) out.back() += ok ? '1' : '0';
-    }
-    return out;
-  };
   if (o.final_eval) {
     // The same episodes (seeds) as the stream's evaluations, with the same samplers (seeded by
     // the run's seed and each episode's), so the two rows are paired: with the stream's own
@@ -852,7 +843,7 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
     fe.method = method;
     fe.seed = seed;
     const auto t0 = std::chrono::steady_clock::now();
-    const std::vector<std::vector<bool>> outcomes = evaluate_seen(T, P.final_episodes);
+    const std::vector<std::vector<bool>> outcomes = evaluator.seen(T, P.final_episodes);
     fe.success = success_fractions(outcomes);
     for (Index i = 0; i < T; ++i) {
       fe.stream_success.push_back(r.acc.at(T - 1, i));
@@ -897,89 +888,66 @@ RunResult run_stream(const std::string& method, SeedData& sd, const RunOptions& 
   }
   // joint_offline's one stage stands in the place of the stream's last: it fills the final row
   for (Index t = spec.offline && r.completed < T ? T - 1 : r.completed; t < T; ++t) {
-    const TaskData<float>& d = sd.task(spec.offline ? 0 : t);
-    if (spec.offline)
-      for (Index i = 1; i < T; ++i) sd.task(i);  // (collected before the training clock starts)
-    const auto t0 = std::chrono::steady_clock::now();
-    L.begin_task(d);
-    if (spec.offline)
-      for (Index i = 1; i < T; ++i) L.restore_seen_task(sd.task(i));
     const std::string stage_name = spec.offline ? "all " + std::to_string(T) + " tasks"
                                                 : "task " + std::to_string(t + 1) + "/" + std::to_string(T) + " " +
                                                       order[static_cast<std::size_t>(t)];
-    double avg = 0, aux_avg = 0;  // the auxiliary loss's own average (--object-loss)
-    // the gate's mean alpha on current / replay rows: over the task, and over the progress window
-    double a_sum[2] = {0, 0}, a_win[2] = {0, 0};
-    long a_n[2] = {0, 0}, a_wn[2] = {0, 0};
-    for (int s = 1; s <= steps_task; ++s) {
-      const StepLosses losses = L.train_step();
-      avg = s == 1 ? losses.total : 0.95 * avg + 0.05 * losses.total;
-      aux_avg = s == 1 ? losses.aux : 0.95 * aux_avg + 0.05 * losses.aux;
-      for (const auto& ar : L.last_step_alphas()) {
-        const int k = ar.second ? 1 : 0;
-        a_sum[k] += ar.first;
-        a_win[k] += ar.first;
-        ++a_n[k];
-        ++a_wn[k];
+    // the gate's mean alpha on current / replay rows over the progress window
+    double a_win[2] = {0, 0};
+    long a_wn[2] = {0, 0};
+    StageHooks hooks;
+    hooks.step = [&](const StageStep& st) {
+      for (const auto& ar : *st.alphas) {
+        a_win[ar.second ? 1 : 0] += ar.first;
+        ++a_wn[ar.second ? 1 : 0];
       }
-      if (s % every == 0 || s == steps_task) {
-        const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-        std::string gate;
-        if (a_wn[0] + a_wn[1] > 0) {
-          char b[64];
-          if (a_wn[1]) std::snprintf(b, sizeof b, "  alpha cur %.2f rep %.2f", a_win[0] / std::max(1L, a_wn[0]), a_win[1] / a_wn[1]);
-          else std::snprintf(b, sizeof b, "  alpha cur %.2f rep -", a_win[0] / std::max(1L, a_wn[0]));
-          gate = b;
-        }
-        a_win[0] = a_win[1] = 0;
-        a_wn[0] = a_wn[1] = 0;
-        if (setup.lc.aux_weight > 0) {
-          char b[40];
-          std::snprintf(b, sizeof b, "  %s %.3f", o.want.object_loss_targets.c_str(), aux_avg);  // e.g. "objects"
-          gate += b;
-        }
-        std::printf("%s%s %-53s step %4d/%d loss %.4f%s  ETA %s %s%s", o.parallel ? "" : "\r", tag.c_str(),
-                    stage_name.c_str(), s, steps_task, avg, gate.c_str(), spec.offline ? "training" : "task",
-                    format_duration(el / s * (steps_task - s)).c_str(), o.parallel ? "\n" : "   ");
-        std::fflush(stdout);
+      if (st.step % every != 0 && st.step != st.steps) return;
+      std::string gate;
+      if (a_wn[0] + a_wn[1] > 0) {
+        char b[64];
+        if (a_wn[1]) std::snprintf(b, sizeof b, "  alpha cur %.2f rep %.2f", a_win[0] / std::max(1L, a_wn[0]), a_win[1] / a_wn[1]);
+        else std::snprintf(b, sizeof b, "  alpha cur %.2f rep -", a_win[0] / std::max(1L, a_wn[0]));
+        gate = b;
       }
-    }
-    L.end_task();
-    const auto by_task = L.gate_alpha_by_task();
-    if (!by_task.empty()) {
-      std::vector<double> row;
+      a_win[0] = a_win[1] = 0;
+      a_wn[0] = a_wn[1] = 0;
+      if (setup.lc.aux_weight > 0) {
+        char b[40];
+        std::snprintf(b, sizeof b, "  %s %.3f", o.want.object_loss_targets.c_str(), st.avg_aux);  // e.g. "objects"
+        gate += b;
+      }
+      std::printf("%s%s %-53s step %4d/%d loss %.4f%s  ETA %s %s%s", o.parallel ? "" : "\r", tag.c_str(),
+                  stage_name.c_str(), st.step, st.steps, st.avg_loss, gate.c_str(), spec.offline ? "training" : "task",
+                  format_duration(st.seconds / st.step * (st.steps - st.step)).c_str(), o.parallel ? "\n" : "   ");
+      std::fflush(stdout);
+    };
+    hooks.trained = [&](const StageResult& sr) {
+      if (sr.gate_alpha.empty()) return;
       std::string gl = tag + " gate alpha per task:";
-      for (Index i = 0; i <= t; ++i) {
-        const auto it = by_task.find(static_cast<std::int64_t>(i));
-        row.push_back(it == by_task.end() ? std::nan("") : it->second);
+      for (double a : sr.gate_alpha) {
         char b[16];
-        std::snprintf(b, sizeof b, " %.3f", row.back());
+        std::snprintf(b, sizeof b, " %.3f", a);
         gl += b;
       }
-      r.gate_alpha.push_back(row);
-      r.gate_train_alpha.push_back({a_n[0] ? a_sum[0] / a_n[0] : std::nan(""), a_n[1] ? a_sum[1] / a_n[1] : std::nan("")});
       if (!o.parallel) std::printf("\n");
       std::fputs((gl + "\n").c_str(), stdout);
+    };
+    const StageResult sr = run_stage(L, spec, t, T, steps_task, [&](Index i) -> const TaskData<float>& { return sd.task(i); },
+                                     evaluator, P, hooks);
+    if (!sr.gate_alpha.empty()) {
+      r.gate_alpha.push_back(sr.gate_alpha);
+      r.gate_train_alpha.push_back({sr.train_alpha_current, sr.train_alpha_replay});
     }
-    const double train_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    const auto t1 = std::chrono::steady_clock::now();
     if (!o.parallel) std::printf("\n");
-    const bool last = t + 1 == T;  // its row gives SR: more episodes (Preset::final_episodes)
-    const std::vector<std::vector<bool>> outcomes = evaluate_seen(t + 1, last ? P.final_episodes : P.eval_episodes);
-    const std::vector<double> seen = success_fractions(outcomes);
-    for (Index i = 0; i <= t; ++i) r.acc.set(t, i, seen[static_cast<std::size_t>(i)]);
-    if (last) r.final_outcomes = outcome_strings(outcomes);
-    const double eval_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
+    for (Index i = 0; i <= t; ++i) r.acc.set(t, i, sr.success[static_cast<std::size_t>(i)]);
+    if (t + 1 == T) r.final_outcomes = outcome_strings(sr.outcomes);
     std::string line = tag + (spec.offline ? std::string(" after training on all tasks") : " after task " + std::to_string(t + 1)) + ": success";
     for (Index i = 0; i <= t; ++i) line += " " + pct(r.acc.at(t, i));
-    line += "  (train " + format_duration(train_s) + ", eval " + format_duration(eval_s) + ")\n";
+    line += "  (train " + format_duration(sr.train_seconds) + ", eval " + format_duration(sr.eval_seconds) + ")\n";
     std::fputs(line.c_str(), stdout);
     std::fflush(stdout);
-    r.train_seconds.push_back(train_s);
-    r.eval_seconds.push_back(eval_s);
-    const auto bytes = L.replay_bytes_by_task();
-    const auto it = bytes.find(t);
-    r.replay_bytes.push_back(it == bytes.end() ? 0.0 : static_cast<double>(it->second));
+    r.train_seconds.push_back(sr.train_seconds);
+    r.eval_seconds.push_back(sr.eval_seconds);
+    r.replay_bytes.push_back(sr.replay_bytes);
     r.trainable = L.trainable_parameters();
     r.completed = static_cast<int>(t + 1);
     // one snapshot per finished task, the run record inside it: it appears whole or not at all

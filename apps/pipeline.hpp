@@ -14,10 +14,12 @@
 #include <filesystem>
 #include <fstream>
 #include <functional>
+#include <map>
 #include <set>
 #include <sstream>
 #include <string>
 #include <thread>
+#include <utility>
 #include <vector>
 
 #include <unistd.h>
@@ -453,6 +455,113 @@ class StreamEvaluator {
   eval::BatchChunkFn act_;
   eval::EvalOptions opt_;
 };
+
+/// Each task's episode outcomes as a string of '1' (success) and '0' (as run records hold them).
+inline std::vector<std::string> outcome_strings(const std::vector<std::vector<bool>>& outcomes) {
+  std::vector<std::string> out;
+  for (const std::vector<bool>& task : outcomes) {
+    out.emplace_back();
+    for (bool ok : task) out.back() += ok ? '1' : '0';
+  }
+  return out;
+}
+
+/// One training step of run_stage, as its step hook sees it.
+struct StageStep {
+  int step = 0, steps = 0;  ///< this step (from 1) of the stage's steps
+  const StepLosses* losses = nullptr;
+  /// the losses' running averages over the stage (weight 0.05 on the newest step)
+  double avg_loss = 0, avg_aux = 0;
+  /// the gate's alpha on each row of this step, with whether the row was a replay row
+  const std::vector<std::pair<double, bool>>* alphas = nullptr;
+  double seconds = 0;  ///< training time of the stage so far
+};
+
+/// What one stage of a stream (one task; joint_offline's one stage over all of them) leaves.
+struct StageResult {
+  /// the gate's mean alpha on each task seen so far, after the stage (NaN for a task it saw no
+  /// row of); empty for a method without a gate
+  std::vector<double> gate_alpha;
+  /// the gate's mean alpha over the stage's training steps on current and on replay rows (NaN
+  /// where there were none); set only for a method with a gate
+  double train_alpha_current = std::nan(""), train_alpha_replay = std::nan("");
+  std::vector<std::vector<bool>> outcomes;  ///< each evaluation episode's success, per seen task
+  std::vector<double> success;              ///< the seen tasks' success fractions
+  double train_seconds = 0, eval_seconds = 0;
+  double replay_bytes = 0;  ///< the bytes the replay memory holds of the stage's task
+};
+
+/// run_stage's hooks: after every training step, and once training ends (before evaluation,
+/// with the gate's figures and the training time filled in).
+struct StageHooks {
+  std::function<void(const StageStep&)> step;
+  std::function<void(const StageResult&)> trained;
+};
+
+/// Stage t of a stream of T tasks (lvla_lifelong's and the Python module's): `steps` training
+/// steps on task t's demonstrations (joint_offline: t = T - 1 and all T tasks' at once), then the
+/// evaluation of the first t + 1 tasks, with the preset's final episodes when t is the last
+/// stage. task_data(i) returns task i's demonstrations; all a stage needs are fetched (collected)
+/// before its training clock starts.
+inline StageResult run_stage(PolicyLearner<float>& L, const MethodSpec& spec, Index t, Index T, int steps,
+                             const std::function<const TaskData<float>&(Index)>& task_data,
+                             StreamEvaluator& evaluator, const Preset& P, const StageHooks& hooks = {}) {
+  LVLA_CHECK(t >= 0 && t < T && (!spec.offline || t == T - 1), "run_stage: stage ", t, " of a stream of ", T,
+             " tasks", spec.offline ? " (an offline method's one stage is the last)" : "");
+  LVLA_CHECK(steps >= 1, "run_stage: steps must be >= 1, got ", steps);
+  StageResult r;
+  const TaskData<float>& d = task_data(spec.offline ? 0 : t);
+  if (spec.offline)
+    for (Index i = 1; i < T; ++i) task_data(i);
+  const auto t0 = std::chrono::steady_clock::now();
+  auto seconds = [](std::chrono::steady_clock::time_point since) {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - since).count();
+  };
+  L.begin_task(d);
+  if (spec.offline)
+    for (Index i = 1; i < T; ++i) L.restore_seen_task(task_data(i));
+  double a_sum[2] = {0, 0};
+  long a_n[2] = {0, 0};
+  StageStep st;
+  st.steps = steps;
+  for (int s = 1; s <= steps; ++s) {
+    const StepLosses losses = L.train_step();
+    st.avg_loss = s == 1 ? losses.total : 0.95 * st.avg_loss + 0.05 * losses.total;
+    st.avg_aux = s == 1 ? losses.aux : 0.95 * st.avg_aux + 0.05 * losses.aux;
+    const std::vector<std::pair<double, bool>> alphas = L.last_step_alphas();
+    for (const auto& ar : alphas) {
+      a_sum[ar.second ? 1 : 0] += ar.first;
+      ++a_n[ar.second ? 1 : 0];
+    }
+    if (hooks.step) {
+      st.step = s;
+      st.losses = &losses;
+      st.alphas = &alphas;
+      st.seconds = seconds(t0);
+      hooks.step(st);
+    }
+  }
+  L.end_task();
+  const std::map<std::int64_t, double> by_task = L.gate_alpha_by_task();
+  if (!by_task.empty()) {
+    for (Index i = 0; i <= t; ++i) {
+      const auto it = by_task.find(static_cast<std::int64_t>(i));
+      r.gate_alpha.push_back(it == by_task.end() ? std::nan("") : it->second);
+    }
+    r.train_alpha_current = a_n[0] ? a_sum[0] / a_n[0] : std::nan("");
+    r.train_alpha_replay = a_n[1] ? a_sum[1] / a_n[1] : std::nan("");
+  }
+  r.train_seconds = seconds(t0);
+  if (hooks.trained) hooks.trained(r);
+  const auto t1 = std::chrono::steady_clock::now();
+  r.outcomes = evaluator.seen(t + 1, t + 1 == T ? P.final_episodes : P.eval_episodes);  // the last row gives SR
+  r.success = success_fractions(r.outcomes);
+  r.eval_seconds = seconds(t1);
+  const std::map<std::int64_t, std::size_t> bytes = L.replay_bytes_by_task();
+  const auto it = bytes.find(static_cast<std::int64_t>(t));
+  r.replay_bytes = it == bytes.end() ? 0.0 : static_cast<double>(it->second);
+  return r;
+}
 
 /// Writes `text` to `path` atomically (lvla::write_file_atomic), creating its directory. The
 /// temporary file's name holds the process id and a counter, so runs of several seeds into one

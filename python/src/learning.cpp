@@ -554,15 +554,7 @@ StreamRecord run_one_stream(const std::string& method, SeedTasks& sd, const Stre
   r.offline = spec.offline;
   // the stream's evaluations: its seeded episodes, the tied gate's oracle (apps/pipeline.hpp)
   lvla_pipeline::StreamEvaluator evaluator(L.policy(), spec.gate_tied_to_replay, sd.order, P, o.pc, o.eval_batch, sd.seed);
-  auto evaluate_seen = [&](Index n, int episodes) { return evaluator.seen(n, episodes); };
   for (Index t = spec.offline ? T - 1 : 0; t < T; ++t) {
-    const TaskData<float>& d = sd.task(spec.offline ? 0 : t, o, report, method);
-    if (spec.offline)
-      for (Index i = 1; i < T; ++i) sd.task(i, o, report, method);
-    const auto t0 = std::chrono::steady_clock::now();
-    L.begin_task(d);
-    if (spec.offline)
-      for (Index i = 1; i < T; ++i) L.restore_seen_task(sd.task(i, o, report, method));
     Progress p;
     p.event = "train";
     p.method = method;
@@ -571,47 +563,26 @@ StreamRecord run_one_stream(const std::string& method, SeedTasks& sd, const Stre
     p.stage = static_cast<int>(t);
     p.stages = static_cast<int>(T);
     p.steps = steps_task;
-    double avg = 0;
-    for (int s = 1; s <= steps_task; ++s) {
-      const StepLosses losses = L.train_step();
-      avg = s == 1 ? losses.total : 0.95 * avg + 0.05 * losses.total;
-      L.last_step_alphas();  // (consumed as lvla_lifelong does; the diagnostics are not reported here)
-      if (s % o.progress_every == 0 || s == steps_task) {
-        p.step = s;
-        p.loss = avg;
-        report(p);
-      }
-    }
-    L.end_task();
-    const auto by_task = L.gate_alpha_by_task();
-    if (!by_task.empty()) {
-      std::vector<double> row;
-      for (Index i = 0; i <= t; ++i) {
-        const auto it = by_task.find(static_cast<std::int64_t>(i));
-        row.push_back(it == by_task.end() ? std::nan("") : it->second);
-      }
-      r.gate_alpha.push_back(row);
-    }
-    const double train_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    const auto t1 = std::chrono::steady_clock::now();
-    const bool last = t + 1 == T;
-    const std::vector<std::vector<bool>> outcomes = evaluate_seen(t + 1, last ? P.final_episodes : P.eval_episodes);
-    const std::vector<double> seen = lvla_pipeline::success_fractions(outcomes);
-    for (Index i = 0; i <= t; ++i) r.acc.set(t, i, seen[static_cast<std::size_t>(i)]);
-    if (last)
-      for (const std::vector<bool>& ok : outcomes) {
-        r.final_outcomes.emplace_back();
-        for (bool b : ok) r.final_outcomes.back() += b ? '1' : '0';
-      }
-    r.train_seconds.push_back(train_s);
-    r.eval_seconds.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count());
-    const auto bytes = L.replay_bytes_by_task();
-    const auto it = bytes.find(t);
-    r.replay_bytes.push_back(it == bytes.end() ? 0.0 : static_cast<double>(it->second));
+    lvla_pipeline::StageHooks hooks;
+    hooks.step = [&](const lvla_pipeline::StageStep& st) {
+      if (st.step % o.progress_every != 0 && st.step != st.steps) return;
+      p.step = st.step;
+      p.loss = st.avg_loss;
+      report(p);
+    };
+    const lvla_pipeline::StageResult sr = lvla_pipeline::run_stage(
+        L, spec, t, T, steps_task, [&](Index i) -> const TaskData<float>& { return sd.task(i, o, report, method); },
+        evaluator, P, hooks);
+    if (!sr.gate_alpha.empty()) r.gate_alpha.push_back(sr.gate_alpha);
+    for (Index i = 0; i <= t; ++i) r.acc.set(t, i, sr.success[static_cast<std::size_t>(i)]);
+    if (t + 1 == T) r.final_outcomes = lvla_pipeline::outcome_strings(sr.outcomes);
+    r.train_seconds.push_back(sr.train_seconds);
+    r.eval_seconds.push_back(sr.eval_seconds);
+    r.replay_bytes.push_back(sr.replay_bytes);
     r.trainable = L.trainable_parameters();
     Progress e = p;
     e.event = "eval";
-    e.success = seen;
+    e.success = sr.success;
     report(e);
   }
   if (!o.policy_dir.empty()) {  // as lvla_lifelong's final_policy.safetensors

@@ -157,6 +157,9 @@ py::dict observation_space(const PyEnv& e) {
     if (o.wrist_camera) d["wrist_rgb"] = make_box({o.image_height, o.image_width, 3}, 0, 255, u8);
     if (o.depth) d["agentview_depth"] = make_box({o.image_height, o.image_width}, 0, inf, f32);
   }
+  // unbounded, as Gymnasium's MuJoCo environments leave theirs: MuJoCo's joint limits are soft
+  // constraints, so a joint pushed against its limit reads slightly beyond the model's range, and
+  // bounds at the range would make observation_space.contains() reject a real observation
   d["joint_pos"] = make_box({7}, -inf, inf, f64);
   d["gripper"] = make_box({2}, 0.0, sim::kFingerStroke, f64);
   d["ee_pos"] = make_box({3}, -inf, inf, f64);
