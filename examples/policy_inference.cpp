@@ -8,6 +8,7 @@
 #include <chrono>
 #include <cstdio>
 #include <iostream>
+#include <memory>
 #include <vector>
 
 #include "lvla/lvla.hpp"
@@ -26,10 +27,11 @@ int main(int argc, char** argv) {
   app.add_option("--replan", replan, "actions executed per chunk")->check(CLI::Range(1, 64));
   CLI11_PARSE(app, argc, argv);
   try {
-    // 1. The checkpoint holds its config and vocabulary: build a matching policy, then load it.
-    const auto [config, tokenizer] = VlaPolicy<float>::read_checkpoint_header(path);
-    VlaPolicy<float> policy(config, tokenizer);
-    policy.load(path);
+    // 1. The checkpoint holds its config and vocabulary: from_checkpoint builds the matching
+    //    policy and loads it.
+    const std::unique_ptr<VlaPolicy<float>> loaded = VlaPolicy<float>::from_checkpoint(path);
+    VlaPolicy<float>& policy = *loaded;
+    const PolicyConfig& config = policy.config();
     LVLA_CHECK(config.cameras == 1, "policy_inference: this example feeds one camera; ", path, " reads ",
                config.cameras);
 

@@ -20,6 +20,7 @@
 #include <CLI/CLI.hpp>
 
 #include <iostream>
+#include <memory>
 #include <sstream>
 
 #include "linear_probe.hpp"
@@ -57,10 +58,9 @@ int main(int argc, char** argv) {
     const sim::SceneSet scenes = sim::scene_set_from_name(scenes_arg);
     const std::vector<std::string> tasks = parse_task_list(tasks_arg);
     LVLA_CHECK(tasks.size() >= 2, "--tasks: a probe of task identity needs at least 2 tasks, got ", tasks.size());
-    const auto header = VlaPolicy<float>::read_checkpoint_header(policy_path);
-    const PolicyConfig& pc = header.first;
-    VlaPolicy<float> policy(pc, header.second, 0);
-    policy.load(policy_path);
+    const std::unique_ptr<VlaPolicy<float>> loaded = VlaPolicy<float>::from_checkpoint(policy_path);
+    VlaPolicy<float>& policy = *loaded;
+    const PolicyConfig& pc = policy.config();
     const AdapterSet<float>* adapters = policy.adapters();
     const GateBank<float>* gate = adapters ? adapters->gate() : nullptr;
     PolicyWorkspace<float> ws;

@@ -9,6 +9,7 @@
 #include <cstdio>
 #include <cstring>
 #include <iostream>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -39,10 +40,9 @@ int main(int argc, char** argv) {
   }
   try {
     const std::string path = argv[1];
-    const auto header = VlaPolicy<float>::read_checkpoint_header(path);
-    const PolicyConfig& pc = header.first;
-    VlaPolicy<float> policy(pc, header.second);
-    policy.load(path);
+    const std::unique_ptr<VlaPolicy<float>> loaded = VlaPolicy<float>::from_checkpoint(path);
+    VlaPolicy<float>& policy = *loaded;
+    const PolicyConfig& pc = policy.config();
     PolicyWorkspace<float> ws;
     const std::string instruction = "put the red cube in the basket";
     std::vector<std::uint8_t> image(static_cast<std::size_t>(pc.cameras * pc.image_size * pc.image_size * 3));

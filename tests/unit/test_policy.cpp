@@ -484,6 +484,12 @@ TEST_CASE("policy: checkpoints round-trip and reject other configs", "[policy][i
   q.load(path);
   CHECK(q.params().group("backbone").value == p.params().group("backbone").value);
   CHECK(q.params().group("lora").value == p.params().group("lora").value);
+  // from_checkpoint: the same policy in one call, whatever the parameters were initialised from
+  const std::unique_ptr<VlaPolicy<float>> r = VlaPolicy<float>::from_checkpoint(path);
+  CHECK(r->config().to_json() == p.config().to_json());
+  CHECK(r->tokenizer().words() == p.tokenizer().words());
+  for (const auto& g : p.params().groups()) CHECK(r->params().group(g.name).value == g.value);
+  REQUIRE_THROWS_WITH(VlaPolicy<float>::from_checkpoint(dir + "/missing.safetensors"), Catch::Contains("missing.safetensors"));
   Images imgs(1, 8 * 8 * 3, rng);
   PolicySample<float> s = raw_sample(p, imgs.data[0].data(), "pick red", rng);
   PolicyWorkspace<float> w1, w2;
@@ -502,6 +508,8 @@ TEST_CASE("policy: checkpoints round-trip and reject other configs", "[policy][i
   // not a policy file
   save_params(dir + "/plain.safetensors", p.params());
   REQUIRE_THROWS_WITH(q.load(dir + "/plain.safetensors"), Catch::Contains("not an lvla policy checkpoint"));
+  REQUIRE_THROWS_WITH(VlaPolicy<float>::from_checkpoint(dir + "/plain.safetensors"),
+                      Catch::Contains("not an lvla policy checkpoint"));
   std::filesystem::remove_all(dir);
 }
 

@@ -1,9 +1,10 @@
 // Policy checkpoints: one safetensors file with the config, the vocabulary, the normalisers, the
 // gate's context standardisation and every parameter group (VlaPolicy::save, load,
-// read_checkpoint_header). Written atomically; loading checks the format, the config (or, for a
+// read_checkpoint_header, from_checkpoint). Written atomically; loading checks the format, the config (or, for a
 // backbone, its shape) and the vocabulary. Member definitions of VlaPolicy; docs/checkpoints.md.
 #pragma once
 
+#include <memory>
 #include <string>
 #include <utility>
 #include <vector>
@@ -34,6 +35,14 @@ template <class S>
 std::pair<PolicyConfig, WordTokenizer> VlaPolicy<S>::read_checkpoint_header(const std::string& path) {
   const SafetensorsContents f = safetensors_load(path);
   return header_from(f, path);
+}
+
+template <class S>
+std::unique_ptr<VlaPolicy<S>> VlaPolicy<S>::from_checkpoint(const std::string& path) {
+  const auto header = read_checkpoint_header(path);
+  auto policy = std::make_unique<VlaPolicy<S>>(header.first, header.second);
+  policy->load(path);
+  return policy;
 }
 
 template <class S>

@@ -351,6 +351,12 @@ class VlaPolicy {
   /// \brief Reads a checkpoint's config and vocabulary (to build a matching policy).
   static std::pair<PolicyConfig, WordTokenizer> read_checkpoint_header(const std::string& path);
 
+  /// \brief The policy a checkpoint holds, whole: built from its own config and vocabulary
+  /// (read_checkpoint_header), then loaded (load). Throws lvla::Error naming the file when it
+  /// is missing, not a policy checkpoint, or damaged. To change the config first (other
+  /// adapters on a pretrained backbone), use read_checkpoint_header and load(path, true).
+  static std::unique_ptr<VlaPolicy> from_checkpoint(const std::string& path);
+
   /// \brief Loads a whole checkpoint (backbone, adapters, normalisers) into this policy; the
   /// checkpoint must have been saved from the same config. With `backbone_only`, loads only the
   /// backbone (the lifelong stream starts from a pretrained backbone with fresh adapters); then
