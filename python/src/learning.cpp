@@ -487,6 +487,7 @@ struct StreamRecord {
   std::vector<double> train_seconds, eval_seconds, replay_bytes;
   std::vector<std::string> final_outcomes;
   std::vector<std::vector<double>> gate_alpha;
+  std::vector<std::vector<double>> gate_train_alpha;  // per stage: {current rows, replay rows}
   Index trainable = 0;
   std::string policy_path;  // the saved final policy ("": not saved)
 };
@@ -573,7 +574,10 @@ StreamRecord run_one_stream(const std::string& method, SeedTasks& sd, const Stre
     const lvla_pipeline::StageResult sr = lvla_pipeline::run_stage(
         L, spec, t, T, steps_task, [&](Index i) -> const TaskData<float>& { return sd.task(i, o, report, method); },
         evaluator, P, hooks);
-    if (!sr.gate_alpha.empty()) r.gate_alpha.push_back(sr.gate_alpha);
+    if (!sr.gate_alpha.empty()) {
+      r.gate_alpha.push_back(sr.gate_alpha);
+      r.gate_train_alpha.push_back({sr.train_alpha_current, sr.train_alpha_replay});
+    }
     for (Index i = 0; i <= t; ++i) r.acc.set(t, i, sr.success[static_cast<std::size_t>(i)]);
     if (t + 1 == T) r.final_outcomes = lvla_pipeline::outcome_strings(sr.outcomes);
     r.train_seconds.push_back(sr.train_seconds);
@@ -606,6 +610,7 @@ py::dict record_dict(StreamRecord&& r) {
   d["replay_bytes"] = r.replay_bytes;
   d["final_outcomes"] = r.final_outcomes;
   d["gate_alpha"] = r.gate_alpha;
+  d["gate_train_alpha"] = r.gate_train_alpha;
   d["policy_path"] = r.policy_path.empty() ? py::object(py::none()) : py::object(py::str(r.policy_path));
   return d;
 }
@@ -795,8 +800,9 @@ progress: None, True (a progress bar on stderr) or a callable given a dict {'eve
 
 Each run: {'method', 'seed', 'order', 'accuracy' (T, T) float64, 'metrics' (lvla.lifelong.metrics's
 dict), 'trainable_parameters', 'train_seconds', 'eval_seconds', 'replay_bytes', 'final_outcomes',
-'gate_alpha' (dual LoRA: the gate's mean alpha per seen task after each stage), 'policy_path'
-(the saved final policy, or None)}.)doc");
+'gate_alpha' (dual LoRA: the gate's mean alpha per seen task after each stage), 'gate_train_alpha'
+(dual LoRA: per stage, the gate's mean alpha during training on current and on replay rows, NaN
+where there were none), 'policy_path' (the saved final policy, or None)}.)doc");
 }
 
 // ---- lvla._timing -------------------------------------------------------------------------------------

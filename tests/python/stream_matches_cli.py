@@ -23,6 +23,9 @@ for run in runs:
     record = json.loads((work / "cli" / "runs" / f"{m}_seed0" / "run.json").read_text())
     cli_acc = [[math.nan if v is None else v for v in row] for row in record["accuracy"]]
     assert [[repr(v) for v in row] for row in cli_acc] == [[repr(v) for v in row] for row in run["accuracy"].tolist()], m
+    for key in ("gate_alpha", "gate_train_alpha"):  # the gate's figures, per stage
+        cli_rows = [[math.nan if v is None else v for v in row] for row in record.get(key, [])]
+        assert [[repr(v) for v in row] for row in cli_rows] == [[repr(v) for v in row] for row in run[key]], (m, key)
     same = filecmp.cmp(work / "cli" / "runs" / f"{m}_seed0" / "final_policy.safetensors", run["policy_path"], shallow=False)
     assert same, f"{m}: the final policies differ"
     lvla.Policy(run["policy_path"])  # and it loads

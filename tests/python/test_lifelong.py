@@ -72,6 +72,10 @@ def test_tiny_stream(tiny_runs):
         assert r["trainable_parameters"] > 0 and len(r["train_seconds"]) == 2
     assert len(runs[0]["gate_alpha"]) == 2 and len(runs[0]["gate_alpha"][1]) == 2  # the dual LoRA's gate
     assert runs[1]["gate_alpha"] == []
+    # the gate during training: task 1 has no replay rows, task 2 has both kinds (as run.json's)
+    cur, rep = zip(*runs[0]["gate_train_alpha"])
+    assert all(0.0 <= a <= 1.0 for a in cur) and math.isnan(rep[0]) and 0.0 <= rep[1] <= 1.0
+    assert runs[1]["gate_train_alpha"] == []
     kinds = [e["event"] for e in events]
     # each task's demonstrations are collected once and shared by both methods
     assert kinds.count("collect") == 2 and kinds.count("eval") == 4
