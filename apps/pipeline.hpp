@@ -469,7 +469,6 @@ inline std::vector<std::string> outcome_strings(const std::vector<std::vector<bo
 /// One training step of run_stage, as its step hook sees it.
 struct StageStep {
   int step = 0, steps = 0;  ///< this step (from 1) of the stage's steps
-  const StepLosses* losses = nullptr;
   /// the losses' running averages over the stage (weight 0.05 on the newest step)
   double avg_loss = 0, avg_aux = 0;
   /// the gate's alpha on each row of this step, with whether the row was a replay row
@@ -479,11 +478,12 @@ struct StageStep {
 
 /// What one stage of a stream (one task; joint_offline's one stage over all of them) leaves.
 struct StageResult {
-  /// the gate's mean alpha on each task seen so far, after the stage (NaN for a task it saw no
-  /// row of); empty for a method without a gate
+  /// the gate's mean alpha on the prefix cache's samples of each task seen so far, after the
+  /// stage (NaN for a task the cache holds none of); empty unless the method has a gate and a
+  /// prefix cache that holds samples (Learner::gate_alpha_by_task)
   std::vector<double> gate_alpha;
   /// the gate's mean alpha over the stage's training steps on current and on replay rows (NaN
-  /// where there were none); set only for a method with a gate
+  /// where there were none); set only where gate_alpha is (as run.json records them)
   double train_alpha_current = std::nan(""), train_alpha_replay = std::nan("");
   std::vector<std::vector<bool>> outcomes;  ///< each evaluation episode's success, per seen task
   std::vector<double> success;              ///< the seen tasks' success fractions
@@ -501,7 +501,8 @@ struct StageHooks {
 /// Stage t of a stream of T tasks (lvla_lifelong's and the Python module's): `steps` training
 /// steps on task t's demonstrations (joint_offline: t = T - 1 and all T tasks' at once), then the
 /// evaluation of the first t + 1 tasks, with the preset's final episodes when t is the last
-/// stage. task_data(i) returns task i's demonstrations; all a stage needs are fetched (collected)
+/// stage. task_data(i) returns task i's demonstrations by reference, held by the caller for the
+/// whole stream (the learner keeps what it replays); all a stage needs are fetched (collected)
 /// before its training clock starts.
 inline StageResult run_stage(PolicyLearner<float>& L, const MethodSpec& spec, Index t, Index T, int steps,
                              const std::function<const TaskData<float>&(Index)>& task_data,
@@ -535,7 +536,6 @@ inline StageResult run_stage(PolicyLearner<float>& L, const MethodSpec& spec, In
     }
     if (hooks.step) {
       st.step = s;
-      st.losses = &losses;
       st.alphas = &alphas;
       st.seconds = seconds(t0);
       hooks.step(st);

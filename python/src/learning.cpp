@@ -800,9 +800,10 @@ progress: None, True (a progress bar on stderr) or a callable given a dict {'eve
 
 Each run: {'method', 'seed', 'order', 'accuracy' (T, T) float64, 'metrics' (lvla.lifelong.metrics's
 dict), 'trainable_parameters', 'train_seconds', 'eval_seconds', 'replay_bytes', 'final_outcomes',
-'gate_alpha' (dual LoRA: the gate's mean alpha per seen task after each stage), 'gate_train_alpha'
-(dual LoRA: per stage, the gate's mean alpha during training on current and on replay rows, NaN
-where there were none), 'policy_path' (the saved final policy, or None)}.)doc");
+'gate_alpha' (a dual LoRA with a prefix cache: the gate's mean alpha on the cache's samples of
+each seen task, after each stage), 'gate_train_alpha' (the same methods: per stage, the gate's
+mean alpha during training on current and on replay rows, NaN where there were none),
+'policy_path' (the saved final policy, or None)}.)doc");
 }
 
 // ---- lvla._timing -------------------------------------------------------------------------------------

@@ -39,15 +39,20 @@ std::pair<PolicyConfig, WordTokenizer> VlaPolicy<S>::read_checkpoint_header(cons
 
 template <class S>
 std::unique_ptr<VlaPolicy<S>> VlaPolicy<S>::from_checkpoint(const std::string& path) {
-  const auto header = read_checkpoint_header(path);
+  const SafetensorsContents f = safetensors_load(path);  // read once, for the header and the load
+  const auto header = header_from(f, path);
   auto policy = std::make_unique<VlaPolicy<S>>(header.first, header.second);
-  policy->load(path);
+  policy->load_contents(f, path, false);
   return policy;
 }
 
 template <class S>
 void VlaPolicy<S>::load(const std::string& path, bool backbone_only) {
-  const SafetensorsContents f = safetensors_load(path);
+  load_contents(safetensors_load(path), path, backbone_only);
+}
+
+template <class S>
+void VlaPolicy<S>::load_contents(const SafetensorsContents& f, const std::string& path, bool backbone_only) {
   const auto header = header_from(f, path);
   const PolicyConfig& other = header.first;
   LVLA_CHECK(other.positions == cfg_.positions, "VlaPolicy::load(", path, "): the checkpoint was trained with rotary "

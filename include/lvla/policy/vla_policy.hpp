@@ -542,6 +542,8 @@ class VlaPolicy {
   void backward_prefix(PolicyWorkspace<S>& ws) const;
 
   static std::pair<PolicyConfig, WordTokenizer> header_from(const SafetensorsContents& f, const std::string& path);
+  /// load() from the file's contents, already read (`path` names it in errors).
+  void load_contents(const SafetensorsContents& f, const std::string& path, bool backbone_only);
 
   PolicyConfig cfg_;
   WordTokenizer tokenizer_;
