@@ -118,8 +118,9 @@ std::unique_ptr<PyPolicy> load_policy(const std::string& path, const std::string
   auto p = std::make_unique<PyPolicy>();
   py::gil_scoped_release nogil;
   p->path = path;
-  p->metadata = safetensors_load(path).metadata;  // missing or corrupt files throw here, naming the file
-  auto header = VlaPolicy<float>::read_checkpoint_header(path);
+  const SafetensorsContents f = safetensors_load(path);  // read once; missing or corrupt files throw here, naming it
+  p->metadata = f.metadata;
+  auto header = VlaPolicy<float>::read_checkpoint_header(f, path);
   PolicyConfig pc = header.first;
   if (backbone_only) {
     pc.adapter.kind = adapter_kind_from_name(adapter);
@@ -130,7 +131,7 @@ std::unique_ptr<PyPolicy> load_policy(const std::string& path, const std::string
     }
   }
   p->policy = std::make_unique<VlaPolicy<float>>(pc, header.second, seed);
-  p->policy->load(path, backbone_only);
+  p->policy->load(f, path, backbone_only);
   p->rng = Rng(seed);
   return p;
 }

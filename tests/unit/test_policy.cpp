@@ -499,6 +499,17 @@ TEST_CASE("policy: checkpoints round-trip and reject other configs", "[policy][i
   VlaPolicy<float> dual(tiny_config(AdapterKind::DualLora), tiny_vocab(), 3);
   dual.load(path, true);
   CHECK(dual.params().group("backbone").value == p.params().group("backbone").value);
+  // header and load from the file read once
+  const SafetensorsContents contents = safetensors_load(path);
+  const auto header2 = VlaPolicy<float>::read_checkpoint_header(contents, path);
+  CHECK(header2.first.to_json() == header.first.to_json());
+  CHECK(header2.second.words() == header.second.words());
+  VlaPolicy<float> once(header2.first, header2.second, 98), dual2(tiny_config(AdapterKind::DualLora), tiny_vocab(), 4);
+  once.load(contents, path);
+  dual2.load(contents, path, true);
+  for (const auto& g : p.params().groups()) CHECK(once.params().group(g.name).value == g.value);
+  CHECK(dual2.params().group("backbone").value == p.params().group("backbone").value);
+  REQUIRE_THROWS_WITH(dual2.load(contents, "named.safetensors"), Catch::Contains("named.safetensors"));
   // another config is an error naming the difference
   PolicyConfig wider = tiny_config(AdapterKind::Lora);
   wider.width = 16;

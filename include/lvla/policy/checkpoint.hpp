@@ -33,27 +33,26 @@ void VlaPolicy<S>::save(const std::string& path, const Metadata& extra) const {
 
 template <class S>
 std::pair<PolicyConfig, WordTokenizer> VlaPolicy<S>::read_checkpoint_header(const std::string& path) {
-  const SafetensorsContents f = safetensors_load(path);
-  return header_from(f, path);
+  return read_checkpoint_header(safetensors_load(path), path);
 }
 
 template <class S>
 std::unique_ptr<VlaPolicy<S>> VlaPolicy<S>::from_checkpoint(const std::string& path) {
   const SafetensorsContents f = safetensors_load(path);  // read once, for the header and the load
-  const auto header = header_from(f, path);
+  const auto header = read_checkpoint_header(f, path);
   auto policy = std::make_unique<VlaPolicy<S>>(header.first, header.second);
-  policy->load_contents(f, path, false);
+  policy->load(f, path, false);
   return policy;
 }
 
 template <class S>
 void VlaPolicy<S>::load(const std::string& path, bool backbone_only) {
-  load_contents(safetensors_load(path), path, backbone_only);
+  load(safetensors_load(path), path, backbone_only);
 }
 
 template <class S>
-void VlaPolicy<S>::load_contents(const SafetensorsContents& f, const std::string& path, bool backbone_only) {
-  const auto header = header_from(f, path);
+void VlaPolicy<S>::load(const SafetensorsContents& f, const std::string& path, bool backbone_only) {
+  const auto header = read_checkpoint_header(f, path);
   const PolicyConfig& other = header.first;
   LVLA_CHECK(other.positions == cfg_.positions, "VlaPolicy::load(", path, "): the checkpoint was trained with rotary "
              "positions '", rotary_positions_name(other.positions), "', this model uses '",
@@ -125,7 +124,8 @@ void VlaPolicy<S>::load_contents(const SafetensorsContents& f, const std::string
 }
 
 template <class S>
-std::pair<PolicyConfig, WordTokenizer> VlaPolicy<S>::header_from(const SafetensorsContents& f, const std::string& path) {
+std::pair<PolicyConfig, WordTokenizer> VlaPolicy<S>::read_checkpoint_header(const SafetensorsContents& f,
+                                                                          const std::string& path) {
   auto get = [&](const char* key) -> const std::string& {
     auto it = f.metadata.find(key);
     LVLA_CHECK(it != f.metadata.end(), "VlaPolicy: ", path, " is not an lvla policy checkpoint (no '", key,

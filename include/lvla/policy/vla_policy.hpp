@@ -350,6 +350,9 @@ class VlaPolicy {
 
   /// \brief Reads a checkpoint's config and vocabulary (to build a matching policy).
   static std::pair<PolicyConfig, WordTokenizer> read_checkpoint_header(const std::string& path);
+  /// \brief The same from a checkpoint already read (safetensors_load); `path` names it in errors.
+  static std::pair<PolicyConfig, WordTokenizer> read_checkpoint_header(const SafetensorsContents& f,
+                                                                       const std::string& path);
 
   /// \brief The policy a checkpoint holds, whole: built from its own config and vocabulary
   /// (read_checkpoint_header), then loaded (load). Throws lvla::Error naming the file when it
@@ -362,6 +365,9 @@ class VlaPolicy {
   /// backbone (the lifelong stream starts from a pretrained backbone with fresh adapters); then
   /// only the backbone's shape must match.
   void load(const std::string& path, bool backbone_only = false);
+  /// \brief load() from a checkpoint already read (safetensors_load), so a caller that also
+  /// needs its header or metadata reads the file once; `path` names it in errors.
+  void load(const SafetensorsContents& f, const std::string& path, bool backbone_only = false);
 
   /// \brief The shared gate of a dual-LoRA policy (nullptr for other adapter kinds).
   GateBank<S>* gate() { return adapters_ ? adapters_->gate() : nullptr; }
@@ -540,10 +546,6 @@ class VlaPolicy {
   }
 
   void backward_prefix(PolicyWorkspace<S>& ws) const;
-
-  static std::pair<PolicyConfig, WordTokenizer> header_from(const SafetensorsContents& f, const std::string& path);
-  /// load() from the file's contents, already read (`path` names it in errors).
-  void load_contents(const SafetensorsContents& f, const std::string& path, bool backbone_only);
 
   PolicyConfig cfg_;
   WordTokenizer tokenizer_;
