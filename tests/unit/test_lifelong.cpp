@@ -503,6 +503,46 @@ TEST_CASE("lifelong: raw and prefix-cache replay train the same bits unless imag
   CHECK(prefix_aug[2] != raw_aug[2]);  // task 2: the replay rows differ (re-augmented or cached)
 }
 
+TEST_CASE("lifelong: with adapters on the prefix, raw replay with its kept gate contexts resumes bit-identically",
+          "[lifelong]") {
+  // The learner computes each raw sample's gate context once (the current task's in begin_task,
+  // the replay entries' when they enter the memory, again after load_state, since replay files
+  // hold none); a context that differed from the frozen pass's would part the two streams.
+  Rng rng(29);
+  const std::vector<TaskData<float>> tasks = make_stream(rng, 8);
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  PolicyConfig adapted = stream_policy();
+  adapted.adapt_prefix = true;
+  const LearnerConfig cfg = small_batches(6);
+  for (const char* method : {"lifelong_vla_raw_replay", "lifelong_vla_tied_gate"}) {
+    INFO(method);
+    PolicyLearner<float> a(method_spec(method), adapted, tok, cfg), b(method_spec(method), adapted, tok, cfg);
+    std::vector<double> la, lb;
+    for (int t = 0; t < 3; ++t) {
+      a.begin_task(tasks[static_cast<std::size_t>(t)]);
+      for (int s = 0; s < 2; ++s) la.push_back(a.train_step().total);
+      a.end_task();
+    }
+    for (int t = 0; t < 2; ++t) {
+      b.begin_task(tasks[static_cast<std::size_t>(t)]);
+      for (int s = 0; s < 2; ++s) lb.push_back(b.train_step().total);
+      b.end_task();
+    }
+    const std::string dir = (std::filesystem::temp_directory_path() / "lvla_adapted_raw_state").string();
+    b.save_state(dir);
+    PolicyLearner<float> r(method_spec(method), adapted, tok, cfg);
+    r.load_state(dir);
+    std::filesystem::remove_all(dir);
+    r.begin_task(tasks[2]);
+    for (int s = 0; s < 2; ++s) lb.push_back(r.train_step().total);
+    r.end_task();
+    CHECK(lb == la);
+    CHECK(la[4] != la[2]);  // task 3 trains on other data
+    for (std::size_t g = 0; g < a.policy().params().groups().size(); ++g)
+      CHECK(a.policy().params().groups()[g].value == r.policy().params().groups()[g].value);
+  }
+}
+
 TEST_CASE("lifelong: the weight average (ema_decay) against a slow reference; end_task commits it", "[lifelong]") {
   Rng rng(21);
   const std::vector<TaskData<float>> tasks = make_stream(rng, 6);

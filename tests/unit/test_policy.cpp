@@ -429,6 +429,85 @@ TEST_CASE("policy: decoding from a cached h_pre equals running the prefix encode
   }
 }
 
+TEST_CASE("policy: raw samples that bring their gate context train the same bits without the frozen pass; "
+          "a row does not depend on the rest of the batch", "[policy]") {
+  VlaPolicy<float> p(tiny_config(AdapterKind::DualLora, true), tiny_vocab(), 31);
+  Rng rng(32);
+  randomize(p, rng);
+  Images imgs(4, 8 * 8 * 3, rng);
+  PolicyWorkspace<float> ws;
+  // three raw samples (one replayed) and one from the prefix cache
+  std::vector<PolicySample<float>> batch{raw_sample(p, imgs.data[0].data(), "pick the red cube", rng),
+                                         raw_sample(p, imgs.data[1].data(), "push the blue cube", rng, true),
+                                         raw_sample(p, imgs.data[2].data(), "pick blue", rng)};
+  Mat<float> h_pre;
+  std::vector<unsigned char> valid;
+  Vec<float> cached_ctx;
+  p.make_prefix_cache(imgs.data[3].data(), p.encode_text("push red"), h_pre, valid, cached_ctx, ws);
+  PolicySample<float> rep;
+  rep.h_pre = &h_pre;
+  rep.prefix_valid = &valid;
+  rep.context = &cached_ctx;
+  rep.state = batch[0].state;
+  rep.actions = batch[0].actions;
+  rep.replay = true;
+  batch.push_back(rep);
+  const std::vector<double> times{0.2, 0.5, 0.7, 0.9};
+  Mat<float> eps(8, 2), w(8, 2);
+  rng.fill_normal(eps);
+  rng.fill_normal(w);
+  auto run = [&](const std::vector<PolicySample<float>>& b, Mat<float>& v) {
+    Mat<float> target;
+    p.forward(b, times, eps, v, target, ws);
+    p.params().zero_grad();
+    p.backward(w, ws);
+    std::vector<Vec<float>> g;
+    for (const auto& grp : p.params().groups()) g.push_back(grp.grad);
+    return g;
+  };
+  Mat<float> v0, v1, v2;
+  const std::vector<Vec<float>> g0 = run(batch, v0);
+  std::vector<Vec<float>> ctx;
+  for (Index i = 0; i < 3; ++i) ctx.push_back(p.gate_context(batch[i].images, batch[i].text, ws));
+  // gate_context is make_prefix_cache's context, bit for bit
+  Mat<float> h;
+  std::vector<unsigned char> m;
+  Vec<float> c0;
+  p.make_prefix_cache(batch[0].images, batch[0].text, h, m, c0, ws);
+  CHECK(c0 == ctx[0]);
+  std::vector<PolicySample<float>> given = batch;
+  for (std::size_t i = 0; i < 3; ++i) given[i].context = &ctx[i];
+  const std::vector<Vec<float>> g1 = run(given, v1);
+  CHECK(v1 == v0);
+  REQUIRE(g1.size() == g0.size());
+  for (std::size_t k = 0; k < g0.size(); ++k) CHECK(g1[k] == g0[k]);
+  CHECK(p.params().group("gate").grad.norm() > 0.0f);
+  // the given context is what the gate reads: another one changes the prediction
+  const Vec<float> other = ctx[1];
+  given[0].context = &other;
+  run(given, v2);
+  CHECK(v2.topRows(2) != v0.topRows(2));
+  // a trainable backbone recomputes the context (it moves with training): the given one is ignored
+  p.set_backbone_trainable(true);
+  run(batch, v0);
+  run(given, v2);
+  CHECK(v2 == v0);
+  p.set_backbone_trainable(false);
+  // a row's prediction does not depend on the other rows of the batch (raw and cached alike)
+  Mat<float> t, v_sub;
+  const std::vector<double> sub_times{times[1], times[3]};
+  Mat<float> sub_eps(4, 2);
+  sub_eps << eps.middleRows(2, 2), eps.middleRows(6, 2);
+  p.forward({batch[1], batch[3]}, sub_times, sub_eps, v_sub, t, ws);
+  p.forward(batch, times, eps, v0, t, ws);
+  CHECK(v_sub.topRows(2) == v0.middleRows(2, 2));
+  CHECK(v_sub.bottomRows(2) == v0.middleRows(6, 2));
+  // a context of another width is refused
+  const Vec<float> narrow = Vec<float>::Zero(3);
+  given[0].context = &narrow;
+  CHECK_THROWS_WITH(p.forward(given, times, eps, v2, t, ws), Catch::Contains("given context of raw sample"));
+}
+
 TEST_CASE("policy: the gate context averages the frozen prefix tokens PolicyConfig::gate_pool selects", "[policy]") {
   for (GatePool pool : {GatePool::All, GatePool::Text}) {
     PolicyConfig cfg = tiny_config(AdapterKind::DualLora);

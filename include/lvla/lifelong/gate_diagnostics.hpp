@@ -47,11 +47,7 @@ template <class S>
 double PolicyLearner<S>::gate_alpha(const std::uint8_t* images, const std::string& instruction) {
   AdapterSet<S>* ad = policy_->adapters();
   LVLA_CHECK(ad && ad->gate(), "Learner::gate_alpha: the method has no gate");
-  Mat<S> h;
-  std::vector<unsigned char> valid;
-  Vec<S> ctx;
-  policy_->make_prefix_cache(images, policy_->encode_text(instruction), h, valid, ctx, eval_ws_);
-  Mat<S> c = ctx.transpose();
+  Mat<S> c = policy_->gate_context(images, policy_->encode_text(instruction), eval_ws_).transpose();
   return static_cast<double>(ad->gate()->alpha(c).row(0).mean());
 }
 

@@ -143,6 +143,8 @@ class PolicyLearner final : public Learner<S> {
     if (!method_.joint) {
       for (auto it = prefix_of_.begin(); it != prefix_of_.end();)
         it = it->first == &data ? std::next(it) : prefix_of_.erase(it);
+      for (auto it = context_of_.begin(); it != context_of_.end();)
+        it = it->first == &data ? std::next(it) : context_of_.erase(it);
     }
     start_average();
   }
@@ -288,7 +290,8 @@ class PolicyLearner final : public Learner<S> {
                                      ws_);
           return fresh;
         },
-        [&](const std::string& instruction) -> const TextTokens& { return texts_.at(instruction); });
+        [&](const std::string& instruction) -> const TextTokens& { return texts_.at(instruction); },
+        [&](std::size_t i) -> const Vec<S>* { return gate_context_of(data, i); });
     if (method_.ewc) update_fisher();
     if (teacher_) teacher_->copy_from(*policy_);
     last_task_id_ = data.task_id;
@@ -378,10 +381,17 @@ class PolicyLearner final : public Learner<S> {
 
   // Encodes a task's instructions once, and with a frozen, un-adapted prefix encoder (h_pre a
   // fixed function of the observation) every sample's prefix once instead of at every step
-  // (exactly the same numbers). Already encoded texts and tasks are skipped.
+  // (exactly the same numbers); with adapters on a frozen prefix and a gate, every sample's gate
+  // context once (contexts_cached). Already encoded texts and tasks are skipped.
   void encode_task(const TaskData<S>& data) {
     for (const LifelongSample<S>& s : data.samples)
       if (!texts_.count(s.instruction)) texts_[s.instruction] = policy_->encode_text(s.instruction);
+    if (contexts_cached() && !context_of_.count(&data)) {
+      std::vector<Vec<S>>& ctx = context_of_[&data];
+      ctx.reserve(data.samples.size());
+      for (const LifelongSample<S>& s : data.samples)
+        ctx.push_back(policy_->gate_context(s.images.data(), texts_.at(s.instruction), ws_));
+    }
     if (!prefix_is_frozen() || prefix_of_.count(&data)) return;
     std::vector<EncodedPrefix<S>>& enc = prefix_of_[&data];
     enc.resize(data.samples.size());
@@ -422,13 +432,11 @@ class PolicyLearner final : public Learner<S> {
     for (Index i = 0; i < n; ++i) {
       if (it != prefix_of_.end()) {
         c.row(i) = it->second[static_cast<std::size_t>(i)].context.transpose();
+      } else if (const Vec<S>* given = gate_context_of(data, static_cast<std::size_t>(i))) {
+        c.row(i) = given->transpose();
       } else {
         const LifelongSample<S>& s = data.samples[static_cast<std::size_t>(i)];
-        Mat<S> h;
-        std::vector<unsigned char> valid;
-        Vec<S> ctx;
-        policy_->make_prefix_cache(s.images.data(), texts_.at(s.instruction), h, valid, ctx, ws_);
-        c.row(i) = ctx.transpose();
+        c.row(i) = policy_->gate_context(s.images.data(), texts_.at(s.instruction), ws_).transpose();
       }
     }
     policy_->gate()->fit_context_normalization(c);
@@ -437,6 +445,18 @@ class PolicyLearner final : public Learner<S> {
   }
 
   bool prefix_is_frozen() const { return !method_.train_backbone && !policy_->config().adapt_prefix; }
+
+  // Adapters on the prefix of a frozen backbone, read by a gate: raw samples bring their gate
+  // context, computed once per sample (encode_task, the raw replay entries), which spares the
+  // frozen prefix pass of every step, the teacher's too (exactly the same numbers). Not with
+  // augmentation: a context is of the images the step sees.
+  bool contexts_cached() const {
+    return policy_->gated() && policy_->config().adapt_prefix && !method_.train_backbone && !cfg_.augment.enabled();
+  }
+  const Vec<S>* gate_context_of(const TaskData<S>& task, std::size_t idx) const {
+    const auto it = context_of_.find(&task);
+    return it == context_of_.end() ? nullptr : &it->second[idx];
+  }
 
   // The batch's inputs (definitions in learner_batch.hpp): a current-task sample (its
   // precomputed prefix when the prefix encoder is frozen and no augmentation asks for images,
@@ -452,6 +472,10 @@ class PolicyLearner final : public Learner<S> {
   // then each row's mean gate alpha (dual LoRA; 0 outside the slice)}, which add up over the
   // slices (learner_parallel.hpp).
   std::vector<double> slice_gradients(BatchSlice sl, const MaskedWeights<S>& mw, const Terms& terms);
+  // The teacher's prediction v_teacher_ (B*H, A) on the rows its distillation weighs (w > 0), 0
+  // on the others (the teacher runs on those rows only; exactly the same numbers).
+  void teacher_forward(const std::vector<PolicySample<S>>& batch, const std::vector<double>& times, const Mat<S>& eps,
+                       const Vec<S>& w);
 
   std::size_t replay_size() const { return memory_.size(); }
 
@@ -558,6 +582,7 @@ class PolicyLearner final : public Learner<S> {
   const TaskData<S>* current_ = nullptr;
   std::vector<const TaskData<S>*> seen_;
   std::map<const TaskData<S>*, std::vector<EncodedPrefix<S>>> prefix_of_;  // frozen prefixes of training data
+  std::map<const TaskData<S>*, std::vector<Vec<S>>> context_of_;           // their gate contexts (contexts_cached)
   std::map<const TaskData<S>*, std::vector<Vec<S>>> aux_of_;      // standardised auxiliary targets
   std::unique_ptr<AuxHead<S>> aux_;
   std::map<std::string, TextTokens> texts_;
@@ -570,6 +595,9 @@ class PolicyLearner final : public Learner<S> {
   std::vector<std::vector<std::uint8_t>> augmented_;  // LearnerConfig::augment: this step's images
   std::vector<double> times_;
   Mat<S> eps_, v_, target_, dv_, v_teacher_, teacher_target_;
+  std::vector<PolicySample<S>> teacher_batch_;  // teacher_forward's rows
+  std::vector<double> teacher_times_;
+  Mat<S> teacher_eps_, teacher_v_rows_;
   OnlineEwc<S> ewc_;
   WeightAverage<S> average_;  // LearnerConfig::ema_decay
   Vec<S> backbone_before_;

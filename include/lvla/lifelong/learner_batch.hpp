@@ -16,6 +16,7 @@ PolicySample<S> PolicyLearner<S>::current_policy_sample(const TaskData<S>& task,
   PolicySample<S> p;
   if (it == prefix_of_.end() || cfg_.augment.enabled()) {  // augmented images need a fresh prefix
     p = raw_policy_sample(task.samples[idx], false);
+    p.context = gate_context_of(task, idx);
   } else {
     const LifelongSample<S>& s = task.samples[idx];
     const EncodedPrefix<S>& d = it->second[idx];

@@ -24,6 +24,38 @@ void PolicyLearner<S>::set_communicator(std::shared_ptr<Communicator> comm) {
 }
 
 template <class S>
+void PolicyLearner<S>::teacher_forward(const std::vector<PolicySample<S>>& batch, const std::vector<double>& times,
+                                       const Mat<S>& eps, const Vec<S>& w) {
+  const Index b = static_cast<Index>(batch.size()), h = policy_->config().horizon, a = policy_->config().action_dim;
+  std::vector<Index> rows;
+  for (Index i = 0; i < b; ++i)
+    if (w[i] != S(0)) rows.push_back(i);
+  if (method_.info_nce || static_cast<Index>(rows.size()) == b) {  // InfoNCE reads every row's features
+    teacher_->forward(batch, times, eps, v_teacher_, teacher_target_, teacher_ws_);
+    return;
+  }
+  // rows weighed 0 get 0: their terms are 0 times a finite difference either way
+  v_teacher_.setZero(b * h, a);
+  if (rows.empty()) return;
+  const Index n = static_cast<Index>(rows.size());
+  teacher_batch_.clear();
+  teacher_times_.clear();
+  teacher_eps_.resize(n * h, a);
+  std::vector<double> tied;  // the tied alphas of these rows (MethodSpec::gate_tied_to_replay)
+  for (Index r = 0; r < n; ++r) {
+    const std::size_t i = static_cast<std::size_t>(rows[static_cast<std::size_t>(r)]);
+    teacher_batch_.push_back(batch[i]);
+    teacher_times_.push_back(times[i]);
+    teacher_eps_.middleRows(r * h, h) = eps.middleRows(static_cast<Index>(i) * h, h);
+    if (!teacher_ws_.adapters.alpha_rows.empty()) tied.push_back(teacher_ws_.adapters.alpha_rows[i]);
+  }
+  if (!teacher_ws_.adapters.alpha_rows.empty()) teacher_ws_.adapters.alpha_rows = tied;
+  teacher_->forward(teacher_batch_, teacher_times_, teacher_eps_, teacher_v_rows_, teacher_target_, teacher_ws_);
+  for (Index r = 0; r < n; ++r)
+    v_teacher_.middleRows(rows[static_cast<std::size_t>(r)] * h, h) = teacher_v_rows_.middleRows(r * h, h);
+}
+
+template <class S>
 std::vector<double> PolicyLearner<S>::slice_gradients(BatchSlice sl, const MaskedWeights<S>& mw, const Terms& terms) {
   const PolicyConfig& pc = policy_->config();
   const Index h = pc.horizon;
@@ -66,8 +98,8 @@ std::vector<double> PolicyLearner<S>::slice_gradients(BatchSlice sl, const Maske
   if (have_teacher && method_.distill != DistillKind::None) {
     const bool on_replay = method_.distill == DistillKind::OnReplay;
     if (!on_replay || n_rep > 0) {
-      teacher_->forward(batch, times, eps, v_teacher_, teacher_target_, teacher_ws_);
       const Vec<S>& w = on_replay ? w_rep : w_new;
+      teacher_forward(batch, times, eps, w);
       l_dist = static_cast<double>(mse_loss<S>(v_, v_teacher_, w, nullptr, &dv_term));
       // LwF's distillation is on current samples: it belongs to the new-task side there
       dv_ += (on_replay ? keep : (terms.new_task ? S(1) : S(0))) * S(cfg_.beta) * dv_term;

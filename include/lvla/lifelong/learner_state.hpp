@@ -170,6 +170,10 @@ void PolicyLearner<S>::load_state(const std::string& dir) {
   } else {
     policy_->load(dir + "/policy.safetensors");
   }
+  if (contexts_cached()) {  // replay files hold no gate contexts: the same numbers again
+    memory.set_raw_contexts(
+        [&](const std::uint8_t* images, const TextTokens& text) { return policy_->gate_context(images, text, ws_); });
+  }
   // Nothing below can fail.
   if (method_.new_expert_per_task)
     for (int t = 1; t < done; ++t) policy_->adapters()->activate_next_expert(policy_->params());

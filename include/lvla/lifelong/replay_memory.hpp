@@ -56,10 +56,13 @@ class ReplayMemory {
 
   /// \brief Eq. 8 for a finished task: offers min(quota, |data|) of its samples, chosen with
   /// `rng`. `prefix_of(i)` gives sample i's frozen prefix (kind Prefix: made only for the chosen
-  /// samples); `text_of` the tokens of an instruction (kind Raw).
+  /// samples); `text_of` the tokens of an instruction (kind Raw); `context_of(i)`, if given,
+  /// sample i's frozen gate context, kept with a raw entry (RawSampleEntry::context; nullptr:
+  /// none).
   void add_task(const TaskData<S>& data, std::size_t quota, CachePrecision precision, Rng& rng,
                 const PolicyConfig& pc, const std::function<const EncodedPrefix<S>&(std::size_t)>& prefix_of,
-                const std::function<const TextTokens&(const std::string&)>& text_of) {
+                const std::function<const TextTokens&(const std::string&)>& text_of,
+                const std::function<const Vec<S>*(std::size_t)>& context_of = nullptr) {
     if (kind_ == ReplayKind::Prefix) {
       prefix_.add_task(data.samples.size(), quota, rng, [&](std::size_t i) {
         const LifelongSample<S>& s = data.samples[i];
@@ -80,9 +83,26 @@ class ReplayMemory {
         }
         const TextTokens& t = text_of(s.instruction);
         std::vector<std::int32_t> ids(t.ids.begin(), t.ids.end());
-        return make_raw_sample_entry<S>(std::move(imgs), std::move(ids), s.state, s.actions, data.task_id);
+        RawSampleEntry<S> e = make_raw_sample_entry<S>(std::move(imgs), std::move(ids), s.state, s.actions, data.task_id);
+        if (context_of)
+          if (const Vec<S>* c = context_of(i)) e.context = *c;
+        return e;
       });
     }
+  }
+
+  /// \brief Sets every raw entry's gate context to `context_of(images, text)` of its decoded
+  /// observation (kind Raw; e.g. after load, which brings none).
+  void set_raw_contexts(const std::function<Vec<S>(const std::uint8_t*, const TextTokens&)>& context_of) {
+    if (kind_ != ReplayKind::Raw || raw_.empty()) return;
+    std::vector<RawSampleEntry<S>> items = raw_.items();
+    std::vector<std::uint8_t> images;
+    TextTokens text;
+    for (RawSampleEntry<S>& e : items) {
+      decode_raw(e, images, text);
+      e.context = context_of(images.data(), text);
+    }
+    raw_.restore(raw_.state(), std::move(items));
   }
 
   /// \brief Draws `n` entries with replacement and appends them to `batch` as replay samples
@@ -160,16 +180,22 @@ class ReplayMemory {
     } else {
       const RawSampleEntry<S>& e = raw_[slot];
       p.task = e.task_id;
-      d.images.clear();
-      for (const RgbImage& im : e.images) d.images.insert(d.images.end(), im.pixels.begin(), im.pixels.end());
+      decode_raw(e, d.images, p.text);
       p.images = d.images.data();
-      p.text.ids.assign(e.instruction_ids.begin(), e.instruction_ids.end());
-      p.text.valid.resize(p.text.ids.size());
-      for (std::size_t i = 0; i < p.text.ids.size(); ++i) p.text.valid[i] = p.text.ids[i] != WordTokenizer::kPad;
       p.state = e.state;
       p.actions = e.actions;
+      if (e.context.size() > 0) p.context = &e.context;
     }
     return p;
+  }
+
+  // A raw entry's observation as the policy reads it: the cameras' pixels in a row, the tokens.
+  static void decode_raw(const RawSampleEntry<S>& e, std::vector<std::uint8_t>& images, TextTokens& text) {
+    images.clear();
+    for (const RgbImage& im : e.images) images.insert(images.end(), im.pixels.begin(), im.pixels.end());
+    text.ids.assign(e.instruction_ids.begin(), e.instruction_ids.end());
+    text.valid.resize(text.ids.size());
+    for (std::size_t i = 0; i < text.ids.size(); ++i) text.valid[i] = text.ids[i] != WordTokenizer::kPad;
   }
 
   ReplayKind kind_;

@@ -75,6 +75,15 @@ void VlaPolicy<S>::pool_context(const Mat<S>& h, const Mask& valid, Mat<S>& out)
 }
 
 template <class S>
+Vec<S> VlaPolicy<S>::gate_context(const std::uint8_t* images, const TextTokens& text, PolicyWorkspace<S>& ws) const {
+  Mask m;
+  Mat<S> ctx;
+  encode_prefix({images}, {&text}, ws.h_frozen, m, ws.frozen_cache, ws, true);
+  pool_context(ws.h_frozen, m, ctx);
+  return ctx.row(0).transpose();
+}
+
+template <class S>
 void VlaPolicy<S>::make_prefix_cache(const std::uint8_t* images, const TextTokens& text, Mat<S>& h_pre,
     std::vector<unsigned char>& valid, Vec<S>& context, PolicyWorkspace<S>& ws) const {
   Mask m;
@@ -104,6 +113,7 @@ void VlaPolicy<S>::prepare_prefix(const std::vector<PolicySample<S>>& batch, Pol
   ws.replay.assign(static_cast<std::size_t>(b), 0);
   std::vector<const std::uint8_t*> imgs;
   std::vector<const TextTokens*> texts;
+  bool contexts_given = true;  // every raw sample brings its frozen gate context
   for (Index i = 0; i < b; ++i) {
     const PolicySample<S>& s = batch[static_cast<std::size_t>(i)];
     ws.replay[static_cast<std::size_t>(i)] = s.replay ? 1 : 0;
@@ -113,6 +123,8 @@ void VlaPolicy<S>::prepare_prefix(const std::vector<PolicySample<S>>& batch, Pol
       ws.raw_index.push_back(i);
       imgs.push_back(s.images);
       texts.push_back(&s.text);
+      if (s.context) check_shape("VlaPolicy: given context of raw sample", s.context->size(), 1, c, 1);
+      else contexts_given = false;
     } else {
       check_shape("VlaPolicy: cached h_pre", s.h_pre->rows(), s.h_pre->cols(), tp, c);
       LVLA_CHECK(s.prefix_valid && static_cast<Index>(s.prefix_valid->size()) == tp && s.context &&
@@ -128,16 +140,21 @@ void VlaPolicy<S>::prepare_prefix(const std::vector<PolicySample<S>>& batch, Pol
   Mat<S> raw_context;
   const bool adapted_prefix = cfg_.adapt_prefix && adapters_;
   const bool grad_prefix = ws.raw > 0 && (adapted_prefix || backbone_trainable_);
-  const bool gated = adapters_ && (adapters_->kind() == AdapterKind::DualLora || adapters_->kind() == AdapterKind::Experts);
   // The frozen pass gives the gate context (adapters bypassed) and, when nothing in the prefix
-  // learns, h_pre itself; it is skipped when the prefix learns and no gate reads a context.
-  const bool frozen_pass = ws.raw > 0 && (!grad_prefix || gated);
+  // learns, h_pre itself; it is skipped when the prefix learns and no gate reads a context, or
+  // every raw sample brings its context (the backbone is frozen: the same numbers).
+  const bool frozen_pass = ws.raw > 0 && (!grad_prefix || (gated() && (!contexts_given || backbone_trainable_)));
   if (frozen_pass) {
     encode_prefix(imgs, texts, ws.h_frozen, ws.raw_valid, ws.frozen_cache, ws, true);
     pool_context(ws.h_frozen, ws.raw_valid, raw_context);
     for (Index r = 0; r < ws.raw; ++r) ws.context.row(ws.raw_index[static_cast<std::size_t>(r)]) = raw_context.row(r);
   } else {
-    for (Index r = 0; r < ws.raw; ++r) ws.context.row(ws.raw_index[static_cast<std::size_t>(r)]).setZero();
+    for (Index r = 0; r < ws.raw; ++r) {
+      const Index i = ws.raw_index[static_cast<std::size_t>(r)];
+      const Vec<S>* given = batch[static_cast<std::size_t>(i)].context;
+      if (gated() && given) ws.context.row(i) = given->transpose();
+      else ws.context.row(i).setZero();
+    }
   }
   for (Index i = 0; i < b; ++i) {
     const PolicySample<S>& s = batch[static_cast<std::size_t>(i)];

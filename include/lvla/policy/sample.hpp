@@ -27,7 +27,10 @@ struct PolicySample {
   TextTokens text;                       ///< with images
   const Mat<S>* h_pre = nullptr;         ///< (T_pre, C) cached prefix tokens, or null
   const std::vector<unsigned char>* prefix_valid = nullptr;  ///< (T_pre) with h_pre
-  const Vec<S>* context = nullptr;       ///< (C) cached frozen gate context, with h_pre
+  /// (C) the frozen gate context (VlaPolicy::gate_context): required with h_pre; optional with
+  /// images, where it spares the frozen prefix pass that would only compute it (adapters on the
+  /// prefix of a frozen backbone)
+  const Vec<S>* context = nullptr;
   Vec<S> state;                          ///< (Ds) raw
   Mat<S> actions;                        ///< (H, A) raw action chunk
   bool replay = false;                   ///< routes gradients (eq. 4); never an input

@@ -105,6 +105,17 @@ class VlaPolicy {
   /// selects (all, or the instruction's) -> out (n, C).
   void pool_context(const Mat<S>& h, const Mask& valid, Mat<S>& out) const;
 
+  /// \brief The gate's context of one raw observation: the mean of the frozen backbone's h_pre
+  /// (adapters bypassed) over the tokens PolicyConfig::gate_pool selects, (C). A fixed function
+  /// of the observation while the backbone stays frozen, so a caller may compute it once and
+  /// hand it in with the sample (PolicySample::context).
+  Vec<S> gate_context(const std::uint8_t* images, const TextTokens& text, PolicyWorkspace<S>& ws) const;
+
+  /// \brief True when the adapters read a gate context (dual LoRA, experts).
+  bool gated() const {
+    return adapters_ && (adapters_->kind() == AdapterKind::DualLora || adapters_->kind() == AdapterKind::Experts);
+  }
+
   /// \brief Cached-prefix entry for one raw sample: h_pre (T_pre, C), validity and context.
   void make_prefix_cache(const std::uint8_t* images, const TextTokens& text, Mat<S>& h_pre,
                          std::vector<unsigned char>& valid, Vec<S>& context, PolicyWorkspace<S>& ws) const;

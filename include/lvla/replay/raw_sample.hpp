@@ -68,6 +68,10 @@ struct RawSampleEntry {
   Vec<S> state;                              ///< (Ds)
   Mat<S> actions;                            ///< (H, A)
   std::int64_t task_id = 0;
+  /// (C) optional: the observation's frozen gate context (VlaPolicy::gate_context), a cache the
+  /// learner keeps to spare the frozen prefix pass. Derived from the images: not payload (bytes()),
+  /// not written to replay files, empty in a loaded entry.
+  Vec<S> context;
 
   RawSampleShape shape() const {
     const Index h = images.empty() ? 0 : images.front().height;
