@@ -383,66 +383,13 @@ class PolicyLearner final : public Learner<S> {
   // fixed function of the observation) every sample's prefix once instead of at every step
   // (exactly the same numbers); with adapters on a frozen prefix and a gate, every sample's gate
   // context once (contexts_cached). Already encoded texts and tasks are skipped.
-  void encode_task(const TaskData<S>& data) {
-    for (const LifelongSample<S>& s : data.samples)
-      if (!texts_.count(s.instruction)) texts_[s.instruction] = policy_->encode_text(s.instruction);
-    if (contexts_cached() && !context_of_.count(&data)) {
-      std::vector<Vec<S>>& ctx = context_of_[&data];
-      ctx.reserve(data.samples.size());
-      for (const LifelongSample<S>& s : data.samples)
-        ctx.push_back(policy_->gate_context(s.images.data(), texts_.at(s.instruction), ws_));
-    }
-    if (!prefix_is_frozen() || prefix_of_.count(&data)) return;
-    std::vector<EncodedPrefix<S>>& enc = prefix_of_[&data];
-    enc.resize(data.samples.size());
-    for (std::size_t i = 0; i < data.samples.size(); ++i) {
-      const LifelongSample<S>& s = data.samples[i];
-      policy_->make_prefix_cache(s.images.data(), texts_.at(s.instruction), enc[i].h_pre, enc[i].valid,
-                                 enc[i].context, ws_);
-    }
-  }
+  void encode_task(const TaskData<S>& data);
 
-  void fit_normalizers(const TaskData<S>& data) {
-    // statistics of the first task's data (a deployment knows its robot's ranges up front; the
-    // later tasks reuse them so that cached actions keep their meaning)
-    const PolicyConfig& pc = policy_->config();
-    const Index n = static_cast<Index>(data.samples.size());
-    Mat<S> st(n, pc.state_dim), ac(n * pc.horizon, pc.action_dim);
-    for (Index i = 0; i < n; ++i) {
-      st.row(i) = data.samples[static_cast<std::size_t>(i)].state.transpose();
-      ac.middleRows(i * pc.horizon, pc.horizon) = data.samples[static_cast<std::size_t>(i)].actions;
-    }
-    if (policy_->action_normalizer().kind() == NormalizationKind::None &&
-        policy_->state_normalizer().kind() == NormalizationKind::None &&
-        pc.action_normalization != NormalizationKind::None) {
-      policy_->fit_normalizers(st, ac);
-    }
-    if (teacher_) {
-      teacher_->state_normalizer() = policy_->state_normalizer();
-      teacher_->action_normalizer() = policy_->action_normalizer();
-    }
-    normalizers_fitted_ = true;
-  }
+  // The state and action normalisers from the first task's data (the teacher's alike).
+  void fit_normalizers(const TaskData<S>& data);
 
   // The gate's context standardisation from the first task's frozen contexts (teacher alike).
-  void fit_gate_context(const TaskData<S>& data) {
-    const Index n = static_cast<Index>(data.samples.size());
-    Mat<S> c(n, policy_->gate()->config().context_dim);
-    const auto it = prefix_of_.find(&data);
-    for (Index i = 0; i < n; ++i) {
-      if (it != prefix_of_.end()) {
-        c.row(i) = it->second[static_cast<std::size_t>(i)].context.transpose();
-      } else if (const Vec<S>* given = gate_context_of(data, static_cast<std::size_t>(i))) {
-        c.row(i) = given->transpose();
-      } else {
-        const LifelongSample<S>& s = data.samples[static_cast<std::size_t>(i)];
-        c.row(i) = policy_->gate_context(s.images.data(), texts_.at(s.instruction), ws_).transpose();
-      }
-    }
-    policy_->gate()->fit_context_normalization(c);
-    if (teacher_ && teacher_->gate())
-      teacher_->gate()->set_context_normalization(policy_->gate()->context_center(), policy_->gate()->context_spread());
-  }
+  void fit_gate_context(const TaskData<S>& data);
 
   bool prefix_is_frozen() const { return !method_.train_backbone && !policy_->config().adapt_prefix; }
 
@@ -515,29 +462,7 @@ class PolicyLearner final : public Learner<S> {
   // head's, once it exists); builds the head on the first task and standardises the task's
   // targets with its own per-entry mean and spread (spreads below 1e-6 count as 1). Its callers
   // have run check_task_data first, so `data` holds samples.
-  void check_aux_targets(const TaskData<S>& data) {
-    if (cfg_.aux_weight <= 0 || aux_of_.count(&data)) return;
-    const Index p = aux_ ? aux_->targets() : static_cast<Index>(data.samples.front().aux.size());
-    LVLA_CHECK(p > 0, "Learner: aux_weight = ", cfg_.aux_weight, " needs an auxiliary target in every sample "
-               "(LifelongSample::aux), and the samples of '", data.name, "' have none; set aux_weight to 0 or fill the targets");
-    Vec<S> mean = Vec<S>::Zero(p), sq = Vec<S>::Zero(p);
-    for (const LifelongSample<S>& s : data.samples) {
-      LVLA_CHECK(s.aux.size() == p, "Learner: a sample of '", data.name, "' has an auxiliary target of ", s.aux.size(),
-                 " entries, expected ", p, " (every sample of every task must have the same)");
-      LVLA_CHECK(s.aux.allFinite(), "Learner: a sample of '", data.name, "' has a non-finite auxiliary target");
-      mean += s.aux;
-    }
-    const S n = static_cast<S>(data.samples.size());
-    mean /= n;
-    for (const LifelongSample<S>& s : data.samples) sq += (s.aux - mean).array().square().matrix();
-    Vec<S> scale = (sq / n).array().sqrt().matrix();
-    for (Index j = 0; j < p; ++j)
-      if (!(scale[j] > S(1e-6))) scale[j] = S(1);
-    std::vector<Vec<S>>& out = aux_of_[&data];
-    out.reserve(data.samples.size());
-    for (const LifelongSample<S>& s : data.samples) out.push_back(((s.aux - mean).array() / scale.array()).matrix());
-    if (!aux_) aux_ = std::make_unique<AuxHead<S>>(p, policy_->config().width, cfg_.lr_lora);
-  }
+  void check_aux_targets(const TaskData<S>& data);
 
   const Vec<S>* aux_target(const TaskData<S>& task, std::size_t idx) const {
     auto it = aux_of_.find(&task);
@@ -546,19 +471,7 @@ class PolicyLearner final : public Learner<S> {
 
   // A task's data must hold samples of the policy's shapes: every entry point that takes a
   // task's data (begin_task, restore_seen_task) refuses anything else before it is stored.
-  void check_task_data(const TaskData<S>& data, const char* who) const {
-    LVLA_CHECK(!data.samples.empty(), who, ": task '", data.name, "' has no samples");
-    const PolicyConfig& pc = policy_->config();
-    for (const LifelongSample<S>& s : data.samples) {
-      LVLA_CHECK(static_cast<Index>(s.images.size()) == pc.cameras * pc.image_size * pc.image_size * 3, who,
-                 ": a sample of '", data.name, "' has ", s.images.size(), " image bytes, the policy expects ",
-                 pc.cameras * pc.image_size * pc.image_size * 3);
-      LVLA_CHECK(s.state.size() == pc.state_dim && s.actions.rows() == pc.horizon && s.actions.cols() == pc.action_dim,
-                 who, ": a sample of '", data.name, "' has state ", s.state.size(), " and actions (", s.actions.rows(),
-                 ", ", s.actions.cols(), "), the policy expects ", pc.state_dim, " and (", pc.horizon, ", ",
-                 pc.action_dim, ")");
-    }
-  }
+  void check_task_data(const TaskData<S>& data, const char* who) const;
 
   // Mean over the current samples (weights w_new) of the head's squared error per entry; adds
   // k (this step's weight, 0 where the new-task term is masked out) times its gradient to
@@ -617,9 +530,10 @@ std::unique_ptr<PolicyLearner<S>> make_learner(const std::string& method, const 
 
 }  // namespace lvla
 
-// The definitions of the batch's inputs, of the sliced (data-parallel) gradients, of save_state
-// and load_state, and of the gate diagnostics.
+// The definitions of what the learner derives from a task's data, of the batch's inputs, of the
+// sliced (data-parallel) gradients, of save_state and load_state, and of the gate diagnostics.
 #include "lvla/lifelong/learner_batch.hpp"
+#include "lvla/lifelong/learner_data.hpp"
 #include "lvla/lifelong/learner_parallel.hpp"
 #include "lvla/lifelong/learner_state.hpp"
 #include "lvla/lifelong/gate_diagnostics.hpp"
