@@ -1032,7 +1032,8 @@ int main(int argc, char** argv) {
   app.add_option("--replan", replan, "override: actions executed from each predicted chunk before the policy is "
                  "queried again at evaluation (1 to the chunk length; the presets' 4)")->check(CLI::PositiveNumber);
   app.add_option("--threads", threads, "threads of each run's kernels (default: OMP_NUM_THREADS if set, else the machine's "
-                 "cores divided by the runs in progress, so the last run gets them all); results do not depend on it")->check(CLI::Range(1, 256));
+                 "cores divided by this call's runs in progress, so the last run gets them all; fix it when other processes share the "
+                 "cores, or the threads outnumber them and every step waits); results do not depend on it")->check(CLI::Range(1, 256));
   app.add_option("--eval-batch", eval_batch, "episodes of one evaluation that advance in lock-step with one batched policy "
                  "call (1: one after another); results do not depend on it")->check(CLI::Range(1, 1024));
   app.add_flag("--resume", resume, "continue interrupted runs from their last completed task");
