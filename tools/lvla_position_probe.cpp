@@ -15,9 +15,12 @@
 //                       (the control: what the architecture alone keeps).
 // Against the baseline of predicting the training mean (the layout's own spread). Each task is
 // probed on its own (one layout); splits 60 / 20 / 20 (train / choose the penalty / test).
-// Writes a JSON report atomically.
+// With --scenes multi each task is set in its scene of the multi-scene suite, and only the objects
+// that scene has are probed (the others are out of sight: their error is null in the report and
+// the means over tasks are over the tasks that have the object). Writes a JSON report atomically.
 #include <CLI/CLI.hpp>
 
+#include <cstdio>
 #include <iostream>
 #include <sstream>
 
@@ -56,10 +59,11 @@ int main(int argc, char** argv) {
   CLI::App app{"Linear probes of a backbone's frozen prefix features for the objects' table positions: held-out "
                "error (cm) from the pixels, the patch tokens, h_pre's image tokens and their mean, and the same "
                "architecture at random initialisation"};
-  std::string backbone, out, tasks_arg = "lifelong", layout_arg = "narrow";
+  std::string backbone, out, tasks_arg = "lifelong", layout_arg = "narrow", scenes_arg = "single";
   int states = 400, expert_steps = 0;
   std::uint64_t seed = 0, first_seed = 700000;
-  app.add_option("--backbone", backbone, "backbone checkpoint (from lvla_pretrain) or a run's final policy")->required();
+  app.add_option("--policy,--backbone", backbone, "a backbone (from lvla_pretrain) or a run's final_policy.safetensors "
+                 "(--backbone is the older name)")->required();
   app.add_option("--out", out, "JSON report to write (atomically)")->required();
   app.add_option("--tasks", tasks_arg, "comma-separated task names, or 'lifelong' (the 10 lifelong tasks) or 'pretrain'");
   app.add_option("--states", states, "initial states per task (split 60 / 20 / 20 into training, penalty choice and "
@@ -71,10 +75,13 @@ int main(int argc, char** argv) {
                  "default away from the demonstrations' and the stream evaluation's 500000 + 1000 i)");
   app.add_option("--seed", seed, "seed of the splits and of the random-initialisation control");
   app.add_option("--layout", layout_arg, "initial-state spread: narrow (the default of every run) or wide");
+  app.add_option("--scenes", scenes_arg, "single (default) or multi: the scenes the tasks are set in (sim::SceneSet); "
+                 "multi probes only the objects each task's scene has");
   CLI11_PARSE(app, argc, argv);
   try {
-    LVLA_CHECK(std::filesystem::exists(backbone), "--backbone '", backbone, "' not found: run lvla_pretrain first");
+    LVLA_CHECK(std::filesystem::exists(backbone), "--policy '", backbone, "' not found: run lvla_pretrain first");
     const sim::LayoutSpread layout = sim::layout_spread_from_name(layout_arg);
+    const sim::SceneSet scenes = sim::scene_set_from_name(scenes_arg);
     const std::vector<std::string> tasks = parse_task_list(tasks_arg);
 
     const auto header = VlaPolicy<float>::read_checkpoint_header(backbone);
@@ -83,13 +90,13 @@ int main(int argc, char** argv) {
     policy.load(backbone);
     VlaPolicy<float> random_policy(pc, header.second, seed + 1);  // same architecture, untrained
     PolicyWorkspace<float> ws, ws_random;
-    const sim::EnvOptions eopt = env_options(pc, layout);
+    const sim::EnvOptions eopt = env_options(pc, layout, sim::DrawerApproach::Gap, scenes);
     const Index ti = pc.image_tokens(), c = pc.width;
     const Index pixel_dim = pc.cameras * pc.image_size * pc.image_size * 3;
     const Index dims[kFeatureSets] = {pixel_dim, ti * c, ti * c, c, ti * c};
-    std::printf("lvla_position_probe: %s (%lld image tokens x %lld), %zu task(s) x %d states, expert steps %d\n",
-                backbone.c_str(), static_cast<long long>(ti), static_cast<long long>(c), tasks.size(), states,
-                expert_steps);
+    std::printf("lvla_position_probe: %s (%lld image tokens x %lld), scenes %s, %zu task(s) x %d states, expert steps "
+                "%d\n", backbone.c_str(), static_cast<long long>(ti), static_cast<long long>(c), scenes_arg.c_str(),
+                tasks.size(), states, expert_steps);
 
     nlohmann::json report;
     report["backbone"] = backbone;
@@ -98,24 +105,38 @@ int main(int argc, char** argv) {
     report["first_seed"] = first_seed;
     report["seed"] = seed;
     report["layout"] = layout_arg;
+    report["scenes"] = scenes_arg;
     report["features"] = nlohmann::json::array();
     for (int f = 0; f < kFeatureSets; ++f) report["features"].push_back({{"name", kFeatureNames[f]}, {"dim", dims[f]}});
     report["objects"] = nlohmann::json::array();
     for (int o = 0; o < sim::kNumObjects; ++o) report["objects"].push_back(sim::object_name(static_cast<sim::Object>(o)));
     report["tasks"] = nlohmann::json::array();
 
-    // summed over tasks, per feature set (and the baseline, index kFeatureSets) and object: RMSE (cm);
-    // per axis (x: away from the robot, towards the camera; y: across), over the three cubes
+    // summed over the tasks that have the object, per feature set (and the baseline, index
+    // kFeatureSets) and object: RMSE (cm); per axis (x: away from the robot, towards the camera; y:
+    // across), over the cubes the task's scene has
     Mat<double> rmse_sum = Mat<double>::Zero(kFeatureSets + 1, sim::kNumObjects);
     Mat<double> axis_sum = Mat<double>::Zero(kFeatureSets + 1, 2);
+    std::vector<int> object_tasks(sim::kNumObjects, 0);
+    int cube_tasks = 0;
     const auto t_all = std::chrono::steady_clock::now();
     for (std::size_t ti_task = 0; ti_task < tasks.size(); ++ti_task) {
       const std::string& task = tasks[ti_task];
       const auto t0 = std::chrono::steady_clock::now();
       sim::Env env(task, eopt);
+      // the objects on this task's table: all of them, or those of its scene
+      std::vector<int> present;
+      for (int o = 0; o < sim::kNumObjects; ++o)
+        if (scenes == sim::SceneSet::Single || sim::multi_scene_of(task).objects[static_cast<std::size_t>(o)])
+          present.push_back(o);
+      const Index np = static_cast<Index>(present.size());
+      LVLA_CHECK(np > 0, "lvla_position_probe: task '", task, "' has no free object on its table");
+      std::vector<Index> cube_cols;  // present-object indices of the cubes
+      for (Index k = 0; k < np; ++k)
+        if (present[static_cast<std::size_t>(k)] <= static_cast<int>(sim::Object::BlueCube)) cube_cols.push_back(k);
       Mat<double> X[kFeatureSets];
       for (int f = 0; f < kFeatureSets; ++f) X[f].resize(states, dims[f]);
-      Mat<double> Y(states, 2 * sim::kNumObjects);  // (x, y) per object, cm
+      Mat<double> Y(states, 2 * np);  // (x, y) per present object, cm
       for (int e = 0; e < states; ++e) {
         sim::Observation obs = env.reset(first_seed + 1000 * static_cast<std::uint64_t>(ti_task) + static_cast<std::uint64_t>(e));
         sim::ScriptedExpert expert;
@@ -132,7 +153,8 @@ int main(int argc, char** argv) {
         X[3].row(e) = mean;
         Eigen::RowVectorXd unused(ti * c);
         prefix_features(random_policy, img.data(), text, ws_random, unused, X[4].row(e), nullptr);
-        Y.row(e) = 100 * object_table_xy(env).transpose();
+        const Eigen::VectorXd xy = object_table_xy(env);
+        for (Index k = 0; k < np; ++k) Y.row(e).segment(2 * k, 2) = 100 * xy.segment(2 * present[static_cast<std::size_t>(k)], 2).transpose();
       }
       // one random split per task
       Rng rng = Rng(seed).fork(1 + ti_task);
@@ -152,59 +174,90 @@ int main(int argc, char** argv) {
       nlohmann::json tj;
       tj["task"] = task;
       tj["test_states"] = test_rows.size();
-      auto cube_axes = [](const Vec<double>& per_column_mse) {  // RMS over the cubes, per axis
-        Eigen::Vector2d a;
-        for (int k = 0; k < 2; ++k)
-          a[k] = std::sqrt((per_column_mse[k] + per_column_mse[2 + k] + per_column_mse[4 + k]) / 3.0);
+      const bool has_cubes = !cube_cols.empty();
+      auto cube_axes = [&](const Vec<double>& per_column_mse) {  // RMS over the present cubes, per axis
+        Eigen::Vector2d a = Eigen::Vector2d::Zero();
+        for (int k = 0; k < 2; ++k) {
+          for (Index j : cube_cols) a[k] += per_column_mse[2 * j + k];
+          a[k] = has_cubes ? std::sqrt(a[k] / static_cast<double>(cube_cols.size())) : 0.0;
+        }
         return a;
       };
+      // per object in sim::Object order: the RMSE, null for an object the scene does not have
+      auto per_object = [&](const Vec<double>& rmse) {
+        nlohmann::json j = nlohmann::json::array();
+        for (int o = 0; o < sim::kNumObjects; ++o) j.push_back(nullptr);
+        for (Index k = 0; k < np; ++k) j[static_cast<std::size_t>(present[static_cast<std::size_t>(k)])] = rmse[k];
+        return j;
+      };
+      auto record = [&](const char* name, int row, const Vec<double>& rmse, const Eigen::Vector2d& axes,
+                        double lambda_rel) {
+        nlohmann::json j = {{"rmse_cm", per_object(rmse)}};
+        j["cubes_rmse_x_cm"] = has_cubes ? nlohmann::json(axes[0]) : nlohmann::json(nullptr);
+        j["cubes_rmse_y_cm"] = has_cubes ? nlohmann::json(axes[1]) : nlohmann::json(nullptr);
+        if (lambda_rel >= 0) j["lambda_rel"] = lambda_rel;
+        tj[name] = j;
+        for (Index k = 0; k < np; ++k) rmse_sum(row, present[static_cast<std::size_t>(k)]) += rmse[k];
+        if (has_cubes) axis_sum.row(row) += axes.transpose();
+      };
       const Vec<double> base = grouped_mse(base_pred, Yt, 2).array().sqrt();
-      const Eigen::Vector2d base_axes = cube_axes(grouped_mse(base_pred, Yt, 1));
-      tj["baseline"] = {{"rmse_cm", std::vector<double>(base.data(), base.data() + base.size())},
-                        {"cubes_rmse_x_cm", base_axes[0]}, {"cubes_rmse_y_cm", base_axes[1]}};
-      for (int o = 0; o < sim::kNumObjects; ++o) rmse_sum(kFeatureSets, o) += base[o];
-      axis_sum.row(kFeatureSets) += base_axes.transpose();
+      record("baseline", kFeatureSets, base, cube_axes(grouped_mse(base_pred, Yt, 1)), -1);
       for (int f = 0; f < kFeatureSets; ++f) {
         const ProbeResult pr = fit_ridge_probe(X[f], Y, split);
         const Vec<double> rmse = grouped_mse(pr.test_pred, Yt, 2).array().sqrt();
-        const Eigen::Vector2d axes = cube_axes(grouped_mse(pr.test_pred, Yt, 1));
-        for (int o = 0; o < sim::kNumObjects; ++o) rmse_sum(f, o) += rmse[o];
-        axis_sum.row(f) += axes.transpose();
-        tj[kFeatureNames[f]] = {{"rmse_cm", std::vector<double>(rmse.data(), rmse.data() + rmse.size())},
-                                {"cubes_rmse_x_cm", axes[0]}, {"cubes_rmse_y_cm", axes[1]},
-                                {"lambda_rel", pr.lambda_rel}};
+        record(kFeatureNames[f], f, rmse, cube_axes(grouped_mse(pr.test_pred, Yt, 1)), pr.lambda_rel);
       }
+      for (Index k = 0; k < np; ++k) ++object_tasks[static_cast<std::size_t>(present[static_cast<std::size_t>(k)])];
+      if (has_cubes) ++cube_tasks;
       report["tasks"].push_back(tj);
       const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-      std::printf("  %-44s cubes r/g/b RMSE (cm): baseline %.2f %.2f %.2f, h_pre tokens %.2f %.2f %.2f, pixels %.2f "
-                  "%.2f %.2f (%.1f s)\n",
-                  task.c_str(), base[0], base[1], base[2], tj["h_pre_tokens"]["rmse_cm"][0].get<double>(),
-                  tj["h_pre_tokens"]["rmse_cm"][1].get<double>(), tj["h_pre_tokens"]["rmse_cm"][2].get<double>(),
-                  tj["pixels"]["rmse_cm"][0].get<double>(), tj["pixels"]["rmse_cm"][1].get<double>(),
-                  tj["pixels"]["rmse_cm"][2].get<double>(), secs);
+      auto cubes = [&](const char* name) {  // "r g b" RMSE, "-" for a cube the scene does not have
+        std::string s;
+        for (int o = 0; o < 3; ++o) {
+          const nlohmann::json& v = tj[name]["rmse_cm"][static_cast<std::size_t>(o)];
+          char buf[32] = "-";
+          if (!v.is_null()) std::snprintf(buf, sizeof buf, "%.2f", v.get<double>());
+          s += (o ? " " : "") + std::string(buf);
+        }
+        return s;
+      };
+      std::printf("  %-44s cubes r/g/b RMSE (cm): baseline %s, h_pre tokens %s, pixels %s (%.1f s)\n", task.c_str(),
+                  cubes("baseline").c_str(), cubes("h_pre_tokens").c_str(), cubes("pixels").c_str(), secs);
       std::fflush(stdout);
     }
-    const Mat<double> mean_rmse = rmse_sum / static_cast<double>(tasks.size());
-    const Mat<double> mean_axes = axis_sum / static_cast<double>(tasks.size());
-    nlohmann::json summary, summary_axes;
-    std::printf("\nHeld-out position error (RMSE of (x, y), cm), mean over %zu task(s); the cubes' per axis (x "
-                "away from the robot, y across):\n\n", tasks.size());
+    nlohmann::json summary, summary_axes, counts = object_tasks;
+    std::printf("\nHeld-out position error (RMSE of (x, y), cm), mean over the %zu task(s) that have the object; the "
+                "cubes' per axis (x away from the robot, y across; -: no task has it):\n\n", tasks.size());
     std::printf("| features | red_cube | green_cube | blue_cube | plate | basket | cubes, x | cubes, y |\n"
                 "|---|---|---|---|---|---|---|---|\n");
     for (int f = 0; f <= kFeatureSets; ++f) {
       const char* name = f < kFeatureSets ? kFeatureNames[f] : "baseline (training mean)";
       std::printf("| %s |", name);
-      std::vector<double> row;
+      nlohmann::json row = nlohmann::json::array();
       for (int o = 0; o < sim::kNumObjects; ++o) {
-        std::printf(" %.2f |", mean_rmse(f, o));
-        row.push_back(mean_rmse(f, o));
+        const int n = object_tasks[static_cast<std::size_t>(o)];
+        if (n == 0) {
+          std::printf(" - |");
+          row.push_back(nullptr);
+        } else {
+          std::printf(" %.2f |", rmse_sum(f, o) / n);
+          row.push_back(rmse_sum(f, o) / n);
+        }
       }
-      std::printf(" %.2f | %.2f |\n", mean_axes(f, 0), mean_axes(f, 1));
-      summary[f < kFeatureSets ? kFeatureNames[f] : "baseline"] = row;
-      summary_axes[f < kFeatureSets ? kFeatureNames[f] : "baseline"] = {mean_axes(f, 0), mean_axes(f, 1)};
+      const char* key = f < kFeatureSets ? kFeatureNames[f] : "baseline";
+      if (cube_tasks == 0) {
+        std::printf(" - | - |\n");
+        summary_axes[key] = nullptr;
+      } else {
+        const double x = axis_sum(f, 0) / cube_tasks, y = axis_sum(f, 1) / cube_tasks;
+        std::printf(" %.2f | %.2f |\n", x, y);
+        summary_axes[key] = {x, y};
+      }
+      summary[key] = row;
     }
     report["mean_rmse_cm"] = summary;
     report["mean_cubes_rmse_xy_cm"] = summary_axes;
+    report["tasks_per_object"] = counts;
     write_text_atomic(out, report.dump(1) + "\n");
     std::printf("\nlvla_position_probe: done in %s. Report in %s\n",
                 format_duration(std::chrono::duration<double>(std::chrono::steady_clock::now() - t_all).count()).c_str(),

@@ -338,11 +338,16 @@ demo_chunk_replay() {
   grep -q '"demo_chunk_replay_success": 1.0' "$W/probe_patch16.json"
 }
 
-# lvla_position_probe on one and two cameras; a missing backbone refused
+# lvla_position_probe on one and two cameras; on the multi-scene suite only the objects of each
+# task's scene are probed (the hallway has the blue cube and the plate); a missing policy refused
 position_probe() {
   "$BIN/lvla_position_probe" --backbone "$W/patch16.safetensors" --tasks pick_up_red_cube,open_drawer --states 10 --expert-steps 2 --out "$W/position_probe.json" &&
   grep -q '"mean_cubes_rmse_xy_cm"' "$W/position_probe.json" && grep -q '"random_h_pre_tokens"' "$W/position_probe.json" &&
   "$BIN/lvla_position_probe" --backbone "$W/wrist.safetensors" --tasks pick_up_red_cube --states 10 --out "$W/position_probe_wrist.json" &&
+  "$BIN/lvla_position_probe" --policy "$W/patch16.safetensors" --scenes multi --tasks pick_up_blue_cube,open_drawer --states 10 --out "$W/position_probe_multi.json" &&
+  python3 -c "import json,sys; j=json.load(open(sys.argv[1])); t=j['tasks'][0]['h_pre_tokens']['rmse_cm']; m=j['mean_rmse_cm']['pixels']
+sys.exit(not (j['scenes']=='multi' and j['tasks_per_object']==[1,1,2,1,0] and t[0] is None and t[1] is None and t[4] is None
+  and t[2] > 0 and t[3] > 0 and m[4] is None and m[2] > 0))" "$W/position_probe_multi.json" &&
   { ! "$BIN/lvla_position_probe" --backbone "$W/missing.safetensors" --out "$W/p.json" > "$W/probe_missing.log" 2>&1; } &&
   grep -q 'run lvla_pretrain first' "$W/probe_missing.log" &&
   grep -q '"cameras": 2' "$W/wrist.safetensors.json"
