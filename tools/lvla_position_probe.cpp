@@ -225,9 +225,10 @@ int main(int argc, char** argv) {
                   cubes("baseline").c_str(), cubes("h_pre_tokens").c_str(), cubes("pixels").c_str(), secs);
       std::fflush(stdout);
     }
-    nlohmann::json summary, summary_axes, counts = object_tasks;
-    std::printf("\nHeld-out position error (RMSE of (x, y), cm), mean over the %zu task(s) that have the object; the "
-                "cubes' per axis (x away from the robot, y across; -: no task has it):\n\n", tasks.size());
+    nlohmann::json summary, summary_axes;
+    std::printf("\nHeld-out position error (RMSE of (x, y), cm) over %zu task(s), each object's the mean over the tasks "
+                "that have it; the cubes' per axis (x away from the robot, y across; -: no task has it):\n\n",
+                tasks.size());
     std::printf("| features | red_cube | green_cube | blue_cube | plate | basket | cubes, x | cubes, y |\n"
                 "|---|---|---|---|---|---|---|---|\n");
     for (int f = 0; f <= kFeatureSets; ++f) {
@@ -257,7 +258,7 @@ int main(int argc, char** argv) {
     }
     report["mean_rmse_cm"] = summary;
     report["mean_cubes_rmse_xy_cm"] = summary_axes;
-    report["tasks_per_object"] = counts;
+    report["tasks_per_object"] = object_tasks;
     write_text_atomic(out, report.dump(1) + "\n");
     std::printf("\nlvla_position_probe: done in %s. Report in %s\n",
                 format_duration(std::chrono::duration<double>(std::chrono::steady_clock::now() - t_all).count()).c_str(),
