@@ -146,10 +146,12 @@ final_eval_refusals() {
   grep -q 'chunks of 8 actions' "$W/replan.log"
 }
 
-# lvla_rollouts with temporal ensembling traces how episodes end
+# lvla_rollouts with temporal ensembling (the decay of either sign) traces how episodes end
 rollouts_ensemble() {
   "$BIN/lvla_rollouts" --policy "$W/run/runs/er_seed0/final_policy.safetensors" --tasks open_drawer,press_button --episodes 1 --ensemble 0.1 --verbose --out "$W/rollouts.json" &&
-  grep -q grasped_not_lifted "$W/rollouts.json" && grep -q '"ensemble": 0.1' "$W/rollouts.json"
+  grep -q grasped_not_lifted "$W/rollouts.json" && grep -q '"ensemble": 0.1' "$W/rollouts.json" &&
+  "$BIN/lvla_rollouts" --policy "$W/run/runs/er_seed0/final_policy.safetensors" --tasks open_drawer --episodes 1 --ensemble -0.1 --out "$W/rollouts_oldest.json" &&
+  grep -q '"ensemble": -0.1' "$W/rollouts_oldest.json"
 }
 
 # lvla_rollouts records --first-seed and --inference-steps

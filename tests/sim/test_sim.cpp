@@ -1208,6 +1208,15 @@ TEST_CASE("batched closed-loop evaluation: each episode's actions are those it t
   bad = EvalOptions{};
   bad.replan = 0;
   CHECK_THROWS_WITH(evaluate_episodes(policy_chunks(policy, ws), task, seeds, eo, bad), Catch::Contains("replan must be > 0"));
+  // the ensemble's decay: TemporalEnsemble's range, either sign (m < 0 trusts the oldest chunk)
+  for (const double m : {50.5, -51.0, std::numeric_limits<double>::infinity()}) {
+    bad = EvalOptions{};
+    bad.ensemble = m;
+    CHECK_THROWS_WITH(evaluate_episodes(policy_chunks(policy, ws), task, seeds, eo, bad), Catch::Contains("[-50, 50]"));
+  }
+  EvalOptions oldest_first;
+  oldest_first.ensemble = -0.5;
+  CHECK_NOTHROW(evaluate_episodes(policy_chunks(policy, ws), task, std::vector<std::uint64_t>{11}, eo, oldest_first));
   const BatchChunkFn short_chunks = [](const std::vector<ChunkRequest>& req) {
     return std::vector<lvla::Mat<float>>(req.size(), lvla::Mat<float>::Zero(2, 6));
   };

@@ -62,8 +62,9 @@ using EpisodeHook = std::function<void(const Env&, std::size_t episode, int step
 /// \brief Settings of evaluate_episodes.
 struct EvalOptions {
   int replan = 4;                ///< actions executed from each chunk before the policy is asked again
-  double ensemble = std::nan("");///< finite m: query at every step and execute the temporal ensemble
-                                 ///< of the chunks covering it (TemporalEnsemble, decay m); NaN: off
+  double ensemble = std::nan("");///< m in [-50, 50]: query at every step and execute the temporal ensemble
+                                 ///< of the chunks covering it (TemporalEnsemble, decay m: m > 0 weighs
+                                 ///< the newest chunk highest, m < 0 the oldest, as ACT does); NaN: off
   int batch = 16;                ///< episodes in lock-step (1: one after another); no effect on results
   std::uint64_t sampler_seed = 0;///< with the episode's seed, seeds the episode's sampler
   EpisodeHook hook;              ///< optional, e.g. for videos
@@ -71,8 +72,8 @@ struct EvalOptions {
   void validate() const {
     LVLA_CHECK(replan > 0, "EvalOptions: replan must be > 0, got ", replan);
     LVLA_CHECK(batch > 0, "EvalOptions: batch must be > 0, got ", batch);
-    LVLA_CHECK(std::isnan(ensemble) || (ensemble >= 0.0 && std::isfinite(ensemble)),
-               "EvalOptions: ensemble must be NaN (off) or a finite decay >= 0, got ", ensemble);
+    LVLA_CHECK(std::isnan(ensemble) || (std::isfinite(ensemble) && std::abs(ensemble) <= 50.0),
+               "EvalOptions: ensemble must be NaN (off) or a decay in [-50, 50] (TemporalEnsemble), got ", ensemble);
   }
 };
 
