@@ -1214,6 +1214,13 @@ TEST_CASE("batched closed-loop evaluation: each episode's actions are those it t
     bad.ensemble = m;
     CHECK_THROWS_WITH(evaluate_episodes(policy_chunks(policy, ws), task, seeds, eo, bad), Catch::Contains("[-50, 50]"));
   }
+  // an environment whose images are not the policy's: refused, not read past their end
+  EnvOptions larger = eo, wrist = eo;
+  larger.image_height = larger.image_width = 32;
+  wrist.wrist_camera = true;
+  for (const EnvOptions& e : {larger, wrist})
+    CHECK_THROWS_WITH(evaluate_episodes(policy_chunks(policy, ws), task, seeds, e, EvalOptions{}),
+                      Catch::Contains("bytes of camera images, the policy reads 768"));
   EvalOptions oldest_first;
   oldest_first.ensemble = -0.5;
   CHECK_NOTHROW(evaluate_episodes(policy_chunks(policy, ws), task, std::vector<std::uint64_t>{11}, eo, oldest_first));

@@ -47,6 +47,7 @@ inline std::vector<std::uint8_t> camera_images(const Observation& obs) {
 /// \brief One episode's request for an action chunk.
 struct ChunkRequest {
   const std::uint8_t* images = nullptr;     ///< camera_images() of the episode's observation
+  std::size_t image_bytes = 0;              ///< bytes at `images` (cameras x height x width x 3)
   const std::string* instruction = nullptr; ///< the task's instruction (EnvOptions' variant)
   Eigen::VectorXf state;                    ///< Observation::state_vector()
   Rng* rng = nullptr;                       ///< the episode's own sampler
@@ -141,6 +142,7 @@ inline std::vector<bool> evaluate_episodes(const BatchChunkFn& policy, const std
       sl.images = camera_images(sl.obs);
       ChunkRequest r;
       r.images = sl.images.data();
+      r.image_bytes = sl.images.size();
       r.instruction = &sl.env->instruction();
       r.state = sl.obs.state_vector();
       r.rng = &sl.rng;
@@ -205,13 +207,21 @@ inline std::vector<bool> evaluate_episodes(const BatchChunkFn& policy, const std
 
 /// \brief A BatchChunkFn of a policy: one VlaPolicy::act_batch per call, each request with its
 /// own sampler. `policy` and `ws` must outlive the function; the workspace is its only state.
+/// \throws lvla::Error when a request's images are not the policy's (cameras, image size): build
+/// the EnvOptions from the policy's config.
 inline BatchChunkFn policy_chunks(const VlaPolicy<float>& policy, PolicyWorkspace<float>& ws) {
   return [&policy, &ws](const std::vector<ChunkRequest>& req) {
     std::vector<PolicySample<float>> obs(req.size());
     std::vector<Rng*> rngs(req.size());
+    const PolicyConfig& pc = policy.config();
+    const std::size_t image_bytes = static_cast<std::size_t>(pc.cameras * pc.image_size * pc.image_size * 3);
     for (std::size_t i = 0; i < req.size(); ++i) {
       LVLA_CHECK(req[i].images != nullptr && req[i].instruction != nullptr && req[i].rng != nullptr,
                  "policy_chunks: request ", i, " lacks images, instruction or sampler");
+      LVLA_CHECK(req[i].image_bytes == image_bytes, "policy_chunks: request ", i, " has ", req[i].image_bytes,
+                 " bytes of camera images, the policy reads ", image_bytes, " (", pc.cameras, " camera(s) of ",
+                 pc.image_size, " x ", pc.image_size, " x 3): set EnvOptions' image_height, image_width and "
+                 "wrist_camera from the policy's config");
       obs[i].images = req[i].images;
       obs[i].text = policy.encode_text(*req[i].instruction);
       obs[i].state = req[i].state;
