@@ -978,7 +978,7 @@ TEST_CASE("lifelong: the EWC state loads all or nothing and refuses stray or dam
   const TensorDict good = ewc.tensors();
   REQUIRE(good.size() == 2);
   OnlineEwc<float> r;
-  r.load_tensors(good);
+  r.load_tensors(good, store);
   auto same = [&](const OnlineEwc<float>& e) {
     const TensorDict t = e.tensors();
     if (t.size() != good.size()) return false;
@@ -990,12 +990,23 @@ TEST_CASE("lifelong: the EWC state loads all or nothing and refuses stray or dam
   const float one = 1.0f, neg = -1.0f;
   TensorDict stray = good;
   stray.push_back(make_tensor<float>("stray", {1}, &one));
-  CHECK_THROWS_WITH(r.load_tensors(stray), Catch::Contains("unexpected tensor 'stray'"));
-  CHECK_THROWS_WITH(r.load_tensors({good[0]}), Catch::Contains("anchor"));
+  CHECK_THROWS_WITH(r.load_tensors(stray, store), Catch::Contains("unexpected tensor 'stray'"));
+  CHECK_THROWS_WITH(r.load_tensors({good[0]}, store), Catch::Contains("anchor"));
   TensorDict negative = good;
   for (NamedTensor& t : negative)
     if (t.name.rfind("fisher.", 0) == 0) std::memcpy(t.bytes.data(), &neg, 4);
-  CHECK_THROWS_WITH(r.load_tensors(negative), Catch::Contains("negative"));
+  CHECK_THROWS_WITH(r.load_tensors(negative, store), Catch::Contains("negative"));
+  // a state of another model: its group missing, or of another size (penalty() would index past it)
+  ParamStore<float> other, larger;
+  Linear<float> lin2, lin3;
+  other.add_group("h", {});
+  linear_register(other, "h", "lin", 3, 2, true, lin2);
+  other.finalize();
+  CHECK_THROWS_WITH(r.load_tensors(good, other), Catch::Contains("names no parameter group"));
+  larger.add_group("g", {});
+  linear_register(larger, "g", "lin", 4, 2, true, lin3);
+  larger.finalize();
+  CHECK_THROWS_WITH(r.load_tensors(good, larger), Catch::Contains("has 8 values, the model's group 'g' 10"));
   CHECK(same(r));  // every refused load left the state as it was
 }
 

@@ -53,9 +53,10 @@ class OnlineEwc {
     return out;
   }
   /// \brief Restores tensors() (all-or-nothing): names must be fisher.<group> / anchor.<group>
-  /// in pairs of one size, values finite (Fisher values >= 0); throws lvla::Error naming the
-  /// tensor otherwise, leaving the state as it was.
-  void load_tensors(const TensorDict& tensors) {
+  /// in pairs of one size, each pair naming a group of `store` and of that group's size (penalty()
+  /// indexes the group with them), values finite (Fisher values >= 0); throws lvla::Error naming
+  /// the tensor otherwise, leaving the state as it was.
+  void load_tensors(const TensorDict& tensors, const ParamStore<S>& store) {
     std::map<std::string, Vec<S>> fisher, anchor;
     for (const NamedTensor& t : tensors) {
       const bool f = t.name.rfind("fisher.", 0) == 0, a = t.name.rfind("anchor.", 0) == 0;
@@ -71,6 +72,11 @@ class OnlineEwc {
       const auto it = anchor.find(kv.first);
       LVLA_CHECK(it != anchor.end() && it->second.size() == kv.second.size(), "OnlineEwc::load_tensors: fisher.", kv.first,
                  " has no anchor of its size");
+      LVLA_CHECK(store.has_group(kv.first), "OnlineEwc::load_tensors: fisher.", kv.first,
+                 " names no parameter group of the model (a state saved for another model?)");
+      LVLA_CHECK(kv.second.size() == store.group(kv.first).value.size(), "OnlineEwc::load_tensors: fisher.", kv.first,
+                 " has ", kv.second.size(), " values, the model's group '", kv.first, "' ",
+                 store.group(kv.first).value.size(), " (a state saved for another model?)");
     }
     LVLA_CHECK(fisher.size() == anchor.size(), "OnlineEwc::load_tensors: every anchor needs its fisher tensor");
     fisher_ = std::move(fisher);

@@ -143,7 +143,7 @@ void PolicyLearner<S>::load_state(const std::string& dir) {
   ReplayMemory<S> memory(memory_);
   memory.load(dir + "/replay.safetensors", policy_->config());
   OnlineEwc<S> ewc(ewc_);
-  ewc.load_tensors(safetensors_load(dir + "/ewc.safetensors").tensors);
+  ewc.load_tensors(safetensors_load(dir + "/ewc.safetensors").tensors, policy_->params());
   std::unique_ptr<AuxHead<S>> aux;
   if (has_aux) {
     const SafetensorsContents h = safetensors_load(dir + "/aux_head.safetensors");
