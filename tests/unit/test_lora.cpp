@@ -787,6 +787,22 @@ TEST_CASE("lora: loading adapters of other shapes, ranks or kinds throws and cha
     store.finalize();
     CHECK_THROWS_WITH(load_adapters(path, set, store), Catch::Contains("layer.lora_A.weight"));
   }
+  {  // the scale's settings: rsLoRA must match, and an alpha of any digits round-trips exactly
+    AdapterConfig rs = lora_config(AdapterKind::Lora, 3);
+    rs.lora.rslora = true;
+    AdaptedLayer<double> b(rs, 8, 6, 1, 2, 153);
+    const Vec<double> before = b.store.group("lora").value;
+    CHECK_THROWS_WITH(load_adapters(path, *b.set, b.store), Catch::Contains("rslora false, the model's is true"));
+    CHECK(b.store.group("lora").value == before);
+    AdapterConfig third = lora_config(AdapterKind::Lora, 3);
+    third.lora.alpha = 1.0 / 3.0;
+    const std::string path3 = temp_path("alpha_third");
+    AdaptedLayer<double> c(third, 8, 6, 1, 2, 154), d(third, 8, 6, 1, 2, 155);
+    save_adapters(path3, *c.set, c.store);
+    CHECK(load_adapters(path3, *d.set, d.store).loaded.size() == 2);
+    CHECK(d.store.group("lora").value == c.store.group("lora").value);
+    std::remove(path3.c_str());
+  }
   std::remove(path.c_str());
 }
 

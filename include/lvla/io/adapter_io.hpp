@@ -8,6 +8,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <string>
 
@@ -38,7 +39,9 @@ void save_adapters(const std::string& path, AdapterSet<S>& set, const ParamStore
   meta["format"] = "pt";
   meta["lvla.adapter_kind"] = adapter_kind_name(set.kind());
   meta["lvla.rank"] = std::to_string(set.config().lora.rank);
-  meta["lvla.lora_alpha"] = detail::cat(set.config().lora.alpha);
+  char alpha[32];  // every digit: the load compares it to 1e-9
+  std::snprintf(alpha, sizeof alpha, "%.17g", set.config().lora.alpha);
+  meta["lvla.lora_alpha"] = alpha;
   meta["lvla.rslora"] = set.config().lora.rslora ? "true" : "false";
   if (set.router()) meta["lvla.active_experts"] = std::to_string(set.router()->active());
   save_params(path, store, meta, dtype, set.groups());
@@ -47,8 +50,9 @@ void save_adapters(const std::string& path, AdapterSet<S>& set, const ParamStore
 /// \brief Loads an adapter file into the adapter groups of `set` in `store`.
 ///
 /// Every tensor of those groups must be in the file with the model's shape, and every file tensor
-/// must belong to the model: a file written for other layer shapes, another rank, other modules
-/// or another adapter kind throws lvla::Error naming the tensor, and the store is then unchanged.
+/// must belong to the model: a file written for other layer shapes, another rank, other modules,
+/// another adapter kind or another scale (lvla.lora_alpha, lvla.rslora) throws lvla::Error naming
+/// what differs, and the store is then unchanged.
 /// A file without lvla metadata (e.g. written by PEFT) is accepted for a single LoRA.
 template <class S>
 LoadParamsReport load_adapters(const std::string& path, AdapterSet<S>& set, ParamStore<S>& store) {
@@ -74,6 +78,14 @@ LoadParamsReport load_adapters(const std::string& path, AdapterSet<S>& set, Para
     LVLA_CHECK(std::abs(v - set.config().lora.alpha) <= 1e-9 * std::max(1.0, std::abs(v)), "load_adapters(", path,
                "): the file's lora_alpha is ", al->second, ", the model's ", set.config().lora.alpha,
                " (the scale alpha / r would differ)");
+  }
+  if (const auto rs = file.metadata.find("lvla.rslora"); rs != file.metadata.end()) {
+    LVLA_CHECK(rs->second == "true" || rs->second == "false", "load_adapters(", path,
+               "): lvla.rslora must be true or false, got '", rs->second, "'");
+    const bool want = set.config().lora.rslora;
+    LVLA_CHECK((rs->second == "true") == want, "load_adapters(", path, "): the file's adapters were trained with rslora ",
+               rs->second, ", the model's is ", want ? "true" : "false", " (the scale alpha / sqrt(r) against alpha / r "
+               "would differ)");
   }
   Index active = 0;
   if (set.router()) {
