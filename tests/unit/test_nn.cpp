@@ -668,6 +668,11 @@ TEST_CASE("nn: invalid shapes and configs throw lvla::Error", "[nn][bad-input]")
   REQUIRE_THROWS_AS(attention_forward(acfg, ap, ax, 2, nullptr, nullptr, nullptr, ay, ac, actx, ws), Error);
   Mask wrong = make_full_mask(4, 4);
   REQUIRE_THROWS_AS(attention_forward(acfg, ap, ax, 1, nullptr, &wrong, nullptr, ay, ac, actx, ws), Error);
+  for (const double base : {0.0, -2.0, std::nan("")}) {  // every frequency would be inf or NaN
+    AttentionConfig bad_base = acfg;
+    bad_base.rope_base = base;
+    CHECK_THROWS_WITH(bad_base.validate("attention"), Catch::Contains("rope_base > 0"));
+  }
 
   Vec<float> t(2);
   Mat<float> odd(2, 5);

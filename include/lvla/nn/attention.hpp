@@ -37,6 +37,8 @@ struct AttentionConfig {
     LVLA_CHECK(dim > 0, who, ": attention dim must be > 0, got ", dim);
     LVLA_CHECK(heads > 0 && dim % heads == 0, who, ": dim ", dim, " must be divisible by heads ", heads);
     LVLA_CHECK(!rotary || (dim / heads) % 2 == 0, who, ": rotary needs an even head width, got ", dim / heads);
+    LVLA_CHECK(!rotary || (std::isfinite(rope_base) && rope_base > 0.0), who,
+               ": rotary needs a finite rope_base > 0 (the default: 10000), got ", rope_base);
   }
 };
 
