@@ -8,7 +8,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdio>
 #include <cstdlib>
 #include <string>
 
@@ -39,9 +38,7 @@ void save_adapters(const std::string& path, AdapterSet<S>& set, const ParamStore
   meta["format"] = "pt";
   meta["lvla.adapter_kind"] = adapter_kind_name(set.kind());
   meta["lvla.rank"] = std::to_string(set.config().lora.rank);
-  char alpha[32];  // every digit: the load compares it to 1e-9
-  std::snprintf(alpha, sizeof alpha, "%.17g", set.config().lora.alpha);
-  meta["lvla.lora_alpha"] = alpha;
+  meta["lvla.lora_alpha"] = detail::format_double(set.config().lora.alpha);  // the load compares it to 1e-9
   meta["lvla.rslora"] = set.config().lora.rslora ? "true" : "false";
   if (set.router()) meta["lvla.active_experts"] = std::to_string(set.router()->active());
   save_params(path, store, meta, dtype, set.groups());

@@ -37,9 +37,7 @@ inline nlohmann::json json_mean_stds(const std::vector<MeanStd>& v) {
 /// A CSV number: shortest round-trip form ("%.17g"), empty for NaN.
 inline std::string csv_number(double v) {
   if (std::isnan(v)) return "";
-  char buf[32];
-  std::snprintf(buf, sizeof(buf), "%.17g", v);
-  return buf;
+  return format_double(v);
 }
 
 }  // namespace detail

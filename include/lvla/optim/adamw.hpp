@@ -60,12 +60,6 @@ inline std::int64_t read_i64_scalar(const NamedTensor& t, const std::string& whe
   return static_cast<std::int64_t>(get_u64_le(t.bytes.data()));
 }
 
-inline std::string format_double(double x) {
-  char buf[32];
-  std::snprintf(buf, sizeof buf, "%.17g", x);
-  return buf;
-}
-
 }  // namespace detail
 
 /// \brief AdamW bound to the group layout of one ParamStore.
