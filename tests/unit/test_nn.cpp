@@ -686,3 +686,62 @@ TEST_CASE("nn: invalid shapes and configs throw lvla::Error", "[nn][bad-input]")
   REQUIRE_THROWS_AS(mse_loss<float>(pred, pred, Vec<float>(3), nullptr, nullptr), Error);
   REQUIRE_THROWS_AS(mse_loss<float>(pred, target, w, nullptr, nullptr), Error);
 }
+
+TEST_CASE("nn: parameters, gradients and memory that do not fit the layer throw lvla::Error", "[nn][bad-input]") {
+  ParamStore<double> store;
+  store.add_group("g");
+  NormParams<double> rms, grms;
+  norm_register(store, "g", "rms", 4, NormConfig{NormKind::RMSNorm, 1e-5}, rms, &grms);
+  LinearParams<double> lp, glp;
+  linear_register(store, "g", "lin", 4, 3, true, lp, &glp);
+  store.finalize();
+  Mat<double> x = Mat<double>::Ones(2, 4), y(2, 4), dx = Mat<double>::Zero(2, 4);
+  NormCache<double> cache;
+
+  // RMSNorm parameters (no bias) under a LayerNorm config: was a null bias dereference
+  const NormConfig layer{NormKind::LayerNorm, 1e-5};
+  CHECK_THROWS_WITH(norm_forward(layer, rms, x, y, cache), Catch::Contains("LayerNorm needs a bias"));
+  const NormConfig rms_cfg{NormKind::RMSNorm, 1e-5};
+  norm_forward(rms_cfg, rms, x, y, cache);  // the matching config works
+  CHECK_THROWS_WITH(norm_backward(layer, rms, cache, y, dx, &grms), Catch::Contains("LayerNorm needs a bias"));
+  Vec<double> short_gain(3);
+  NormParams<double> bad_grad;
+  rebind(bad_grad.gain, short_gain.data(), 3);
+  CHECK_THROWS_WITH(norm_backward(rms_cfg, rms, cache, y, dx, &bad_grad), Catch::Contains("gain gradient has 3"));
+  NormCache<double> stale = cache;
+  stale.rstd.resize(5);
+  CHECK_THROWS_WITH(norm_backward(rms_cfg, rms, stale, y, dx, &grms), Catch::Contains("the cache holds 5"));
+  norm_backward(rms_cfg, rms, cache, y, dx, &grms);
+
+  // a bias of the wrong size, in the parameters or in the gradient
+  GemmWorkspace<double> ws;
+  Mat<double> ly(2, 3), ldx = Mat<double>::Zero(2, 4), dy = Mat<double>::Ones(2, 3);
+  Vec<double> bias5(5);
+  LinearParams<double> wrong_bias = lp;
+  rebind(wrong_bias.bias, bias5.data(), 5);
+  CHECK_THROWS_WITH(linear_forward(wrong_bias, x, ly, ws), Catch::Contains("bias has 5 values"));
+  LinearParams<double> wrong_grad = glp;
+  rebind(wrong_grad.bias, bias5.data(), 2);
+  CHECK_THROWS_WITH(linear_backward(lp, x, dy, &ldx, &wrong_grad, ws), Catch::Contains("bias gradient has 2"));
+  linear_backward(lp, x, dy, &ldx, &glp, ws);
+
+  // memory gradients of another model (here: none prepared)
+  ParamStore<double> s2;
+  s2.add_group("g");
+  TransformerConfig tcfg{tiny_block(), 2, true};
+  TransformerParams<double> tp;
+  transformer_register(s2, "g", "tf", tcfg, tp);
+  s2.finalize();
+  TransformerMemory<double> empty;
+  AdapterContext<double> actx;
+  Mat<double> dm;
+  CHECK_THROWS_WITH(transformer_memory_backward(tcfg, tp, empty, &dm, actx, ws),
+                    Catch::Contains("memory was prepared for 0 layers, model has 2"));
+
+  // an empty prediction has no mean (was 0 / 0 = NaN); negative mask sizes
+  const Mat<double> none(0, 3);
+  CHECK_THROWS_WITH(mse_loss<double>(none, none, Vec<double>::Ones(1), nullptr, nullptr), Catch::Contains("empty"));
+  CHECK_THROWS_AS(make_causal_mask(-1), Error);
+  CHECK_THROWS_AS(make_full_mask(2, -3), Error);
+  CHECK(make_causal_mask(0).size() == 0);
+}

@@ -53,6 +53,8 @@ void linear_check(const char* fn, const LinearParams<S>& p, Index x_cols) {
   LVLA_CHECK(p.weight.data() != nullptr, fn, ": weight is not bound (finalize the parameter store)");
   if (x_cols != p.in())
     throw Error(detail::cat(fn, ": input has ", x_cols, " features, the layer expects ", p.in()));
+  LVLA_CHECK(p.bias.size() == 0 || (p.bias.size() == p.out() && p.bias.data() != nullptr), fn, ": bias has ",
+             p.bias.size(), " values, the layer has ", p.out(), " outputs (or no bias: 0)");
 }
 }  // namespace detail
 
@@ -80,6 +82,9 @@ void linear_backward(const LinearParams<S>& p, const CRef<S>& x, const CRef<S>& 
     gemm(false, false, S(1), dy, p.weight, S(1), *dx, ws);  // dx += dy W
   }
   if (grads) {
+    check_shape("linear_backward: weight gradient", grads->weight.rows(), grads->weight.cols(), p.out(), p.in());
+    LVLA_CHECK(!p.has_bias() || grads->bias.size() == p.out(), "linear_backward: the bias gradient has ",
+               grads->bias.size(), " values, the layer has ", p.out(), " outputs");
     gemm(true, false, S(1), dy, x, S(1), grads->weight, ws);  // dW += dy^T x
     if (p.has_bias()) grads->bias.noalias() += dy.colwise().sum().transpose();
   }

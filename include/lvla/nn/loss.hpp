@@ -20,6 +20,8 @@ S mse_loss(const CRef<S>& pred, const CRef<S>& target, const Vec<S>& weights, Ve
   const Index b = weights.size();
   LVLA_CHECK(b > 0 && pred.rows() % b == 0, "mse_loss: ", pred.rows(), " rows do not split into ", b,
              " samples");
+  LVLA_CHECK(pred.rows() > 0 && pred.cols() > 0, "mse_loss: pred has shape (", pred.rows(), ", ", pred.cols(),
+             "); the mean of an empty prediction is undefined");
   const Index r = pred.rows() / b;
   const S count = S(r * pred.cols());
   if (per_sample) ensure_size(*per_sample, b);

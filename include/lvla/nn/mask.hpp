@@ -45,10 +45,14 @@ inline Mask make_prefix_lm_mask(const std::vector<int>& ar_flags,
 }
 
 /// \brief Full (bidirectional) mask of shape (rows, cols).
-inline Mask make_full_mask(Index rows, Index cols) { return Mask::Ones(rows, cols); }
+inline Mask make_full_mask(Index rows, Index cols) {
+  LVLA_CHECK(rows >= 0 && cols >= 0, "make_full_mask: sizes must be >= 0, got (", rows, ", ", cols, ")");
+  return Mask::Ones(rows, cols);
+}
 
 /// \brief Causal (T, T) mask: query i attends keys 0..i.
 inline Mask make_causal_mask(Index t) {
+  LVLA_CHECK(t >= 0, "make_causal_mask: size must be >= 0, got ", t);
   Mask m = Mask::Zero(t, t);
   for (Index i = 0; i < t; ++i)
     for (Index j = 0; j <= i; ++j) m(i, j) = 1;

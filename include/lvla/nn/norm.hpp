@@ -52,12 +52,24 @@ void norm_init(NormParams<S>& p) {
   if (p.bias.size()) p.bias.setZero();
 }
 
+namespace detail {
+// The parameters must be bound and sized for `cfg`: LayerNorm needs a bias of the gain's size.
+template <class S>
+void norm_check_params(const char* fn, const NormConfig& cfg, const NormParams<S>& p) {
+  LVLA_CHECK(p.gain.data() != nullptr, fn, ": parameters are not bound");
+  if (cfg.kind == NormKind::LayerNorm)
+    LVLA_CHECK(p.bias.data() != nullptr && p.bias.size() == p.dim(), fn, ": LayerNorm needs a bias of ",
+               p.dim(), " values, the parameters have ", p.bias.size(),
+               " (were they registered with NormKind::RMSNorm?)");
+}
+}  // namespace detail
+
 /// \brief y = norm(x).  x (N, C), y (N, C) sized by the caller.
 template <class S>
 void norm_forward(const NormConfig& cfg, const NormParams<S>& p, const CRef<S>& x, MRef<S> y,
                   NormCache<S>& cache) {
   const Index n = x.rows(), c = x.cols();
-  LVLA_CHECK(p.gain.data() != nullptr, "norm_forward: parameters are not bound");
+  detail::norm_check_params("norm_forward", cfg, p);
   check_cols("norm_forward: x", c, p.dim());
   check_shape("norm_forward: y", y.rows(), y.cols(), n, c);
   LVLA_CHECK(cfg.eps > 0, "norm_forward: eps must be > 0, got ", cfg.eps);
@@ -94,7 +106,21 @@ void norm_backward(const NormConfig& cfg, const NormParams<S>& p, const NormCach
   const Index n = dy.rows(), c = dy.cols();
   check_shape("norm_backward: dy", n, c, cache.xhat.rows(), cache.xhat.cols());
   check_shape("norm_backward: dx", dx.rows(), dx.cols(), n, c);
+  detail::norm_check_params("norm_backward", cfg, p);
+  check_cols("norm_backward: dy", c, p.dim());
+  LVLA_CHECK(cache.rstd.size() == n, "norm_backward: the cache holds ", cache.rstd.size(),
+             " rows, dy has ", n, " (pass the cache of the matching norm_forward)");
   const bool layer = cfg.kind == NormKind::LayerNorm;
+  if (g) {
+    LVLA_CHECK(g->gain.data() != nullptr, "norm_backward: the gain gradient is not bound");
+    LVLA_CHECK(g->gain.size() == c, "norm_backward: the gain gradient has ", g->gain.size(),
+               " values, the layer has ", c);
+    if (layer) {
+      LVLA_CHECK(g->bias.data() != nullptr, "norm_backward: the bias gradient is not bound");
+      LVLA_CHECK(g->bias.size() == c, "norm_backward: the bias gradient has ", g->bias.size(),
+                 " values, the layer has ", c);
+    }
+  }
   // dL/dx row by row, split over the threads; dL/dgain and dL/dbias sum over the rows, on one
   // thread in row order, so the bits do not depend on the thread count
   const int threads = loop_threads(n, 10.0 * static_cast<double>(n) * static_cast<double>(c));

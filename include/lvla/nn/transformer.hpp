@@ -83,6 +83,8 @@ template <class S>
 void transformer_memory_backward(const TransformerConfig& cfg, const TransformerParams<S>& p,
                                  TransformerMemory<S>& mem, NoDeduce<Mat<S>>* dm,
                                  const AdapterContext<S>& actx, GemmWorkspace<S>& ws) {
+  LVLA_CHECK(mem.blocks.size() == p.blocks.size(), "transformer_memory_backward: memory was prepared for ",
+             mem.blocks.size(), " layers, model has ", p.blocks.size(), " (run transformer_memory_forward first)");
   for (std::size_t l = 0; l < p.blocks.size(); ++l)
     block_memory_backward(cfg.block, p.blocks[l], mem.batch, mem.blocks[l], dm, actx, ws);
 }
@@ -125,6 +127,8 @@ void transformer_backward(const TransformerConfig& cfg, const TransformerParams<
                           MRef<S> dx, const AdapterContext<S>& actx, GemmWorkspace<S>& ws) {
   const std::size_t nl = p.blocks.size();
   LVLA_CHECK(cache.acts.size() == nl + 1, "transformer_backward: run transformer_forward first");
+  LVLA_CHECK(!mem || mem->blocks.size() == nl, "transformer_backward: memory was prepared for ",
+             mem ? mem->blocks.size() : 0, " layers, model has ", nl);
   const Index n = cache.acts[0].rows(), c = cache.acts[0].cols();
   check_shape("transformer_backward: dy", dy.rows(), dy.cols(), n, c);
   check_shape("transformer_backward: dx", dx.rows(), dx.cols(), n, c);
