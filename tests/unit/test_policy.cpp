@@ -546,6 +546,44 @@ TEST_CASE("policy: the gate context averages the frozen prefix tokens PolicyConf
   CHECK_THROWS_WITH(PolicyConfig::from_json(old), Catch::Contains("gate pool"));
 }
 
+TEST_CASE("policy: every scheduler field travels with the config's JSON", "[policy][io]") {
+  // these came back as their defaults from a checkpoint before they were written
+  PolicyConfig c = tiny_config(AdapterKind::DualLora);
+  c.scheduler.time_beta_a = 2.25;
+  c.scheduler.time_beta_b = 0.75;
+  c.scheduler.time_min = 0.01;
+  c.scheduler.cosine_offset = 0.02;
+  c.scheduler.max_beta = 0.9;
+  c.scheduler.clip_denoised = 1.0;
+  const PolicyConfig r = PolicyConfig::from_json(c.to_json());
+  CHECK(r.scheduler.time_beta_a == 2.25);
+  CHECK(r.scheduler.time_beta_b == 0.75);
+  CHECK(r.scheduler.time_min == 0.01);
+  CHECK(r.scheduler.cosine_offset == 0.02);
+  CHECK(r.scheduler.max_beta == 0.9);
+  CHECK(r.scheduler.clip_denoised == 1.0);
+  CHECK(r.to_json() == c.to_json());
+  // files from before the fields read as the defaults; a wrong type is an error, not a default
+  nlohmann::json old = c.to_json();
+  for (const char* key : {"time_beta_a", "time_beta_b", "time_min", "cosine_offset", "max_beta", "clip_denoised"})
+    old["scheduler"].erase(key);
+  CHECK(PolicyConfig::from_json(old).to_json() == tiny_config(AdapterKind::DualLora).to_json());
+  old["scheduler"]["time_min"] = "small";
+  CHECK_THROWS_WITH(PolicyConfig::from_json(old), Catch::Contains("time_min"));
+  old["scheduler"]["time_min"] = 1.5;  // and validate() bounds what a file says
+  CHECK_THROWS_WITH(PolicyConfig::from_json(old), Catch::Contains("time_min"));
+}
+
+TEST_CASE("policy: pool_context checks the validity mask's width", "[policy][bad-input]") {
+  const VlaPolicy<float> p(tiny_config(AdapterKind::DualLora), tiny_vocab(), 1);
+  const Index tp = p.config().prefix_tokens();
+  const Mat<float> h = Mat<float>::Ones(2 * tp, p.config().width);
+  Mat<float> out;
+  p.pool_context(h, Mask::Ones(2, tp), out);
+  CHECK(out.rows() == 2);
+  CHECK_THROWS_WITH(p.pool_context(h, Mask::Ones(2, tp - 1), out), Catch::Contains("valid"));
+}
+
 TEST_CASE("policy: checkpoints round-trip and reject other configs", "[policy][io]") {
   const std::string dir = (std::filesystem::temp_directory_path() / "lvla_policy_ckpt_test").string();
   std::filesystem::create_directories(dir);

@@ -180,7 +180,13 @@ struct PolicyConfig {
                       {"beta_schedule", static_cast<int>(scheduler.beta_schedule)},
                       {"beta_start", scheduler.beta_start},
                       {"beta_end", scheduler.beta_end},
-                      {"ddim_eta", scheduler.ddim_eta}};
+                      {"cosine_offset", scheduler.cosine_offset},
+                      {"max_beta", scheduler.max_beta},
+                      {"ddim_eta", scheduler.ddim_eta},
+                      {"clip_denoised", scheduler.clip_denoised},
+                      {"time_beta_a", scheduler.time_beta_a},
+                      {"time_beta_b", scheduler.time_beta_b},
+                      {"time_min", scheduler.time_min}};
     j["state_normalization"] = normalization_name(state_normalization);
     j["action_normalization"] = normalization_name(action_normalization);
     j["adapter"] = {{"kind", adapter_kind_name(adapter.kind)},
@@ -234,6 +240,20 @@ struct PolicyConfig {
       c.scheduler.beta_start = s.at("beta_start").get<double>();
       c.scheduler.beta_end = s.at("beta_end").get<double>();
       c.scheduler.ddim_eta = s.at("ddim_eta").get<double>();
+      // files from before these fields were written with the defaults (no run changed them)
+      const SchedulerConfig d{};
+      auto real = [&s](const char* key, double fallback) {
+        if (!s.contains(key)) return fallback;
+        LVLA_CHECK(s.at(key).is_number(), "PolicyConfig: scheduler '", key, "' must be a number, got ",
+                   s.at(key).dump());
+        return s.at(key).get<double>();
+      };
+      c.scheduler.cosine_offset = real("cosine_offset", d.cosine_offset);
+      c.scheduler.max_beta = real("max_beta", d.max_beta);
+      c.scheduler.clip_denoised = real("clip_denoised", d.clip_denoised);
+      c.scheduler.time_beta_a = real("time_beta_a", d.time_beta_a);
+      c.scheduler.time_beta_b = real("time_beta_b", d.time_beta_b);
+      c.scheduler.time_min = real("time_min", d.time_min);
       c.state_normalization = normalization_from_name(j.at("state_normalization").get<std::string>());
       c.action_normalization = normalization_from_name(j.at("action_normalization").get<std::string>());
       const nlohmann::json& a = j.at("adapter");

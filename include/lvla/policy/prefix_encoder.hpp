@@ -61,6 +61,7 @@ void VlaPolicy<S>::pool_context(const Mat<S>& h, const Mask& valid, Mat<S>& out)
   const Index tp = cfg_.prefix_tokens(), n = valid.rows();
   const Index first = cfg_.gate_pool == GatePool::Text ? cfg_.image_tokens() : 0;
   check_shape("VlaPolicy::pool_context: h", h.rows(), h.cols(), n * tp, cfg_.width);
+  check_cols("VlaPolicy::pool_context: valid", valid.cols(), tp);
   ensure_shape(out, n, cfg_.width);
   for (Index b = 0; b < n; ++b) {
     out.row(b).setZero();
