@@ -2,6 +2,7 @@
 #include <catch2/catch.hpp>
 
 #include <cmath>
+#include <limits>
 #include <set>
 #include <vector>
 
@@ -108,6 +109,7 @@ TEST_CASE("Rng: invalid distribution parameters throw", "[core][bad-input]") {
   Rng rng(1);
   REQUIRE_THROWS_AS(rng.uniform_int(0), Error);
   REQUIRE_THROWS_AS(rng.beta(0.0, 1.0), Error);
+  REQUIRE_THROWS_AS(rng.beta(1.0, std::numeric_limits<double>::infinity()), Error);
   REQUIRE_THROWS_AS(rng.gamma(-1.0), Error);
   REQUIRE_THROWS_AS(rng.normal(0.0, -1.0), Error);
   REQUIRE_THROWS_AS(rng.uniform(2.0, 1.0), Error);
@@ -342,4 +344,29 @@ TEST_CASE("enum names: one table gives both directions, aliases and a clear erro
                     Catch::Contains("unknown colour 'Red' (red, green, verde, blue)"));
   CHECK_THROWS_WITH(enum_name(kCoreTestColourNames, static_cast<CoreTestColour>(7), "colour"),
                     Catch::Contains("invalid colour value 7"));
+}
+
+TEST_CASE("Rng: beta draws with shapes below 1 stay in [0, 1], down to shapes whose gamma draws underflow",
+          "[core]") {
+  // Beta(a, b) with a, b << 1 puts its mass near 0 and 1 (mean a / (a + b)); x / (x + y) of the
+  // gamma draws was 0 / 0 = NaN here, as both underflow to 0
+  Rng rng(11);
+  for (const double a : {0.002, 0.05, 0.5}) {
+    const double b = 2.0 * a;
+    const int n = 40000;
+    double sum = 0;
+    for (int i = 0; i < n; ++i) {
+      const double x = rng.beta(a, b);
+      REQUIRE(x >= 0.0);
+      REQUIRE(x <= 1.0);
+      sum += x;
+    }
+    // mean 1/3 for every a; the variance is below 1/4, so the standard error is below 0.0025
+    INFO("a " << a);
+    CHECK(sum / n == Approx(1.0 / 3.0).margin(0.0125));
+  }
+  // mixed shapes: Beta(0.3, 3) has mean 0.3 / 3.3
+  double sum = 0;
+  for (int i = 0; i < 40000; ++i) sum += rng.beta(0.3, 3.0);
+  CHECK(sum / 40000 == Approx(0.3 / 3.3).margin(0.005));
 }

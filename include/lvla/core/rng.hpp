@@ -121,12 +121,20 @@ class Rng {
     }
   }
 
-  /// \brief Beta(a, b) draw as X / (X + Y) with X ~ Gamma(a), Y ~ Gamma(b).
+  /// \brief Beta(a, b) draw as X / (X + Y) with X ~ Gamma(a), Y ~ Gamma(b). With a shape below
+  /// 1 the draws are combined in log space, so shapes as small as 1e-3 (whose Gamma draws
+  /// underflow to 0) still give a value in [0, 1] rather than 0 / 0.
   double beta(double a, double b) {
-    LVLA_CHECK(a > 0.0 && b > 0.0, "Rng::beta: a and b must be > 0, got a=", a, " b=", b);
-    const double x = gamma(a);
-    const double y = gamma(b);
-    return x / (x + y);
+    LVLA_CHECK(a > 0.0 && b > 0.0 && std::isfinite(a) && std::isfinite(b),
+               "Rng::beta: a and b must be finite and > 0, got a=", a, " b=", b);
+    if (a >= 1.0 && b >= 1.0) {
+      const double x = gamma(a);
+      const double y = gamma(b);
+      return x / (x + y);
+    }
+    const double lx = log_gamma_draw(a);
+    const double ly = log_gamma_draw(b);
+    return 1.0 / (1.0 + std::exp(ly - lx));  // X / (X + Y); exp overflows to inf -> 0, fine
   }
 
   /// \brief Index drawn with probability proportional to `weights[i]` (non-negative, not all 0).
@@ -203,6 +211,15 @@ class Rng {
   }
 
  private:
+  // log of a Gamma(shape, 1) draw, consuming the same numbers as gamma(shape); for shape < 1
+  // it keeps log(u) / shape instead of u^(1/shape), which underflows for small shapes
+  double log_gamma_draw(double shape) {
+    if (shape >= 1.0) return std::log(gamma(shape));
+    double u = uniform();
+    while (u <= 0.0) u = uniform();
+    return log_gamma_draw(shape + 1.0) + std::log(u) / shape;
+  }
+
   static std::uint64_t rotl(std::uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
   static std::uint64_t splitmix64(std::uint64_t& x) {
     std::uint64_t z = (x += 0x9E3779B97F4A7C15ull);
