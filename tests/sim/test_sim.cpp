@@ -1065,6 +1065,11 @@ TEST_CASE("invalid task names, actions, options and models raise lvla::Error", "
                     Catch::Contains("MJCF failed to compile"));
   CHECK_THROWS_WITH(Env(find_task("open_door"), EnvOptions{}, "<mujoco/>"), Catch::Contains("no joint named"));
   CHECK_THROWS_AS(env.set_state({1.0, 2.0}), lvla::Error);
+  {
+    std::vector<double> st = env.get_state();
+    st[3] = std::nan("");  // a joint position: NaN would reach mj_forward and every later step
+    CHECK_THROWS_WITH(env.set_state(st), Catch::Contains("value 3"));
+  }
   CHECK_THROWS_AS(CpuCamera(env.model(), "no_such_camera", 8, 8), lvla::Error);
   CpuCamera cam(env.model(), "agentview", 8, 8);
   CHECK_THROWS_WITH(cam.set_threads(0), Catch::Contains("threads"));

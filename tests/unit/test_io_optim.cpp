@@ -955,6 +955,17 @@ TEST_CASE("AdamW: invalid configs, rates and states are errors", "[optim][bad-in
   lvla::TensorDict stranger = state;
   stranger.push_back(lvla::detail::i64_scalar("adamw.decoder.step", 1));
   CHECK_THROWS_WITH(opt.load_state_tensors(stranger), Contains("'adamw.decoder.step'"));
+  // moments no optimizer writes: a NaN first moment, a negative second moment
+  for (const char* name : {"adamw.fast.exp_avg", "adamw.fast.exp_avg_sq"}) {
+    lvla::TensorDict poisoned = state;
+    for (auto& t : poisoned)
+      if (t.name == name) {
+        REQUIRE(t.dtype == lvla::Dtype::F64);
+        const double v = std::string(name) == "adamw.fast.exp_avg" ? std::nan("") : -1.0;
+        std::memcpy(t.bytes.data(), &v, sizeof v);
+      }
+    CHECK_THROWS_WITH(opt.load_state_tensors(poisoned), Contains(std::string("'") + name + "'"));
+  }
   // The failed loads left the state alone.
   CHECK(opt.steps() == 1);
   CHECK(opt.group_states()[0].step == 1);

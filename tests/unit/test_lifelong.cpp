@@ -10,6 +10,7 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <condition_variable>
 #include <mutex>
 #include <numeric>
@@ -825,6 +826,32 @@ TEST_CASE("lifelong: invalid configs and data throw lvla::Error", "[lifelong][ba
   }
   REQUIRE_THROWS_WITH(atomic->begin_task(three[2]), Catch::Contains("max_experts"));
   CHECK(atomic->tasks_done() == 2);
+}
+
+TEST_CASE("lifelong: a later task's non-finite data and a non-finite gradient stop with an error", "[lifelong][bad-input]") {
+  WordTokenizer tok = WordTokenizer::build({"do the task"});
+  Rng rng(3);
+  std::vector<TaskData<float>> tasks = make_stream(rng, 3);
+  PolicyLearner<float> l(method_spec("er"), stream_policy(), tok, small_batches(3));
+  l.begin_task(tasks[0]);
+  l.train_step();
+  l.end_task();
+  // only the first task's data went through the normaliser's fit; the others are checked too
+  tasks[1].samples[2].actions(1, 0) = std::nanf("");
+  REQUIRE_THROWS_WITH(l.begin_task(tasks[1]), Catch::Contains("non-finite action"));
+  tasks[1].samples[2].actions(1, 0) = 0.f;
+  tasks[1].samples[2].state[0] = std::numeric_limits<float>::infinity();
+  REQUIRE_THROWS_WITH(l.begin_task(tasks[1]), Catch::Contains("non-finite state"));
+  tasks[1].samples[2].state[0] = 0.f;
+  l.begin_task(tasks[1]);
+  // a NaN weight makes every gradient NaN: the step is refused before any weight moves
+  auto& lora = l.policy().params().group("lora");
+  lora.value[0] = std::nanf("");
+  const Vec<float> before = lora.value;
+  const std::int64_t steps = l.optimizer().steps();
+  REQUIRE_THROWS_WITH(l.train_step(), Catch::Contains("not finite") && Catch::Contains("step 1 of task 2"));
+  CHECK(l.optimizer().steps() == steps);
+  CHECK(lora.value.tail(lora.value.size() - 1) == before.tail(before.size() - 1));
 }
 
 namespace {

@@ -153,13 +153,16 @@ class PolicyLearner final : public Learner<S> {
     LVLA_CHECK(!average_.swapped(), "Learner::train_step: the averaged weights are swapped in; call "
                "swap_averaged_weights() again to put the trained ones back first");
     const StepLosses L = compute_gradients();
-    clip_grad_norm(policy_->params(), cfg_.grad_clip);
+    // a non-finite gradient would step every weight into NaN: stop with the step's place instead
+    const double norm = clip_grad_norm(policy_->params(), cfg_.grad_clip);
+    const double aux_norm = aux_ ? clip_grad_norm(aux_->store(), cfg_.grad_clip) : 0.0;
+    LVLA_CHECK(std::isfinite(norm) && std::isfinite(aux_norm), "Learner::train_step: the ",
+               std::isfinite(norm) ? "auxiliary head's " : "", "gradient at step ", step_in_task_ + 1,
+               " of task ", tasks_done_ + 1, " is not finite (norm ", std::isfinite(norm) ? aux_norm : norm,
+               ", loss ", L.total, "); the weights were not updated. Lower the learning rates or check the task's data");
     ++step_in_task_;
     opt_->step(policy_->params(), lr_factor(step_in_task_));
-    if (aux_) {
-      clip_grad_norm(aux_->store(), cfg_.grad_clip);
-      aux_->optimizer().step(aux_->store(), lr_factor(step_in_task_));
-    }
+    if (aux_) aux_->optimizer().step(aux_->store(), lr_factor(step_in_task_));
     update_average();
     return L;
   }

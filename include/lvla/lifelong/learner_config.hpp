@@ -94,7 +94,7 @@ struct LearnerConfig {
                ") must be below eta_sh (lr_short = ", lr_short, ")");
     LVLA_CHECK(ewc_gamma >= 0 && ewc_gamma <= 1, "LearnerConfig: ewc_gamma must be in [0, 1], got ", ewc_gamma);
     LVLA_CHECK(info_nce_temperature > 0, "LearnerConfig: info_nce_temperature must be > 0");
-    LVLA_CHECK(grad_clip > 0, "LearnerConfig: grad_clip must be > 0");
+    LVLA_CHECK(grad_clip > 0 && std::isfinite(grad_clip), "LearnerConfig: grad_clip must be finite and > 0, got ", grad_clip);
     LVLA_CHECK(aux_weight >= 0 && std::isfinite(aux_weight), "LearnerConfig: aux_weight must be >= 0, got ",
                aux_weight);
     LVLA_CHECK(warmup_steps >= 0 && ewc_batches > 0, "LearnerConfig: warmup_steps >= 0 and ewc_batches > 0");

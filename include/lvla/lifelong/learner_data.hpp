@@ -112,6 +112,9 @@ void PolicyLearner<S>::check_task_data(const TaskData<S>& data, const char* who)
                who, ": a sample of '", data.name, "' has state ", s.state.size(), " and actions (", s.actions.rows(),
                ", ", s.actions.cols(), "), the policy expects ", pc.state_dim, " and (", pc.horizon, ", ",
                pc.action_dim, ")");
+    LVLA_CHECK(s.state.allFinite() && s.actions.allFinite(), who, ": a sample of '", data.name,
+               "' has a non-finite ", s.state.allFinite() ? "action" : "state",
+               " value; every task's states and actions must be finite");
   }
 }
 

@@ -221,6 +221,10 @@ class AdamW {
                             f.exp_avg->dtype, s.exp_avg.data(), where);
       detail::decode_values(f.exp_avg_sq->bytes.data(), static_cast<std::size_t>(s.size),
                             f.exp_avg_sq->dtype, s.exp_avg_sq.data(), where);
+      // a NaN or negative second moment would turn the first step's update into NaN
+      LVLA_CHECK(s.exp_avg.allFinite(), where, ": tensor '", f.exp_avg->name, "' holds a non-finite value");
+      LVLA_CHECK(s.exp_avg_sq.allFinite() && (s.exp_avg_sq.array() >= S(0)).all(), where, ": tensor '",
+                 f.exp_avg_sq->name, "' must hold finite values >= 0 (a second moment)");
     }
     groups_ = std::move(next);
     steps_ = steps;

@@ -356,6 +356,9 @@ class Env {
     mjData* d = data_.get();
     LVLA_CHECK(static_cast<int>(s.size()) == state_size(), "Env::set_state: expected ", state_size(),
                " values, got ", s.size());
+    for (std::size_t i = 0; i < s.size(); ++i)
+      LVLA_CHECK(std::isfinite(s[i]), "Env::set_state: value ", i, " is ", s[i],
+                 " (a state from get_state() is always finite)");
     std::size_t k = 0;
     d->time = s[k++];
     for (int i = 0; i < m->nq; ++i) d->qpos[i] = s[k++];
