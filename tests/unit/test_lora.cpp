@@ -763,6 +763,45 @@ TEST_CASE("lora: dual and expert files round-trip with their long-term, gate and
   }
 }
 
+TEST_CASE("lora: a dual-LoRA file keeps the gate's context standardisation", "[lora][io]") {
+  // the learner standardises the gate's context on the first task; an adapter file without it
+  // made the loaded gate read raw contexts, so the loaded model's alphas and actions differed
+  const std::string path = temp_path("dual_ctx");
+  AdaptedLayer<double> a(lora_config(AdapterKind::DualLora, 2), 7, 5, 2, 2, 143);
+  Vec<double> center(a.set->gate()->config().context_dim);
+  Rng rng(4);
+  rng.fill_normal(center);
+  a.set->gate()->set_context_normalization(center, 1.7);
+  const double la = a.loss();
+  save_adapters(path, *a.set, a.store);
+  CHECK(safetensors_load(path).metadata.count("lvla.gate_context") == 1);
+  AdaptedLayer<double> b(lora_config(AdapterKind::DualLora, 2), 7, 5, 2, 2, 144);
+  b.x = a.x;
+  b.wgt = a.wgt;
+  b.context = a.context;
+  b.store.group("backbone").value = a.store.group("backbone").value;
+  load_adapters(path, *b.set, b.store);
+  REQUIRE(b.set->gate()->context_normalized());
+  CHECK(b.set->gate()->context_center() == center);
+  CHECK(b.set->gate()->context_spread() == 1.7);
+  CHECK(b.loss() == Approx(la).epsilon(1e-14));
+  // a file without it (older, or never fitted) loads as a gate on raw contexts
+  a.set->gate()->clear_context_normalization();
+  save_adapters(path, *a.set, a.store);
+  CHECK(safetensors_load(path).metadata.count("lvla.gate_context") == 0);
+  load_adapters(path, *b.set, b.store);
+  CHECK_FALSE(b.set->gate()->context_normalized());
+  // bad metadata is an error naming the file, and the store is unchanged
+  SafetensorsContents bad = safetensors_load(path);
+  bad.metadata["lvla.gate_context"] = R"({"center": [1], "spread": 1})";
+  safetensors_save(path, bad.tensors, bad.metadata);
+  const Vec<double> before = b.store.group("lora_short").value;
+  CHECK_THROWS_WITH(load_adapters(path, *b.set, b.store),
+                    Catch::Contains("load_adapters(" + path + ")") && Catch::Contains("center has 1 values"));
+  CHECK(b.store.group("lora_short").value == before);
+  std::remove(path.c_str());
+}
+
 TEST_CASE("lora: loading adapters of other shapes, ranks or kinds throws and changes nothing",
           "[lora][io][bad-input]") {
   const std::string path = temp_path("mismatch");

@@ -11,12 +11,44 @@
 #include <cstdlib>
 #include <string>
 
+#include <nlohmann/json.hpp>
+
 #include "lvla/io/params_io.hpp"
 #include "lvla/lora/adapted_linear.hpp"
 
 namespace lvla {
 
 namespace detail {
+// The gate's context standardisation as the metadata value "lvla.gate_context" holds
+// ({"center": [Dc values], "spread": s}); "" when the gate has none (it reads raw contexts).
+template <class S>
+std::string gate_context_metadata(const GateBank<S>& gate) {
+  if (!gate.context_normalized()) return {};
+  const Vec<S>& c = gate.context_center();
+  std::vector<double> center(c.data(), c.data() + c.size());
+  return nlohmann::json{{"center", center}, {"spread", static_cast<double>(gate.context_spread())}}.dump();
+}
+
+// Parses a "lvla.gate_context" value for a gate whose context has `width` values; `who` starts
+// every error ("VlaPolicy::load(path)").
+template <class S>
+void parse_gate_context_metadata(const std::string& text, Index width, const std::string& who, Vec<S>& center,
+                                 S& spread) {
+  try {
+    const nlohmann::json n = nlohmann::json::parse(text);
+    const std::vector<double> c = n.at("center").get<std::vector<double>>();
+    LVLA_CHECK(static_cast<Index>(c.size()) == width, who, ": the gate context center has ", c.size(),
+               " values, the gate's context has ", width);
+    center.resize(static_cast<Index>(c.size()));
+    for (std::size_t i = 0; i < c.size(); ++i) center(static_cast<Index>(i)) = static_cast<S>(c[i]);
+    spread = static_cast<S>(n.at("spread").get<double>());
+    LVLA_CHECK(center.allFinite() && std::isfinite(static_cast<double>(spread)) && spread > S(0), who,
+               ": the gate context standardisation's spread must be finite and > 0, its center finite");
+  } catch (const nlohmann::json::exception& e) {
+    throw Error(detail::cat(who, ": bad gate context metadata: ", e.what()));
+  }
+}
+
 // A decimal integer metadata value, all of it ("2abc" is refused, not read as 2).
 inline long long adapter_meta_integer(const std::string& s, const char* key, const std::string& path) {
   LVLA_CHECK(!s.empty() && s.size() <= 18 && std::all_of(s.begin(), s.end(), ::isdigit), "load_adapters(", path,
@@ -26,8 +58,9 @@ inline long long adapter_meta_integer(const std::string& s, const char* key, con
 }  // namespace detail
 
 /// \brief Saves the adapter groups of `set` from `store` to `path` (atomically), as `dtype`.
-/// Metadata: format=pt, lvla.adapter_kind, lvla.rank, lvla.lora_alpha, lvla.rslora, and for
-/// experts lvla.active_experts.
+/// Metadata: format=pt, lvla.adapter_kind, lvla.rank, lvla.lora_alpha, lvla.rslora, for experts
+/// lvla.active_experts, and for a dual LoRA whose gate standardises its context
+/// lvla.gate_context (as in policy checkpoints).
 template <class S>
 void save_adapters(const std::string& path, AdapterSet<S>& set, const ParamStore<S>& store,
                    Dtype dtype = native_dtype<S>()) {
@@ -41,6 +74,8 @@ void save_adapters(const std::string& path, AdapterSet<S>& set, const ParamStore
   meta["lvla.lora_alpha"] = detail::format_double(set.config().lora.alpha);  // the load compares it to 1e-9
   meta["lvla.rslora"] = set.config().lora.rslora ? "true" : "false";
   if (set.router()) meta["lvla.active_experts"] = std::to_string(set.router()->active());
+  if (set.gate() && set.gate()->context_normalized())
+    meta["lvla.gate_context"] = detail::gate_context_metadata(*set.gate());
   save_params(path, store, meta, dtype, set.groups());
 }
 
@@ -96,11 +131,24 @@ LoadParamsReport load_adapters(const std::string& path, AdapterSet<S>& set, Para
                " active experts, the model already has ", set.router()->active(),
                " (load into a fresh model)");
   }
+  // the gate's context standardisation: the file's, or none (a file without it reads raw contexts)
+  bool gate_norm = false;
+  Vec<S> center;
+  S spread = S(1);
+  if (const auto gc = file.metadata.find("lvla.gate_context"); set.gate() && gc != file.metadata.end()) {
+    detail::parse_gate_context_metadata(gc->second, set.gate()->config().context_dim,
+                                        detail::cat("load_adapters(", path, ")"), center, spread);
+    gate_norm = true;
+  }
   LoadParamsOptions opt;
   opt.groups = set.groups();
   LoadParamsReport report = params_from_tensors(file, store, opt, path);
   if (set.router())
     while (set.router()->active() < active) set.activate_next_expert(store);
+  if (GateBank<S>* g = set.gate()) {
+    if (gate_norm) g->set_context_normalization(center, spread);
+    else g->clear_context_normalization();
+  }
   return report;
 }
 

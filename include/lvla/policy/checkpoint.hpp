@@ -11,6 +11,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "lvla/io/adapter_io.hpp"
 #include "lvla/io/params_io.hpp"
 #include "lvla/policy/vla_policy.hpp"
 
@@ -24,10 +25,7 @@ void VlaPolicy<S>::save(const std::string& path, const Metadata& extra) const {
   m["lvla.config"] = cfg_.to_json().dump();
   m["lvla.vocab"] = tokenizer_.to_json();
   m["lvla.normalizers"] = nlohmann::json{{"state", state_norm_.to_json()}, {"action", action_norm_.to_json()}}.dump();
-  if (const GateBank<S>* g = gate(); g && g->context_normalized()) {
-    std::vector<double> center(g->context_center().data(), g->context_center().data() + g->context_center().size());
-    m["lvla.gate_context"] = nlohmann::json{{"center", center}, {"spread", static_cast<double>(g->context_spread())}}.dump();
-  }
+  if (const GateBank<S>* g = gate(); g && g->context_normalized()) m["lvla.gate_context"] = detail::gate_context_metadata(*g);
   save_params(path, store_, m);
 }
 
@@ -93,20 +91,9 @@ void VlaPolicy<S>::load(const SafetensorsContents& f, const std::string& path, b
   S spread = S(1);
   const auto gc = f.metadata.find("lvla.gate_context");
   if (!backbone_only && gate() && gc != f.metadata.end()) {
-    try {
-      const nlohmann::json n = nlohmann::json::parse(gc->second);
-      const std::vector<double> c = n.at("center").get<std::vector<double>>();
-      LVLA_CHECK(static_cast<Index>(c.size()) == cfg_.width, "VlaPolicy::load(", path, "): the gate context center has ",
-                 c.size(), " values, the config's width is ", cfg_.width);
-      center.resize(static_cast<Index>(c.size()));
-      for (std::size_t i = 0; i < c.size(); ++i) center(static_cast<Index>(i)) = static_cast<S>(c[i]);
-      spread = static_cast<S>(n.at("spread").get<double>());
-      LVLA_CHECK(center.allFinite() && std::isfinite(static_cast<double>(spread)) && spread > S(0), "VlaPolicy::load(",
-                 path, "): the gate context standardisation's spread must be finite and > 0, its center finite");
-      gate_norm = true;
-    } catch (const nlohmann::json::exception& e) {
-      throw Error(detail::cat("VlaPolicy::load(", path, "): bad gate context metadata: ", e.what()));
-    }
+    detail::parse_gate_context_metadata(gc->second, cfg_.width, detail::cat("VlaPolicy::load(", path, ")"), center,
+                                        spread);
+    gate_norm = true;
   }
   LoadParamsOptions opt;
   if (backbone_only) {
