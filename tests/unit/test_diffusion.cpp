@@ -869,6 +869,9 @@ TEST_CASE("invalid scheduler configs throw lvla::Error naming the field",
   CHECK_THROWS_AS(lvla::ddpm_schedule_linear(0, 1e-4, 0.02), lvla::Error);
   CHECK_THROWS_AS(lvla::ddpm_schedule_linear(10, 0.02, 1e-4), lvla::Error);
   CHECK_THROWS_AS(lvla::ddpm_schedule_cosine(10, -0.008), lvla::Error);
+  // sum(beta) of ~1500 makes alpha_bar_T underflow to 0; the sampler would divide by it
+  CHECK_THROWS_WITH(lvla::ddpm_schedule_linear(5000, 0.2, 0.4), Catch::Contains("underflows"));
+  CHECK(lvla::ddpm_schedule_linear(1000, 1e-4, 0.02).alpha_bars.back() > 0.0);
   CHECK_THROWS_AS(lvla::ddpm_schedule_cosine(10, 0.008, 0.0), lvla::Error);
   CHECK_THROWS_AS(lvla::scheduler_kind_from_name("diffusion"), lvla::Error);
   CHECK_THROWS_AS(lvla::beta_schedule_from_name("quadratic"), lvla::Error);

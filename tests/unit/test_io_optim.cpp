@@ -473,6 +473,10 @@ TEST_CASE("snapshots appear whole or not at all, and a damaged one is refused sa
   make("0123456789", "{}");
   write_bytes(snap + "/manifest.json", {'{', '"'});
   CHECK_THROWS_WITH(lvla::snapshot_verify(snap), Contains("not valid JSON"));
+  const std::string odd = R"({"format": 1, "files": {}, "info": {}})";  // escaped as a json type_error
+  write_bytes(snap + "/manifest.json", std::vector<std::uint8_t>(odd.begin(), odd.end()));
+  CHECK_THROWS_WITH(lvla::snapshot_verify(snap), Contains("not an lvla snapshot manifest"));
+  CHECK_FALSE(lvla::snapshot_valid(snap));
   fs::remove(snap + "/manifest.json");
   std::string why;
   CHECK_FALSE(lvla::snapshot_valid(snap, &why));

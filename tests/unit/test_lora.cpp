@@ -659,6 +659,18 @@ TEST_CASE("lora: invalid ranks, contexts, masks and configs throw lvla::Error", 
     Linear<double> lin;
     CHECK_THROWS_AS(set.attach(lin, "m", 8, 4), Error);
   }
+  {  // a gate override on adapters without a gate would be silently ignored; a layer out of range
+    AdaptedLayer<double> m(lora_config(AdapterKind::Lora, 2), 6, 5, 2, 3, 122);
+    m.acache.gate_override = 1.0;
+    CHECK_THROWS_WITH(m.set->forward_begin(m.ctx, m.acache), Catch::Contains("adapters are 'lora'"));
+    m.acache.gate_override = std::nan("");
+    m.acache.alpha_rows = {0.0, 1.0};
+    CHECK_THROWS_WITH(m.set->forward_begin(m.ctx, m.acache), Catch::Contains("alpha_rows"));
+    m.acache.alpha_rows.clear();
+    m.set->forward_begin(m.ctx, m.acache);
+    CHECK_THROWS_WITH(m.set->layer(1), Catch::Contains("index 1 is outside [0, 1)"));
+    CHECK_THROWS_AS(m.set->layer(-1), Error);
+  }
   {  // eta_lg must be below eta_sh
     AdapterConfig cfg = lora_config(AdapterKind::DualLora, 2);
     cfg.rates.long_term = cfg.rates.short_term;

@@ -1169,6 +1169,10 @@ TEST_CASE("policy: z-score and quantile normalisers fit, invert and serialise", 
   REQUIRE_THROWS_AS(normalization_from_name("minmax"), Error);
   Mat<double> wrong(2, 4);
   REQUIRE_THROWS_AS(z.normalize(wrong), Error);
+  // statistics a checkpoint could not hold are refused at the fit, not when the file is loaded
+  Mat<double> huge = data;
+  huge.col(1).array() += 3e6;
+  REQUIRE_THROWS_WITH(Normalizer::fit<double>(NormalizationKind::ZScore, huge), Catch::Contains("feature 1"));
 }
 
 TEST_CASE("policy: the scheduler is swapped by config (DDIM and DDPM heads)", "[policy]") {
@@ -1382,6 +1386,21 @@ TEST_CASE("policy: act_batch equals act() of each observation bit for bit; the d
   std::vector<PolicySample<float>> replayed = obs;
   replayed[1].replay = true;
   CHECK_THROWS_WITH(p.begin_sampling(replayed, ws), Catch::Contains("marked as replay"));
+  std::vector<PolicySample<float>> nan_state = obs;  // a NaN state made an all-NaN chunk
+  nan_state[2].state[0] = std::nanf("");
+  CHECK_THROWS_WITH(p.begin_sampling(nan_state, ws), Catch::Contains("observation 2 has a non-finite state"));
+  {
+    std::vector<double> t3(3, 0.5);
+    Mat<float> e3 = Mat<float>::Zero(6, 2), tgt;
+    CHECK_THROWS_WITH(p.forward(nan_state, t3, e3, v, tgt, ws), Catch::Contains("sample 2 has a non-finite state"));
+  }
+  {
+    Mat<float> h;
+    Mask valid;
+    TransformerCache<float> tc;
+    CHECK_THROWS_WITH(p.encode_prefix({obs[0].images, obs[1].images}, {&obs[0].text, nullptr}, h, valid, tc, ws, true),
+                      Catch::Contains("text of sample 1 is null"));
+  }
   PolicyWorkspace<float> fresh;
   CHECK_THROWS_WITH(p.denoise_velocity(x, 0.5, v, fresh), Catch::Contains("call begin_sampling"));
   std::vector<double> times(3, 0.5);

@@ -452,6 +452,16 @@ TEST_CASE("replay files: prefix caches round-trip in every precision and resume"
   const auto e = lvla::load_prefix_cache<float>(dir.file("e.safetensors"));
   CHECK(e.size() == 0);
   CHECK(e.capacity() == 7);
+  // entries without a gate context (Dc = 0, which make_prefix_cache_entry allows) load back
+  ReservoirBuffer<PrefixCacheEntry<float>> no_ctx(2);
+  const Mat<float> h = Mat<float>::Ones(3, 4), a = Mat<float>::Ones(2, 3);
+  const Vec<float> st = Vec<float>::Ones(3), none(0);
+  no_ctx.offer(lvla::make_prefix_cache_entry<float>(h, {1, 1, 0}, st, a, none, 1), rng);
+  lvla::save_replay(dir.file("no_ctx.safetensors"), no_ctx);
+  const auto nc = lvla::load_prefix_cache<float>(dir.file("no_ctx.safetensors"));
+  REQUIRE(nc.size() == 1);
+  CHECK(nc[0].context.size() == 0);
+  CHECK(nc[0].state == st);
 }
 
 TEST_CASE("replay files: raw-sample buffers round-trip", "[replay][io]") {

@@ -11,6 +11,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <vector>
 
 #include "lvla/core/error.hpp"
@@ -36,6 +37,11 @@ inline void ddpm_fill_alpha_bars(DdpmSchedule& schedule) {
   schedule.alpha_bars.assign(n, 1.0);
   for (std::size_t k = 1; k < n; ++k)
     schedule.alpha_bars[k] = schedule.alpha_bars[k - 1] * (1.0 - schedule.betas[k]);
+  // the sampler divides by sqrt(alpha_bar_k): a product that underflows (to a subnormal or 0)
+  // would give inf/NaN or wildly amplified chunks
+  LVLA_CHECK(schedule.alpha_bars.back() >= std::numeric_limits<double>::min(), "DDPM schedule: alpha_bar_T = "
+             "prod(1 - beta_k) underflows over ", n - 1, " steps (", schedule.alpha_bars.back(),
+             "); lower beta_end or train_steps");
 }
 
 /// The squared-cosine curve f(u) = cos^2((u + s) / (1 + s) * pi / 2) of Nichol & Dhariwal.

@@ -319,8 +319,8 @@ ReservoirBuffer<PrefixCacheEntry<S>> prefix_cache_from_contents(const Safetensor
         detail::replay_tensor(index, used, detail::replay_name(i, "actions"), real, ew), ew);
     e.context = detail::replay_vector<S>(
         detail::replay_tensor(index, used, detail::replay_name(i, "context"), real, ew), ew);
-    LVLA_CHECK(e.state.size() > 0 && e.actions.size() > 0 && e.context.size() > 0, ew,
-               ": state, actions and context must be non-empty");
+    // the context may be empty (Dc = 0, no gate), as make_prefix_cache_entry allows
+    LVLA_CHECK(e.state.size() > 0 && e.actions.size() > 0, ew, ": state and actions must be non-empty");
     if (!items.empty())
       LVLA_CHECK(e.shape() == items.front().shape(), ew, ": shape ", e.shape().to_string(),
                  " differs from entry 0's ", items.front().shape().to_string());

@@ -229,7 +229,8 @@ inline nlohmann::json snapshot_verify(const std::string& dir, const std::string&
   } catch (const nlohmann::json::exception& e) {
     throw Error(detail::cat(who, ": '", mpath, "' is not valid JSON: ", e.what()));
   }
-  LVLA_CHECK(m.is_object() && m.value("format", std::string()) == "lvla.snapshot" && m.contains("files") &&
+  LVLA_CHECK(m.is_object() && m.contains("format") && m["format"].is_string() &&
+                 m["format"].get<std::string>() == "lvla.snapshot" && m.contains("files") &&
                  m["files"].is_object() && m.contains("info"),
              who, ": '", mpath, "' is not an lvla snapshot manifest");
   for (const auto& kv : m["files"].items()) {

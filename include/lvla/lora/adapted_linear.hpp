@@ -342,6 +342,9 @@ class AdapterSet {
   /// `cache` and sets ctx.batch to its values (nullptr for kinds without per-batch values).
   void forward_begin(AdapterContext<S>& ctx, AdapterSetCache<S>& cache) const {
     ctx.batch = nullptr;
+    LVLA_CHECK(gate_ || (std::isnan(cache.gate_override) && cache.alpha_rows.empty()),
+               "AdapterSet::forward_begin: gate_override and alpha_rows set a dual LoRA's gate; the adapters are '",
+               adapter_kind_name(cfg_.kind), "', which have none (clear them, or the run would silently ignore them)");
     if (!gate_ && !router_) return;
     LVLA_CHECK(ctx.context != nullptr, "AdapterSet::forward_begin: '",
                adapter_kind_name(cfg_.kind), "' adapters need the per-sample context (B, ",
@@ -476,7 +479,10 @@ class AdapterSet {
   /// \brief adapter_kind_name(kind()), or the custom kind's own name.
   std::string kind_name() const { return cfg_.kind == AdapterKind::Custom ? custom_.name : adapter_kind_name(cfg_.kind); }
   Index size() const { return static_cast<Index>(layers_.size()); }
-  AdaptedLinear<S>& layer(Index i) { return *layers_.at(static_cast<std::size_t>(i)); }
+  AdaptedLinear<S>& layer(Index i) {
+    LVLA_CHECK(i >= 0 && i < size(), "AdapterSet::layer: index ", i, " is outside [0, ", size(), ")");
+    return *layers_[static_cast<std::size_t>(i)];
+  }
   /// \brief The layer attached under `name`; throws when there is none.
   AdaptedLinear<S>& layer(const std::string& name) {
     for (auto& l : layers_)

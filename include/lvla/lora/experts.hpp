@@ -185,8 +185,8 @@ class ExpertLoraAdapter final : public LinearAdapter<S> {
 
   const LoraConfig& config() const { return cfg_; }
   S scale() const { return static_cast<S>(cfg_.scale()); }
-  LoraParams<S>& expert(Index e) { return experts_.at(static_cast<std::size_t>(e)); }
-  LoraParams<S>& expert_grads(Index e) { return dexperts_.at(static_cast<std::size_t>(e)); }
+  LoraParams<S>& expert(Index e) { return experts_[check_expert("expert", e)]; }
+  LoraParams<S>& expert_grads(Index e) { return dexperts_[check_expert("expert_grads", e)]; }
   LoraParams<S>& shared() { return shared_; }
   LoraParams<S>& shared_grads() { return dshared_; }
 
@@ -221,6 +221,11 @@ class ExpertLoraAdapter final : public LinearAdapter<S> {
   }
 
  private:
+  std::size_t check_expert(const char* fn, Index e) const {
+    LVLA_CHECK(e >= 0 && e < static_cast<Index>(experts_.size()), "ExpertLoraAdapter::", fn, ": expert ", e,
+               " is outside [0, ", experts_.size(), ")");
+    return static_cast<std::size_t>(e);
+  }
   void check_call(const char* fn, const CRef<S>& x, const AdapterContext<S>& ctx) const {
     LVLA_CHECK(shared_.a.data() != nullptr, fn, ": parameters are not bound (finalize the store)");
     LVLA_CHECK(x.cols() == in_, fn, ": x has ", x.cols(), " features, the layer expects ", in_);

@@ -61,6 +61,10 @@ class Normalizer {
         scale = 0.5 * (hi - lo);
       }
       if (!(scale > 1e-8)) scale = 1.0;  // constant feature: centre it, do not blow it up
+      // what from_json would refuse must not be fitted: a checkpoint saved with it would not load
+      LVLA_CHECK(std::abs(offset) <= kMaxMagnitude && scale <= kMaxMagnitude, "Normalizer::fit: feature ", j,
+                 " has centre ", offset, " and spread ", scale, ", beyond +-", kMaxMagnitude,
+                 "; rescale the data (e.g. to SI units)");
       z.offset_[static_cast<std::size_t>(j)] = offset;
       z.scale_[static_cast<std::size_t>(j)] = scale;
     }

@@ -35,6 +35,7 @@ void VlaPolicy<S>::encode_prefix(const std::vector<const std::uint8_t*>& images,
   ws.ids.assign(static_cast<std::size_t>(n * cfg_.max_text_tokens), 0);
   valid.resize(n, tp);
   for (Index b = 0; b < n; ++b) {
+    LVLA_CHECK(texts[static_cast<std::size_t>(b)] != nullptr, "VlaPolicy::encode_prefix: text of sample ", b, " is null");
     const TextTokens& t = *texts[static_cast<std::size_t>(b)];
     LVLA_CHECK(static_cast<Index>(t.ids.size()) == cfg_.max_text_tokens && t.valid.size() == t.ids.size(),
                "VlaPolicy::encode_prefix: text of sample ", b, " has ", t.ids.size(), " tokens, expected ",

@@ -34,6 +34,8 @@ void VlaPolicy<S>::begin_sampling(const std::vector<PolicySample<S>>& obs, Polic
     const PolicySample<S>& o = obs[static_cast<std::size_t>(i)];
     LVLA_CHECK(o.state.size() == cfg_.state_dim, "VlaPolicy::begin_sampling: observation ", i, " state has ",
                o.state.size(), " features, expected ", cfg_.state_dim);
+    LVLA_CHECK(o.state.allFinite(), "VlaPolicy::begin_sampling: observation ", i,
+               " has a non-finite state value (the chunk would be NaN)");
     LVLA_CHECK(!o.replay, "VlaPolicy::begin_sampling: observation ", i, " is marked as replay (a training flag)");
   }
   prepare_prefix(obs, ws);

@@ -138,6 +138,8 @@ class VlaPolicy {
       check_shape("VlaPolicy::forward: sample actions", s.actions.rows(), s.actions.cols(), h, a);
       LVLA_CHECK(s.state.size() == cfg_.state_dim, "VlaPolicy::forward: sample ", i, " state has ", s.state.size(),
                  " features, expected ", cfg_.state_dim);
+      LVLA_CHECK(s.state.allFinite() && s.actions.allFinite(), "VlaPolicy::forward: sample ", i,
+                 " has a non-finite ", s.state.allFinite() ? "action" : "state", " value");
       y.middleRows(i * h, h) = s.actions;
       ws.state_n.row(i) = s.state.transpose();
     }
