@@ -635,6 +635,13 @@ TEST_CASE("replay: invalid input throws lvla::Error", "[replay][bad-input]") {
   CHECK_THROWS_WITH(raw.offer(random_raw<float>(rng, 0, 3), rng), Contains("3 x image"));
   CHECK_THROWS_AS(raw.offer(random_raw<float>(rng, 0, 2, 7, 5), rng), lvla::Error);
 
+  // a double too large for a float-based precision would be stored as inf (INT8: inf * 0 = NaN)
+  Mat<double> big = Mat<double>::Ones(2, 3);
+  big(1, 2) = 1e39;
+  for (const CachePrecision p : {CachePrecision::F32, CachePrecision::BF16, CachePrecision::INT8})
+    CHECK_THROWS_WITH(lvla::encode_tokens<double>(big, p), Contains("value (1, 2)") && Contains("beyond the range"));
+  CHECK(lvla::encode_tokens<double>(big, CachePrecision::F64).rows == 2);
+
   // make_prefix_cache_entry validates every argument.
   Mat<float> h = Mat<float>::Ones(4, 8), a = Mat<float>::Ones(2, 3);
   Vec<float> s = Vec<float>::Ones(3), c = Vec<float>::Ones(5);

@@ -10,6 +10,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -69,14 +70,20 @@ struct StoredTokens {
   std::size_t bytes() const { return data.size() + scale.size() * sizeof(float); }
 };
 
-/// \brief Encodes a (T, C) matrix in `precision`. Every value must be finite.
+/// \brief Encodes a (T, C) matrix in `precision`. Every value must be finite, and within +-1e38
+/// for the float-based precisions (F32, BF16, INT8's float scale), where it would become inf.
 /// \param what  how errors name the argument
 template <class S>
 StoredTokens encode_tokens(CRef<S> x, CachePrecision precision, const char* what = "encode_tokens") {
+  const double limit = precision == CachePrecision::F64 ? std::numeric_limits<double>::max() : 1e38;
   for (Index i = 0; i < x.rows(); ++i)
-    for (Index j = 0; j < x.cols(); ++j)
-      LVLA_CHECK(std::isfinite(static_cast<double>(x(i, j))), what, ": value (", i, ", ", j,
-                 ") is not finite (", x(i, j), "); a cache entry must hold finite tokens");
+    for (Index j = 0; j < x.cols(); ++j) {
+      const double v = static_cast<double>(x(i, j));
+      LVLA_CHECK(std::isfinite(v), what, ": value (", i, ", ", j, ") is not finite (", x(i, j),
+                 "); a cache entry must hold finite tokens");
+      LVLA_CHECK(std::fabs(v) <= limit, what, ": value (", i, ", ", j, ") is ", v, ", beyond the range of ",
+                 cache_precision_name(precision), " (+-1e38)");
+    }
   StoredTokens out;
   out.precision = precision;
   out.rows = x.rows();
