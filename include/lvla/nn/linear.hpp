@@ -82,7 +82,6 @@ void linear_backward(const LinearParams<S>& p, const CRef<S>& x, const CRef<S>& 
     gemm(false, false, S(1), dy, p.weight, S(1), *dx, ws);  // dx += dy W
   }
   if (grads) {
-    check_shape("linear_backward: weight gradient", grads->weight.rows(), grads->weight.cols(), p.out(), p.in());
     LVLA_CHECK(!p.has_bias() || grads->bias.size() == p.out(), "linear_backward: the bias gradient has ",
                grads->bias.size(), " values, the layer has ", p.out(), " outputs");
     gemm(true, false, S(1), dy, x, S(1), grads->weight, ws);  // dW += dy^T x

@@ -111,15 +111,9 @@ void norm_backward(const NormConfig& cfg, const NormParams<S>& p, const NormCach
   LVLA_CHECK(cache.rstd.size() == n, "norm_backward: the cache holds ", cache.rstd.size(),
              " rows, dy has ", n, " (pass the cache of the matching norm_forward)");
   const bool layer = cfg.kind == NormKind::LayerNorm;
-  if (g) {
-    LVLA_CHECK(g->gain.data() != nullptr, "norm_backward: the gain gradient is not bound");
-    LVLA_CHECK(g->gain.size() == c, "norm_backward: the gain gradient has ", g->gain.size(),
-               " values, the layer has ", c);
-    if (layer) {
-      LVLA_CHECK(g->bias.data() != nullptr, "norm_backward: the bias gradient is not bound");
-      LVLA_CHECK(g->bias.size() == c, "norm_backward: the bias gradient has ", g->bias.size(),
-                 " values, the layer has ", c);
-    }
+  if (g) {  // the gradients as the parameters: bound, a bias for LayerNorm, all of the layer's width
+    detail::norm_check_params("norm_backward (gradients)", cfg, *g);
+    LVLA_CHECK(g->dim() == c, "norm_backward: the gain gradient has ", g->dim(), " values, the layer has ", c);
   }
   // dL/dx row by row, split over the threads; dL/dgain and dL/dbias sum over the rows, on one
   // thread in row order, so the bits do not depend on the thread count
